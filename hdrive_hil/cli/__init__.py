@@ -1,0 +1,55 @@
+"""The ``hdrive-hil`` command line: one module per command, imported lazily.
+
+Importing this package has no side effects and does not import numpy, scipy or
+python-can; each command's module is imported only when that command runs
+(or when ``--help`` lists it), so ``hdrive-hil --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Any
+
+import click
+
+from hdrive_hil import __version__
+
+#: command name -> "module:attribute" of its click command.
+COMMANDS: dict[str, str] = {
+    "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
+    "frf": "hdrive_hil.cli.frf:frf",
+    "mock": "hdrive_hil.cli.mock:mock",
+}
+
+
+class LazyGroup(click.Group):
+    """A click group whose sub-commands are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(set(COMMANDS) | set(super().list_commands(ctx)))
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        target = COMMANDS.get(cmd_name)
+        if target is None:
+            return super().get_command(ctx, cmd_name)
+        module_name, attr = target.split(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name == module_name:  # command not written yet
+                return None
+            raise
+        command: click.Command = getattr(module, attr)
+        return command
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="hdrive-hil")
+def cli() -> None:
+    """Hardware-in-the-loop harness for an H-drive gantry over CAN."""
+
+
+def main(argv: list[str] | None = None) -> Any:
+    """Console-script entry point."""
+    return cli.main(args=argv if argv is not None else sys.argv[1:], prog_name="hdrive-hil")
