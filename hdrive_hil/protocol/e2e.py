@@ -1,0 +1,127 @@
+"""End-to-end protection in the spirit of AUTOSAR E2E profile 1.
+
+A protected message has a ``CRC`` signal in byte 0 and a 4-bit ``Counter``
+signal in the low nibble of byte 1.  The CRC is CRC-8/SAE-J1850 (polynomial
+0x1D, initial value 0xFF, final XOR 0xFF) over the 16-bit data ID -- the CAN
+frame ID, low byte first -- followed by payload bytes 1..DLC-1.  Including the
+data ID means a frame that arrives under the wrong identifier fails its CRC.
+
+The receiver rejects, and counts separately:
+
+``dlc``
+    the frame is not exactly as long as the DBC says;
+``crc``
+    the CRC does not match;
+``repeated``
+    the alive counter equals the last accepted one (a stuck sender);
+``stale``
+    the counter jumped by more than ``max_delta`` (an old or badly delayed
+    frame, or many lost frames); the receiver re-synchronises on it, so the next
+    consecutive frame is accepted again, as in profile 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+def _make_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8_TABLE = _make_table(0x1D)
+
+
+def crc8_sae_j1850(data: bytes | bytearray | memoryview, init: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850 of ``data`` (check value of b"123456789" is 0x4B)."""
+    crc = init
+    table = _CRC8_TABLE
+    for byte in data:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
+
+
+def e2e_crc(frame_id: int, payload_after_crc: bytes | bytearray | memoryview) -> int:
+    """The E2E CRC of a frame: CRC-8 over the data ID (low, high) and bytes 1.. of the payload."""
+    table = _CRC8_TABLE
+    crc = table[0xFF ^ (frame_id & 0xFF)]
+    crc = table[crc ^ ((frame_id >> 8) & 0xFF)]
+    for byte in payload_after_crc:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
+
+
+@dataclass
+class E2ECounters:
+    """How many frames of one message were accepted or rejected, by reason."""
+
+    accepted: int = 0
+    dlc: int = 0
+    crc: int = 0
+    repeated: int = 0
+    stale: int = 0
+    lost: int = field(default=0)  # frames skipped within max_delta (accepted, but counted)
+
+    @property
+    def rejected(self) -> int:
+        """All rejected frames."""
+        return self.dlc + self.crc + self.repeated + self.stale
+
+
+class E2EState:
+    """Receiver-side E2E check of one message: length, CRC and alive counter.
+
+    Parameters
+    ----------
+    frame_id
+        Data ID covered by the CRC.
+    length
+        DLC from the DBC; any other length is rejected.
+    max_delta
+        Largest accepted counter increment (1 = no frame may be lost).
+    """
+
+    __slots__ = ("counters", "frame_id", "last_counter", "length", "max_delta")
+
+    def __init__(self, frame_id: int, length: int, max_delta: int = 3) -> None:
+        if not 1 <= max_delta <= 14:
+            raise ValueError("max_delta must be in 1..14")
+        self.frame_id = frame_id
+        self.length = length
+        self.max_delta = max_delta
+        self.last_counter: int | None = None
+        self.counters = E2ECounters()
+
+    def check(self, data: bytes | bytearray) -> str | None:
+        """Check one payload; return ``None`` if accepted, else the rejection reason."""
+        if len(data) != self.length:
+            self.counters.dlc += 1
+            return "dlc"
+        if e2e_crc(self.frame_id, data[1:]) != data[0]:
+            self.counters.crc += 1
+            return "crc"
+        counter = data[1] & 0x0F
+        last = self.last_counter
+        if last is not None:
+            delta = (counter - last) & 0x0F
+            if delta == 0:
+                self.counters.repeated += 1
+                return "repeated"
+            if delta > self.max_delta:
+                self.last_counter = counter
+                self.counters.stale += 1
+                return "stale"
+            self.counters.lost += delta - 1
+        self.last_counter = counter
+        self.counters.accepted += 1
+        return None
+
+    def reset(self) -> None:
+        """Forget the last counter (e.g. after the peer restarted on purpose)."""
+        self.last_counter = None
