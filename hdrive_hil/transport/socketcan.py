@@ -1,0 +1,230 @@
+"""SocketCAN transport: a real CAN interface or vcan, through python-can's ``socketcan`` bus.
+
+On top of python-can it
+
+* checks the interface before opening it (exists, is a CAN device, is up, has the CAN FD MTU
+  when ``fd=True``) so that a mistake gives a one-line :class:`~hdrive_hil.errors.TransportError`
+  naming the fix, and turns a missing ``AF_CAN`` (a kernel without CAN) into one as well;
+* enlarges the socket receive buffer (``SO_RCVBUFFORCE``, falling back to ``SO_RCVBUF``):
+  with the default buffer a burst of a few hundred frames is lost when the reader is late;
+* maps ENOBUFS on send (transmit queue full; the default ``txqueuelen`` of CAN devices is 10)
+  to a clear error after retrying until the send timeout expires.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+from can import Message
+
+from hdrive_hil.errors import BusTimeoutError, TransportError
+from hdrive_hil.transport.base import Transport
+
+__all__ = ["DEFAULT_RCVBUF", "SocketCanTransport", "can_netdev_state"]
+
+#: Requested receive buffer in bytes.
+DEFAULT_RCVBUF = 4 * 1024 * 1024
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+_ARPHRD_CAN = 280
+_IFF_UP = 0x1
+_CANFD_MTU = 72
+_SYS_NET = Path("/sys/class/net")
+_ENOBUFS_BACKOFF_S = 0.0005
+
+
+def can_netdev_state(channel: str, sys_net: Path = _SYS_NET) -> tuple[bool, bool, bool, int]:
+    """Look a network interface up in sysfs.
+
+    Parameters
+    ----------
+    channel : str
+        Interface name, e.g. ``vcan0``.
+    sys_net : pathlib.Path
+        The sysfs directory (for tests).
+
+    Returns
+    -------
+    tuple of (bool, bool, bool, int)
+        ``(exists, is_can, is_up, mtu)``; ``mtu`` is 0 when unknown.
+    """
+    base = sys_net / channel
+    if not channel or "/" in channel or not base.exists():
+        return False, False, False, 0
+
+    def read(name: str) -> str:
+        try:
+            return (base / name).read_text().strip()
+        except OSError:
+            return ""
+
+    try:
+        is_can = int(read("type") or -1) == _ARPHRD_CAN
+    except ValueError:
+        is_can = False
+    try:
+        is_up = bool(int(read("flags") or "0", 16) & _IFF_UP)
+    except ValueError:
+        is_up = False
+    try:
+        mtu = int(read("mtu") or 0)
+    except ValueError:
+        mtu = 0
+    return True, is_can, is_up, mtu
+
+
+class SocketCanTransport(Transport):
+    """:class:`~hdrive_hil.transport.base.Transport` over a SocketCAN interface.
+
+    Parameters
+    ----------
+    channel : str
+        Interface name, e.g. ``vcan0`` or ``can0``.
+    fd : bool
+        Enable CAN FD frames (the interface needs MTU 72: ``ip link set vcan0 mtu 72``).
+    receive_own_messages : bool
+        Also receive the frames this socket sends.
+    log_path : str or os.PathLike, optional
+        Record every frame sent and received (see :class:`Transport`).
+    rcvbuf : int
+        Requested receive buffer in bytes.
+    **kwargs
+        Passed to ``can.Bus(interface="socketcan", ...)`` (e.g. ``can_filters``).
+
+    Raises
+    ------
+    TransportError
+        SocketCAN is not available, or the interface is missing, not CAN, down, or lacks the FD
+        MTU.
+    """
+
+    interface = "socketcan"
+
+    def __init__(
+        self,
+        channel: str,
+        *,
+        fd: bool = False,
+        receive_own_messages: bool = False,
+        log_path: str | os.PathLike[str] | None = None,
+        rcvbuf: int = DEFAULT_RCVBUF,
+        **kwargs: Any,
+    ) -> None:
+        if not channel:
+            raise TransportError("--channel is required for interface socketcan")
+        self._check_channel(channel, fd)
+        try:
+            bus = can.Bus(
+                interface="socketcan",
+                channel=channel,
+                fd=fd,
+                receive_own_messages=receive_own_messages,
+                **kwargs,
+            )
+        except OSError as err:
+            raise TransportError(self._open_error(channel, err)) from err
+        except can.CanError as err:
+            raise TransportError(f"cannot open socketcan channel {channel}: {err}") from err
+        self.rcvbuf = self._grow_rcvbuf(bus, rcvbuf)
+        super().__init__(
+            bus,
+            channel=channel,
+            fd=fd,
+            receive_own_messages=receive_own_messages,
+            log_path=log_path,
+        )
+
+    @staticmethod
+    def _check_channel(channel: str, fd: bool) -> None:
+        if not hasattr(socket, "AF_CAN"):
+            raise TransportError(
+                "SocketCAN is not available on this platform; use --interface loopback"
+            )
+        if not _SYS_NET.exists():  # no sysfs (e.g. a container without it): let bind() decide
+            return
+        exists, is_can, is_up, mtu = can_netdev_state(channel)
+        if not exists:
+            raise TransportError(
+                f"no such CAN interface '{channel}' (for a virtual one: "
+                f"`ip link add dev {channel} type vcan && ip link set {channel} up`)"
+            )
+        if not is_can:
+            raise TransportError(f"interface '{channel}' is not a CAN device")
+        if not is_up:
+            raise TransportError(f"CAN interface '{channel}' is down: `ip link set {channel} up`")
+        if fd and mtu and mtu < _CANFD_MTU:
+            raise TransportError(
+                f"CAN FD requested but '{channel}' has MTU {mtu}: "
+                f"`ip link set {channel} mtu {_CANFD_MTU}`"
+            )
+
+    @staticmethod
+    def _open_error(channel: str, err: OSError) -> str:
+        if err.errno == errno.EAFNOSUPPORT:
+            return (
+                "SocketCAN is not available: this kernel has no CAN support (AF_CAN: "
+                f"{err.strerror}); use --interface loopback"
+            )
+        if err.errno == errno.ENODEV:
+            return f"no such CAN interface '{channel}'"
+        if err.errno in (errno.EPROTONOSUPPORT, errno.ENOPROTOOPT):
+            return f"CAN_RAW is not available (modprobe can_raw): {err.strerror}"
+        return f"cannot open socketcan channel {channel}: {err.strerror or err}"
+
+    @staticmethod
+    def _grow_rcvbuf(bus: can.BusABC, size: int) -> int:
+        sock: socket.socket | None = getattr(bus, "socket", None)
+        if sock is None:
+            return 0
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, size)
+        except OSError:  # unprivileged: capped at net.core.rmem_max
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+
+    def _enobufs(self) -> TransportError:
+        return TransportError(
+            f"transmit queue full (ENOBUFS) on {self.channel}: raise txqueuelen, e.g. "
+            f"`ip link set {self.channel} txqueuelen 1000`"
+        )
+
+    def _send(self, msg: Message, timeout_s: float) -> None:
+        if msg.is_fd and not self.fd:
+            raise TransportError(f"CAN FD frame on {self.channel}, opened without --fd")
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = max(deadline - time.monotonic(), 0.0)
+            try:
+                self.bus.send(msg, timeout=remaining)
+                return
+            except can.CanOperationError as err:
+                code = err.error_code
+                if code is None and isinstance(err.__cause__, OSError):
+                    code = err.__cause__.errno
+                if code == errno.ENOBUFS:
+                    if time.monotonic() >= deadline:
+                        raise self._enobufs() from err
+                    time.sleep(_ENOBUFS_BACKOFF_S)
+                    continue
+                if code is None and "Transmit buffer full" in str(err):
+                    raise BusTimeoutError(
+                        f"send on socketcan:{self.channel} timed out after {timeout_s} s"
+                    ) from err
+                if code == errno.ENETDOWN:
+                    raise TransportError(
+                        f"CAN interface '{self.channel}' went down: `ip link set {self.channel} up`"
+                    ) from err
+                raise
+
+    def _recv(self, timeout_s: float) -> Message | None:
+        return self.bus.recv(timeout=timeout_s)
+
+    def _shutdown(self) -> None:
+        self.bus.shutdown()
