@@ -1,0 +1,252 @@
+"""Derive the H-drive equations of motion with sympy and generate :mod:`._equations`.
+
+Run ``python -m hdrive_hil.model.derive`` (needs the ``model`` extra, i.e. sympy) to regenerate
+``_equations.py``; the runtime never imports sympy.  A test regenerates the text and compares it
+with the committed module, so the two cannot drift apart.
+
+Model (see ``docs/model.md``): six generalized coordinates, all minimal, no algebraic constraint
+
+======  =====================================================================================
+``y1``  Y1 carriage on its guide (its encoder), m
+``y2``  Y2 carriage on its guide (its encoder), m
+``yb``  beam reference point (midway between the two joints), Y, m
+``phi`` beam yaw, rad
+``ub``  beam reference point, X (compliance of the joints along the beam), m
+``x``   X carriage along the beam, relative to the beam reference point (X encoder), m
+======  =====================================================================================
+
+The beam is joined to carriage ``i`` at beam-local ``(-d, 0)`` / ``(+d, 0)`` by a leaf-spring joint:
+a translational spring/damper along Y, one along X and a rotational one (the carriages do not
+rotate).  The X carriage rides on the beam (rigid across the beam) and yaws with it.  Kinetic
+energy comes from :mod:`sympy.physics.mechanics` bodies, the joint forces from a potential and a
+Rayleigh dissipation function; Lagrange's equations then give ``M(q) q'' = Q(q, q') + Q_applied``.
+Motor, cogging and friction forces act on ``y1``, ``y2`` and ``x`` only and are added at runtime.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+#: Names of the mechanical parameters, in the order the generated functions take them.
+MECH_PARAMS: tuple[str, ...] = (
+    "m_c1", "m_c2", "m_b", "m_x", "J_b", "J_x", "d",
+    "k_y1", "k_y2", "c_y1", "c_y2", "k_x1", "k_x2", "c_x1", "c_x2",
+    "k_r1", "k_r2", "c_r1", "c_r2",
+)  # fmt: skip
+COORDS: tuple[str, ...] = ("y1", "y2", "yb", "phi", "ub", "x")
+
+OUTPUT = Path(__file__).with_name("_equations.py")
+
+
+def derive() -> dict[str, Any]:
+    """Derive mass matrix, bias forces, energies and the linearization Hessians symbolically.
+
+    Returns
+    -------
+    dict
+        ``q``, ``qd`` (symbol tuples), ``p`` (parameter symbols), ``M`` (6x6), ``Q`` (6x1 bias
+        generalized force: minus Coriolis/centrifugal, minus spring and damper forces), ``T``,
+        ``V``, ``K`` (Hessian of V), ``C`` (Hessian of the dissipation function).
+    """
+    import sympy as sp
+    from sympy.physics import mechanics as me
+
+    t = me.dynamicsymbols._t
+    qf = me.dynamicsymbols(" ".join(COORDS))
+    qdf = [sp.diff(qi, t) for qi in qf]
+    p = sp.symbols(" ".join(MECH_PARAMS), positive=True)
+    P = dict(zip(MECH_PARAMS, p, strict=True))
+    y1, y2, yb, phi, ub, x = qf
+
+    N = me.ReferenceFrame("N")
+    B = N.orientnew("B", "Axis", (phi, N.z))  # beam frame, rotates with the yaw
+    O = me.Point("O")
+    O.set_vel(N, 0)
+    # carriages: translate along Y only (their X position is fixed by the guide)
+    p1 = O.locatenew("P1", -P["d"] * N.x + y1 * N.y)
+    p2 = O.locatenew("P2", P["d"] * N.x + y2 * N.y)
+    pb = O.locatenew("PB", ub * N.x + yb * N.y)  # beam reference point = beam centre of mass
+    px = pb.locatenew("PX", x * B.x)  # X carriage on the beam axis
+    for pt in (p1, p2, pb, px):
+        pt.set_vel(N, pt.pos_from(O).dt(N))
+    inertia_b = me.inertia(B, 0, 0, P["J_b"])
+    inertia_x = me.inertia(B, 0, 0, P["J_x"])
+    bodies = [
+        me.Particle("C1", p1, P["m_c1"]),
+        me.Particle("C2", p2, P["m_c2"]),
+        me.RigidBody("Beam", pb, B, P["m_b"], (inertia_b, pb)),
+        me.RigidBody("XCar", px, B, P["m_x"], (inertia_x, px)),
+    ]
+    T = sp.expand(sp.trigsimp(sum(b.kinetic_energy(N) for b in bodies)))
+
+    # joint deflections: beam joint point minus carriage attachment point
+    j1 = pb.locatenew("J1", -P["d"] * B.x).pos_from(p1)
+    j2 = pb.locatenew("J2", P["d"] * B.x).pos_from(p2)
+    dx1, dy1 = j1.dot(N.x), j1.dot(N.y)
+    dx2, dy2 = j2.dot(N.x), j2.dot(N.y)
+    V = sp.Rational(1, 2) * (
+        P["k_y1"] * dy1**2 + P["k_y2"] * dy2**2 + P["k_x1"] * dx1**2 + P["k_x2"] * dx2**2
+        + (P["k_r1"] + P["k_r2"]) * phi**2
+    )  # fmt: skip
+    R = sp.Rational(1, 2) * (
+        P["c_y1"] * sp.diff(dy1, t) ** 2 + P["c_y2"] * sp.diff(dy2, t) ** 2
+        + P["c_x1"] * sp.diff(dx1, t) ** 2 + P["c_x2"] * sp.diff(dx2, t) ** 2
+        + (P["c_r1"] + P["c_r2"]) * sp.diff(phi, t) ** 2
+    )  # fmt: skip
+
+    L = T - V
+    qdd = [sp.diff(v, t) for v in qdf]
+    eqs = [
+        sp.diff(sp.diff(L, qdf[i]), t) - sp.diff(L, qf[i]) + sp.diff(R, qdf[i])
+        for i in range(len(qf))
+    ]
+    Mm = sp.Matrix([[sp.diff(e, a) for a in qdd] for e in eqs])
+    Qv = sp.Matrix([-e.subs({a: 0 for a in qdd}) for e in eqs])
+
+    # plain symbols in place of functions of time
+    qs = sp.symbols(" ".join(COORDS))
+    qds = sp.symbols(" ".join(c + "d" for c in COORDS))
+    sub = {**dict(zip(qdf, qds, strict=True)), **dict(zip(qf, qs, strict=True))}
+
+    def plain(expr: Any) -> Any:
+        return sp.expand(sp.sympify(expr).subs(sub))
+
+    Vs, Rs = plain(V), plain(R)
+    Ks = sp.hessian(Vs, qs)
+    Cs = sp.hessian(Rs, qds)
+    return {
+        "q": qs, "qd": qds, "p": p, "M": Mm.applyfunc(plain), "Q": Qv.applyfunc(plain),
+        "T": plain(T), "V": Vs, "K": Ks.applyfunc(sp.expand), "C": Cs.applyfunc(sp.expand),
+    }  # fmt: skip
+
+
+def _emit(name: str, args: str, doc: str, exprs: list[Any], ret: str) -> str:
+    """Python source of one function returning ``exprs`` (common subexpressions shared)."""
+    import sympy as sp
+    from sympy.printing.pycode import PythonCodePrinter
+
+    class _Printer(PythonCodePrinter):  # sin/cos from the module namespace, not math.sin
+        def _print_Function(self, expr: Any) -> str:
+            return f"{expr.func.__name__}({', '.join(self._print(a) for a in expr.args)})"
+
+        _print_sin = _print_Function
+        _print_cos = _print_Function
+
+    printer = _Printer({"standard": "python3"})
+    repl, red = sp.cse(exprs, symbols=sp.numbered_symbols("_t"), optimizations="basic")
+    lines = [f"def {name}({args}):", f'    """{doc}"""']
+    for s, e in repl:
+        lines.append(f"    {s} = {printer.doprint(e)}")
+    vals = [printer.doprint(e) for e in red]
+    if ret == "tuple":
+        lines.append("    return (")
+        lines.extend(f"        {v}," for v in vals)
+        lines.append("    )")
+    else:  # square matrix given row-major
+        n = int(round(len(vals) ** 0.5))
+        lines.append("    return [")
+        for r in range(n):
+            lines.append("        [" + ", ".join(vals[r * n : (r + 1) * n]) + "],")
+        lines.append("    ]")
+    return "\n".join(lines) + "\n"
+
+
+def generate() -> str:
+    """Return the full text of ``_equations.py`` (deterministic for a given sympy version)."""
+    import sympy as sp
+
+    r = derive()
+    q, qd = r["q"], r["qd"]
+    pargs = ", ".join(MECH_PARAMS)
+    qargs = ", ".join(str(s) for s in q)
+    qdargs = ", ".join(str(s) for s in qd)
+    # the fast path passes sin/cos of the yaw instead of recomputing them per function
+    sphi, cphi = sp.symbols("sphi cphi")
+    phi = q[3]
+
+    def trig(e: Any) -> Any:
+        return sp.sympify(e).subs({sp.sin(phi): sphi, sp.cos(phi): cphi})
+
+    header = (
+        '"""Generated by ``python -m hdrive_hil.model.derive``: do not edit.\n\n'
+        "Equations of motion of the H-drive in minimal coordinates q = (y1, y2, yb, phi, ub, x),\n"
+        "``M(q) q'' = Q(q, q') + Q_applied``; see :mod:`hdrive_hil.model.derive`.\n"
+        '"""\n\n'
+        "# ruff: noqa\n"
+        "# fmt: off\n"
+        "# mypy: ignore-errors\n"
+        "from math import cos, sin\n\n"
+        f"MECH_PARAMS = {MECH_PARAMS!r}\n"
+        f"COORDS = {COORDS!r}\n"
+    )
+    parts = [header]
+    parts.append(
+        "\n\n"
+        + _emit(
+            "bias_forces",
+            f"{qargs}, {qdargs}, sphi, cphi, {pargs}",
+            "Q(q, q'): minus velocity-product, spring and damper generalized forces.",
+            [trig(e) for e in r["Q"]],
+            "tuple",
+        )
+    )
+    parts.append(
+        "\n\n"
+        + _emit(
+            "mass_matrix",
+            f"{qargs}, {pargs}",
+            "M(q), 6x6 (for tests and linearization; the fast path solves its block form).",
+            list(r["M"]),
+            "matrix",
+        )
+    )
+    parts.append(
+        "\n\n"
+        + _emit(
+            "energies",
+            f"{qargs}, {qdargs}, {pargs}",
+            "(kinetic, potential) energy in J, without the motors' cogging potential.",
+            [r["T"], r["V"]],
+            "tuple",
+        )
+    )
+    parts.append(
+        "\n\n"
+        + _emit(
+            "stiffness_matrix",
+            f"{qargs}, {pargs}",
+            "Hessian of the joint potential, 6x6 (N/m, N/rad, N m/rad).",
+            list(r["K"]),
+            "matrix",
+        )
+    )
+    parts.append(
+        "\n\n"
+        + _emit(
+            "damping_matrix",
+            f"{qargs}, {pargs}",
+            "Hessian of the joint dissipation function with respect to q', 6x6.",
+            list(r["C"]),
+            "matrix",
+        )
+    )
+    return "".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Write (or with ``--check`` compare) the generated module; return a process exit code."""
+    args = sys.argv[1:] if argv is None else argv
+    text = generate()
+    if "--check" in args:
+        same = OUTPUT.exists() and OUTPUT.read_text(encoding="utf-8") == text
+        print("up to date" if same else f"{OUTPUT} is stale: regenerate it")
+        return 0 if same else 1
+    OUTPUT.write_text(text, encoding="utf-8")
+    print(f"wrote {OUTPUT}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,357 @@
+"""Parameters of the H-drive model: a TOML file with unit and provenance for every value.
+
+The nominal file ``hdrive_params.toml`` ships with the package; users pass their own with
+``--params``.  :func:`load_params` validates everything (missing, negative, non-finite, wrong
+unit) and raises :class:`~hdrive_hil.errors.ParamsError` with a one-line message naming the key,
+so a typo in a parameter file never turns into a silently wrong simulation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hdrive_hil.errors import ParamsError
+
+DEFAULT_PARAMS_PATH = Path(__file__).with_name("hdrive_params.toml")
+
+FRICTION_MODELS = ("coulomb_viscous", "stribeck", "lugre")
+AXES = ("y1", "y2", "x")
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """One LiMMS drive (see the motor-constant convention in ``docs/model.md``)."""
+
+    k_phase_n_per_a: float
+    pole_pitch_m: float
+    phase_offset_rad: float
+    cogging_n: float
+    ripple_6th: float
+    emf_h5_ratio: float
+
+    @property
+    def k_f_n_per_a(self) -> float:
+        """Thrust constant with aligned sinusoidal commutation, K_f = 1.5 K_phase."""
+        return 1.5 * self.k_phase_n_per_a
+
+
+@dataclass(frozen=True)
+class FrictionParams:
+    """Friction of one axis: viscous + smoothed Coulomb, optionally Stribeck or LuGre."""
+
+    model: str
+    viscous_ns_per_m: float
+    coulomb_n: float
+    atan_c_s_per_m: float
+    static_n: float
+    stribeck_v_mps: float
+    lugre_sigma0_n_per_m: float
+    lugre_sigma1_ns_per_m: float
+
+
+@dataclass(frozen=True)
+class JointParams:
+    """One leaf-spring joint between the beam and a Y carriage."""
+
+    k_y_n_per_m: float
+    c_y_ns_per_m: float
+    k_x_n_per_m: float
+    c_x_ns_per_m: float
+    k_r_nm_per_rad: float
+    c_r_nms_per_rad: float
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Operating limits (thesis ch. 3.1) and travel of the axes."""
+
+    max_velocity_mps: float
+    max_current_a: float
+    max_skew_m: float
+    move_time_s: float
+    x_min_m: float
+    x_max_m: float
+    y_min_m: float
+    y_max_m: float
+
+
+@dataclass(frozen=True)
+class HDriveParams:
+    """All parameters of the model (SI units), immutable.
+
+    Masses are body masses (not the thesis's lumped per-motor masses): the Y axis moves
+    ``y1_carriage_kg + y2_carriage_kg + beam_kg + x_carriage_kg``.
+    """
+
+    y1_carriage_kg: float
+    y2_carriage_kg: float
+    beam_kg: float
+    x_carriage_kg: float
+    beam_kgm2: float
+    x_carriage_kgm2: float
+    joint_offset_m: float
+    joint_y1: JointParams
+    joint_y2: JointParams
+    motor_y1: MotorParams
+    motor_y2: MotorParams
+    motor_x: MotorParams
+    friction_y1: FrictionParams
+    friction_y2: FrictionParams
+    friction_x: FrictionParams
+    limits: Limits
+    source: str = field(default="", compare=False)
+
+    @property
+    def y_total_kg(self) -> float:
+        """Total mass moved by the two Y motors (X carriage included)."""
+        return self.y1_carriage_kg + self.y2_carriage_kg + self.beam_kg + self.x_carriage_kg
+
+    def motor(self, axis: str) -> MotorParams:
+        """Motor of ``axis`` ("y1", "y2" or "x")."""
+        return {"y1": self.motor_y1, "y2": self.motor_y2, "x": self.motor_x}[axis]
+
+    def friction(self, axis: str) -> FrictionParams:
+        """Friction of ``axis`` ("y1", "y2" or "x")."""
+        return {"y1": self.friction_y1, "y2": self.friction_y2, "x": self.friction_x}[axis]
+
+    def mech_tuple(self) -> tuple[float, ...]:
+        """Mechanical parameters in the order of ``_equations.MECH_PARAMS``."""
+        j1, j2 = self.joint_y1, self.joint_y2
+        return (
+            self.y1_carriage_kg, self.y2_carriage_kg, self.beam_kg, self.x_carriage_kg,
+            self.beam_kgm2, self.x_carriage_kgm2, self.joint_offset_m,
+            j1.k_y_n_per_m, j2.k_y_n_per_m, j1.c_y_ns_per_m, j2.c_y_ns_per_m,
+            j1.k_x_n_per_m, j2.k_x_n_per_m, j1.c_x_ns_per_m, j2.c_x_ns_per_m,
+            j1.k_r_nm_per_rad, j2.k_r_nm_per_rad, j1.c_r_nms_per_rad, j2.c_r_nms_per_rad,
+        )  # fmt: skip
+
+    def perturbed(self, fraction: float, seed: int) -> HDriveParams:
+        """Copy with every mass, inertia, motor constant, friction coefficient and stiffness
+        scaled by an independent factor drawn uniformly from ``[1 - fraction, 1 + fraction]``.
+
+        Used to emulate a real machine that differs from the nominal model (mock drives,
+        observer robustness).  Geometry, limits, damping and the motor ripple/cogging shape are
+        kept.  The draw order is fixed, so the same ``seed`` always gives the same parameters.
+        """
+        if not (0.0 <= fraction < 1.0) or not math.isfinite(fraction):
+            raise ParamsError(f"params: perturbation fraction must be in [0, 1), got {fraction}")
+        rng = np.random.default_rng(seed)
+
+        def s(v: float) -> float:
+            return float(v * rng.uniform(1.0 - fraction, 1.0 + fraction))
+
+        def joint(j: JointParams) -> JointParams:
+            return dataclasses.replace(
+                j,
+                k_y_n_per_m=s(j.k_y_n_per_m),
+                k_x_n_per_m=s(j.k_x_n_per_m),
+                k_r_nm_per_rad=s(j.k_r_nm_per_rad),
+            )
+
+        def motor(m: MotorParams) -> MotorParams:
+            return dataclasses.replace(m, k_phase_n_per_a=s(m.k_phase_n_per_a))
+
+        def fric(f: FrictionParams) -> FrictionParams:
+            return dataclasses.replace(
+                f, viscous_ns_per_m=s(f.viscous_ns_per_m), coulomb_n=s(f.coulomb_n)
+            )
+
+        return dataclasses.replace(
+            self,
+            y1_carriage_kg=s(self.y1_carriage_kg),
+            y2_carriage_kg=s(self.y2_carriage_kg),
+            beam_kg=s(self.beam_kg),
+            x_carriage_kg=s(self.x_carriage_kg),
+            beam_kgm2=s(self.beam_kgm2),
+            x_carriage_kgm2=s(self.x_carriage_kgm2),
+            joint_y1=joint(self.joint_y1),
+            joint_y2=joint(self.joint_y2),
+            motor_y1=motor(self.motor_y1),
+            motor_y2=motor(self.motor_y2),
+            motor_x=motor(self.motor_x),
+            friction_y1=fric(self.friction_y1),
+            friction_y2=fric(self.friction_y2),
+            friction_x=fric(self.friction_x),
+            source=f"{self.source} perturbed({fraction}, seed={seed})",
+        )
+
+
+# --- loading and validation ------------------------------------------------------------------
+
+# key -> (unit, rule); rule "pos" > 0, "nonneg" >= 0, "any" finite
+_SPEC: dict[str, dict[str, tuple[str, str]]] = {
+    "masses": {
+        "x_carriage_kg": ("kg", "pos"),
+        "y1_carriage_kg": ("kg", "pos"),
+        "y2_carriage_kg": ("kg", "pos"),
+        "beam_kg": ("kg", "pos"),
+    },
+    "inertias": {"beam_kgm2": ("kg m^2", "pos"), "x_carriage_kgm2": ("kg m^2", "pos")},
+    "geometry": {
+        "joint_offset_m": ("m", "pos"),
+        "x_min_m": ("m", "any"),
+        "x_max_m": ("m", "any"),
+        "y_min_m": ("m", "any"),
+        "y_max_m": ("m", "any"),
+    },
+    "joints": {
+        "k_y_n_per_m": ("N/m", "pos"),
+        "c_y_ns_per_m": ("N s/m", "nonneg"),
+        "k_x_n_per_m": ("N/m", "pos"),
+        "c_x_ns_per_m": ("N s/m", "nonneg"),
+        "k_r_nm_per_rad": ("N m/rad", "nonneg"),
+        "c_r_nms_per_rad": ("N m s/rad", "nonneg"),
+    },
+    "motor": {
+        "k_phase_n_per_a": ("N/A", "pos"),
+        "pole_pitch_m": ("m", "pos"),
+        "phase_offset_rad": ("rad", "any"),
+        "cogging_n": ("N", "nonneg"),
+        "ripple_6th": ("1", "nonneg"),
+        "emf_h5_ratio": ("1", "nonneg"),
+    },
+    "friction": {
+        "model": ("", "str"),
+        "viscous_ns_per_m": ("N s/m", "nonneg"),
+        "coulomb_n": ("N", "nonneg"),
+        "atan_c_s_per_m": ("s/m", "pos"),
+        "static_n": ("N", "nonneg"),
+        "stribeck_v_mps": ("m/s", "pos"),
+        "lugre_sigma0_n_per_m": ("N/m", "pos"),
+        "lugre_sigma1_ns_per_m": ("N s/m", "nonneg"),
+    },
+    "limits": {
+        "max_velocity_mps": ("m/s", "pos"),
+        "max_current_a": ("A", "pos"),
+        "max_skew_m": ("m", "pos"),
+        "move_time_s": ("s", "pos"),
+    },
+}
+_SUBTABLES = {"joints": ("y1", "y2"), "motor": AXES, "friction": AXES}
+
+
+def _value(table: dict[str, Any], section: str, key: str, where: str) -> Any:
+    """Validated value of ``section.key`` (``where`` is the dotted name used in messages)."""
+    unit, rule = _SPEC[section][key]
+    if key not in table:
+        raise ParamsError(f"params: missing {where}")
+    entry = table[key]
+    if not isinstance(entry, dict) or "value" not in entry:
+        raise ParamsError(f"params: {where} must be a table {{value, unit, source}}")
+    for meta in ("unit", "source"):
+        if meta not in entry:
+            raise ParamsError(f"params: {where} lacks its {meta}")
+    if entry["unit"] != unit:
+        raise ParamsError(f"params: {where} must be in {unit!r}, got {entry['unit']!r}")
+    v = entry["value"]
+    if rule == "str":
+        if v not in FRICTION_MODELS:
+            raise ParamsError(
+                f"params: {where} must be one of {', '.join(FRICTION_MODELS)}, got {v!r}"
+            )
+        return v
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ParamsError(f"params: {where} must be a number, got {v!r}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ParamsError(f"params: {where} must be finite, got {v}")
+    if rule == "pos" and v <= 0:
+        raise ParamsError(f"params: {where} must be positive, got {v:g}")
+    if rule == "nonneg" and v < 0:
+        raise ParamsError(f"params: {where} must not be negative, got {v:g}")
+    return v
+
+
+def _section(doc: dict[str, Any], section: str, sub: str | None = None) -> dict[str, Any]:
+    """All keys of a section, with the per-axis override table ``sub`` applied."""
+    table = doc.get(section)
+    if not isinstance(table, dict):
+        raise ParamsError(f"params: missing section [{section}]")
+    out: dict[str, Any] = {}
+    overrides = table.get(sub, {}) if sub else {}
+    if not isinstance(overrides, dict):
+        raise ParamsError(f"params: {section}.{sub} must be a table")
+    for key in _SPEC[section]:
+        if key in overrides:
+            out[key] = _value(overrides, section, key, f"{section}.{sub}.{key}")
+        else:
+            out[key] = _value(table, section, key, f"{section}.{key}")
+    allowed = set(_SPEC[section]) | set(_SUBTABLES.get(section, ()))
+    for key in table:
+        if key not in allowed:
+            raise ParamsError(f"params: unknown key {section}.{key}")
+    for key in overrides:
+        if key not in _SPEC[section]:
+            raise ParamsError(f"params: unknown key {section}.{sub}.{key}")
+    return out
+
+
+def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParams:
+    """Build validated :class:`HDriveParams` from a parsed TOML document."""
+    for name in doc:
+        if name not in _SPEC:
+            raise ParamsError(f"params: unknown section [{name}]")
+    m, inr, g, lim = (_section(doc, s) for s in ("masses", "inertias", "geometry", "limits"))
+    for lo, hi in (("x_min_m", "x_max_m"), ("y_min_m", "y_max_m")):
+        if not g[lo] < g[hi]:
+            raise ParamsError(f"params: geometry.{lo} must be below geometry.{hi}")
+    if not (g["x_min_m"] <= 0.0 <= g["x_max_m"]):
+        raise ParamsError("params: geometry.x_min_m..x_max_m must contain the beam centre 0")
+    if max(-g["x_min_m"], g["x_max_m"]) >= g["joint_offset_m"]:
+        raise ParamsError("params: the X stroke must lie between the joints (joint_offset_m)")
+    joints = {a: JointParams(**_section(doc, "joints", a)) for a in ("y1", "y2")}
+    motors = {a: MotorParams(**_section(doc, "motor", a)) for a in AXES}
+    fric = {a: FrictionParams(**_section(doc, "friction", a)) for a in AXES}
+    return HDriveParams(
+        y1_carriage_kg=m["y1_carriage_kg"],
+        y2_carriage_kg=m["y2_carriage_kg"],
+        beam_kg=m["beam_kg"],
+        x_carriage_kg=m["x_carriage_kg"],
+        beam_kgm2=inr["beam_kgm2"],
+        x_carriage_kgm2=inr["x_carriage_kgm2"],
+        joint_offset_m=g["joint_offset_m"],
+        joint_y1=joints["y1"],
+        joint_y2=joints["y2"],
+        motor_y1=motors["y1"],
+        motor_y2=motors["y2"],
+        motor_x=motors["x"],
+        friction_y1=fric["y1"],
+        friction_y2=fric["y2"],
+        friction_x=fric["x"],
+        limits=Limits(
+            x_min_m=g["x_min_m"],
+            x_max_m=g["x_max_m"],
+            y_min_m=g["y_min_m"],
+            y_max_m=g["y_max_m"],
+            **lim,
+        ),
+        source=source,
+    )
+
+
+def load_params(path: str | Path | None = None) -> HDriveParams:
+    """Load and validate a parameter file (default: the nominal ``hdrive_params.toml``).
+
+    Raises
+    ------
+    ParamsError
+        The file is unreadable, not TOML, or a value is missing, negative, non-finite or in the
+        wrong unit; the message is one line and names the key.
+    """
+    p = DEFAULT_PARAMS_PATH if path is None else Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ParamsError(f"params: cannot read {p}: {err.strerror or err}") from err
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ParamsError(f"params: {p} is not valid TOML: {err}") from err
+    return params_from_dict(doc, source=str(p))
