@@ -39,22 +39,22 @@ _SYS_NET = Path("/sys/class/net")
 _ENOBUFS_BACKOFF_S = 0.0005
 
 
-def can_netdev_state(channel: str, sys_net: Path = _SYS_NET) -> tuple[bool, bool, bool, int]:
+def can_netdev_state(channel: str, sys_net: Path | None = None) -> tuple[bool, bool, bool, int]:
     """Look a network interface up in sysfs.
 
     Parameters
     ----------
     channel : str
         Interface name, e.g. ``vcan0``.
-    sys_net : pathlib.Path
-        The sysfs directory (for tests).
+    sys_net : pathlib.Path, optional
+        The sysfs network directory (default ``/sys/class/net``; for tests).
 
     Returns
     -------
     tuple of (bool, bool, bool, int)
         ``(exists, is_can, is_up, mtu)``; ``mtu`` is 0 when unknown.
     """
-    base = sys_net / channel
+    base = (sys_net or _SYS_NET) / channel
     if not channel or "/" in channel or not base.exists():
         return False, False, False, 0
 
@@ -77,6 +77,11 @@ def can_netdev_state(channel: str, sys_net: Path = _SYS_NET) -> tuple[bool, bool
     except ValueError:
         mtu = 0
     return True, is_can, is_up, mtu
+
+
+def _probe_af_can() -> None:
+    """Open and close a CAN_RAW socket; a kernel without CAN fails with EAFNOSUPPORT (97)."""
+    socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
 
 
 class SocketCanTransport(Transport):
@@ -146,6 +151,10 @@ class SocketCanTransport(Transport):
             raise TransportError(
                 "SocketCAN is not available on this platform; use --interface loopback"
             )
+        try:
+            _probe_af_can()
+        except OSError as err:
+            raise TransportError(SocketCanTransport._open_error(channel, err)) from err
         if not _SYS_NET.exists():  # no sysfs (e.g. a container without it): let bind() decide
             return
         exists, is_can, is_up, mtu = can_netdev_state(channel)
