@@ -28,6 +28,13 @@ def main() -> None:
 
     proto = load_protocol()
     db = proto.db
+    run(proto, db, args)
+    print("pure-Python backend (no C core), for comparison:")
+    run(load_protocol(compiled=False), db, args, only_ours=True)
+
+
+def run(proto, db, args, only_ours: bool = False) -> None:  # type: ignore[no-untyped-def]
+    """Time the cycle with ``proto``'s codecs (and cantools unless ``only_ours``)."""
     setpoint = {"Control": 1, "Mode": 0, "CurrentY1": 1.234, "CurrentY2": -0.567,
                 "CurrentX": 2.5}
     # Encoder frames as the drives would send them, one set per counter value.
@@ -41,13 +48,18 @@ def main() -> None:
                  "Position": 0.1 * (i + 1) + 1e-6 * counter, "Velocity": 0.25}, counter)))
         frames.append(cycle)
 
-    def ours(n: int) -> float:
+    def ours(n: int, hot_path: bool = True) -> float:
+        """The loop's path: field tuples in DBC order; or the dict convenience API."""
         tx = proto.sender("Setpoint")
         rx = proto.receiver(ENC)
-        pack, accept = tx.pack, rx.accept
+        fields = [setpoint[name] for name in tx.codec.payload_names]
+        if hot_path:
+            pack, accept, arg = tx.pack_fields, rx.accept_fields, fields
+        else:
+            pack, accept, arg = tx.pack, rx.accept, setpoint  # type: ignore[assignment]
         t0 = time.perf_counter()
         for k in range(n):
-            pack(setpoint)
+            pack(arg)
             for frame_id, data in frames[k & 15]:
                 if accept(frame_id, data) is None:
                     raise AssertionError("frame rejected")
@@ -75,14 +87,21 @@ def main() -> None:
 
     gc.disable()
     ours(1000)
-    theirs(200)
     t_ours = min(ours(args.cycles) for _ in range(args.repeats))
+    t_dict = min(ours(args.cycles, hot_path=False) for _ in range(args.repeats))
+    backend = proto.codec("Setpoint").backend
+    if only_ours:
+        gc.enable()
+        print(f"  hdrive-hil codec ({backend}), field tuples: {t_ours * 1e6:8.2f} us/cycle")
+        return
+    theirs(200)
     t_theirs = min(theirs(args.cycles // 5) for _ in range(args.repeats))
     gc.enable()
     print(f"codec cycle (1 setpoint encode + 3 encoder decodes, with E2E), best of {args.repeats}:")
-    print(f"  hdrive-hil generated codec: {t_ours * 1e6:8.2f} us/cycle")
-    print(f"  cantools encode/decode:     {t_theirs * 1e6:8.2f} us/cycle")
-    print(f"  ratio: {t_theirs / t_ours:.1f}x faster (target >= 10x)")
+    print(f"  hdrive-hil codec ({backend} core), field tuples: {t_ours * 1e6:8.2f} us/cycle")
+    print(f"  hdrive-hil codec ({backend} core), dicts:        {t_dict * 1e6:8.2f} us/cycle")
+    print(f"  cantools encode_message/decode_message:  {t_theirs * 1e6:8.2f} us/cycle")
+    print(f"  ratio (field tuples vs cantools): {t_theirs / t_ours:.1f}x faster (target >= 10x)")
 
 
 if __name__ == "__main__":

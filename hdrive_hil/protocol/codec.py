@@ -1,13 +1,13 @@
-"""Fast frame codecs generated at start-up from the DBC's own layout.
+"""Fast frame codecs built at start-up from the DBC's own layout.
 
-cantools' ``Message.encode``/``decode`` are general and correct but cost tens
-of microseconds per frame, too much for a 1 kHz loop in Python.  For each
-message this module reads the signal layout *from the loaded cantools
-``Message``* (start bit, length, byte order, sign, scale, offset, limits) and
-compiles a specialised pair of pure functions ``bytes -> dict`` and
-``dict -> bytes`` with those numbers inlined, the way :func:`collections.namedtuple`
-and :mod:`dataclasses` build their methods.  No bit layout is written here by
-hand: change the DBC and the codecs change with it.
+cantools' ``Message.encode``/``decode`` are general and correct but cost
+microseconds per frame, too much for a 1 kHz loop in Python.  For each message
+this module reads the signal layout *from the loaded cantools ``Message``*
+(start bit, length, byte order, sign, scale, offset, limits) and either hands
+those numbers to a small C core or compiles specialised pure-Python functions
+with them inlined, the way :func:`collections.namedtuple` and :mod:`dataclasses`
+build their methods.  No bit layout is written here by hand: change the DBC and
+the codecs change with it.
 
 Semantics follow cantools exactly (scaled -> raw is ``round((v - offset) /
 scale)``, raw -> scaled is ``raw * scale + offset``, integer signals with scale 1
@@ -16,19 +16,24 @@ and offset 0 decode to ``int``), so the bytes agree with cantools'
 message.  Encoding is strict by default, as in cantools: every signal must be
 given and lie within the DBC's ``[minimum|maximum]``.
 
-Messages the generator does not handle (multiplexed or IEEE-float signals) fall
-back to cantools' own codec behind the same interface.
+Two backends share one contract: a small C core (``_fastcodec.c``, built at
+install time when a compiler is present) that takes the same layout numbers, and
+pure-Python generated functions used when it is not built.  Messages neither
+handles (multiplexed or IEEE-float signals) fall back to cantools' own codec
+behind the same interface.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from cantools.database.can import Message
 
 from hdrive_hil.errors import CodecError
+from hdrive_hil.protocol.e2e import e2e_check_code, e2e_crc
 
 Values = Mapping[str, float | int]
 Decoded = dict[str, float | int]
@@ -105,96 +110,154 @@ def signal_layouts(message: Message) -> tuple[SignalLayout, ...]:
     return tuple(layouts)
 
 
-def _compile(source: str, name: str, env: dict[str, Any]) -> Callable[..., Any]:
-    namespace: dict[str, Any] = {}
-    exec(compile(source, f"<hdrive codec {name}>", "exec"), env, namespace)  # noqa: S102
-    fn: Callable[..., Any] = namespace[name]
-    fn.__source__ = source  # type: ignore[attr-defined]  # for debugging: print(codec.decode.__source__)
-    return fn
+def _compile(source: str, env: dict[str, Any]) -> dict[str, Callable[..., Any]]:
+    namespace: dict[str, Any] = dict(env)  # one dict: the functions see each other
+    exec(compile(source, "<hdrive codec>", "exec"), namespace)
+    return namespace
 
 
-def _decode_source(message: Message, layouts: tuple[SignalLayout, ...]) -> str:
-    lines = [
-        "def decode(data):",
-        f"    if len(data) != {message.length}:",
-        f"        raise CodecError('{message.name}: expected {message.length} bytes, '"
-        " f'got {len(data)}')",
-    ]
-    if any(not s.big_endian for s in layouts):
-        lines.append("    le = _from_bytes(data, 'little')")
-    if any(s.big_endian for s in layouts):
-        lines.append("    be = _from_bytes(data, 'big')")
-    items = []
+def _value_expr(i: int, s: SignalLayout) -> str:
+    if s.is_identity:
+        return f"r{i}"
+    if s.offset == 0:
+        return f"r{i} * {s.scale!r}"
+    return f"r{i} * {s.scale!r} + {s.offset!r}"
+
+
+def _raw_expr(i: int, s: SignalLayout) -> str:
+    if s.is_identity:
+        return f"round(v{i})"
+    if s.offset == 0:
+        return f"round(v{i} / {s.scale!r})"
+    return f"round((v{i} - {s.offset!r}) / {s.scale!r})"
+
+
+def _bounds(s: SignalLayout) -> tuple[float, float]:
+    tolerance = abs(s.scale) * 1e-6  # the same tolerance cantools' strict check allows
+    lo = s.minimum - tolerance if s.minimum is not None else -math.inf
+    hi = s.maximum + tolerance if s.maximum is not None else math.inf
+    return lo, hi
+
+
+def _python_source(length: int, layouts: tuple[SignalLayout, ...], payload: list[int],
+                   frame_id: int, e2e: bool) -> str:
+    """Source of the pure-Python backend: same contract as the C ``Layout``."""
+    out = ["def decode_fields(data):",
+           f"    if len(data) != {length}:",
+           f"        raise ValueError(f'expected {length} bytes, got {{len(data)}}')"]
+    has_le = any(not s.big_endian for s in layouts)
+    has_be = any(s.big_endian for s in layouts)
+    if has_le:
+        out.append("    le = _from_bytes(data, 'little')")
+    if has_be:
+        out.append("    be = _from_bytes(data, 'big')")
     for i, s in enumerate(layouts):
-        src = "be" if s.big_endian else "le"
-        lines.append(f"    r{i} = ({src} >> {s.shift}) & {s.mask:#x}")
+        out.append(f"    r{i} = ({'be' if s.big_endian else 'le'} >> {s.shift}) & {s.mask:#x}")
         if s.is_signed:
-            sign = 1 << (s.length - 1)
-            lines.append(f"    if r{i} & {sign:#x}:")
-            lines.append(f"        r{i} -= {1 << s.length:#x}")
-        if s.is_identity:
-            expr = f"r{i}"
-        elif s.offset == 0:
-            expr = f"r{i} * {s.scale!r}"
+            out += [f"    if r{i} & {1 << (s.length - 1):#x}:",
+                    f"        r{i} -= {1 << s.length:#x}"]
+    out.append("    return (" + "".join(f"{_value_expr(i, s)}, " for i, s in enumerate(layouts))
+               + ")")
+
+    def packer(name: str, indices: list[int], args: str, counter: bool) -> list[str]:
+        body = [f"def {name}({args}):"]
+        if indices:
+            body.append("    " + "".join(f"v{i}, " for i in indices) + "= values")
         else:
-            expr = f"r{i} * {s.scale!r} + {s.offset!r}"
-        items.append(f"{s.name!r}: {expr}")
-    lines.append("    return {" + ", ".join(items) + "}")
-    return "\n".join(lines) + "\n"
-
-
-def _encode_source(message: Message, layouts: tuple[SignalLayout, ...]) -> str:
-    lines = ["def encode(values):", "    try:"]
-    le_terms: list[str] = []
-    be_terms: list[str] = []
-    for i, s in enumerate(layouts):
-        lines.append(f"        v{i} = values[{s.name!r}]")
-        tolerance = abs(s.scale) * 1e-6
-        if s.minimum is not None:
-            lo = s.minimum - tolerance
-            lines.append(f"        if v{i} < {lo!r}:")
-            lines.append(f"            raise _range({s.name!r}, v{i}, {s.minimum!r}, {s.maximum!r})")
-        if s.maximum is not None:
-            hi = s.maximum + tolerance
-            lines.append(f"        if v{i} > {hi!r}:")
-            lines.append(f"            raise _range({s.name!r}, v{i}, {s.minimum!r}, {s.maximum!r})")
-        if s.is_identity:
-            lines.append(f"        r{i} = round(v{i})")
-        elif s.offset == 0:
-            lines.append(f"        r{i} = round(v{i} / {s.scale!r})")
+            body.append("    if len(values):\n        raise TypeError('expected 0 values')")
+        le_terms = ["((counter & 0xF) << 8)"] if counter else []
+        be_terms: list[str] = []
+        for i in indices:
+            s = layouts[i]
+            lo, hi = _bounds(s)
+            body += [f"    if not {lo!r} <= v{i} <= {hi!r}:",
+                     f"        raise ValueError({i}, v{i})",
+                     f"    r{i} = {_raw_expr(i, s)}"]
+            term = f"((r{i} & {s.mask:#x}) << {s.shift})"
+            (be_terms if s.big_endian else le_terms).append(term)
+        le = " | ".join(le_terms) or "0"
+        be = " | ".join(be_terms) or "0"
+        if be_terms:
+            body.append(f"    acc = _from_bytes(({le}).to_bytes({length}, 'little'), 'big') | {be}")
+            image = f"acc.to_bytes({length}, 'big')"
         else:
-            lines.append(f"        r{i} = round((v{i} - {s.offset!r}) / {s.scale!r})")
-        term = f"((r{i} & {s.mask:#x}) << {s.shift})" if s.shift else f"(r{i} & {s.mask:#x})"
-        (be_terms if s.big_endian else le_terms).append(term)
-    lines += [
-        "    except KeyError as err:",
-        f"        raise CodecError(f'{message.name}: missing signal {{err}}') from None",
-        "    except TypeError as err:",
-        f"        raise CodecError(f'{message.name}: non-numeric signal value ({{err}})') from None",
-    ]
-    parts = []
-    if le_terms:
-        parts.append("(" + " | ".join(le_terms) + f").to_bytes({message.length}, 'little')")
-    if be_terms:
-        parts.append("(" + " | ".join(be_terms) + f").to_bytes({message.length}, 'big')")
-    if not parts:
-        lines.append(f"    return bytes({message.length})")
-    elif len(parts) == 1:
-        lines.append(f"    return {parts[0]}")
-    else:  # mixed byte orders: OR the two images together
-        lines.append(
-            f"    return (_from_bytes({parts[0]}, 'big') | _from_bytes({parts[1]}, 'big'))"
-            f".to_bytes({message.length}, 'big')"
-        )
-    return "\n".join(lines) + "\n"
+            body.append(f"    acc = _from_bytes(({le}).to_bytes({length}, 'little'), 'big')")
+            image = f"acc.to_bytes({length}, 'big')"
+        if counter:
+            body += [f"    data = bytearray({image})",
+                     f"    data[0] = _crc({frame_id}, memoryview(data)[1:])",
+                     "    return bytes(data)"]
+        else:
+            body.append(f"    return {image}")
+        return body
+
+    out += packer("encode_fields", list(range(len(layouts))), "values", counter=False)
+    if e2e:
+        out += packer("pack_e2e", payload, "values, counter", counter=True)
+        out += ["def check_decode(data, last_counter, max_delta):",
+                f"    code = _check({frame_id}, {length}, data, last_counter, max_delta)",
+                "    return code if code else decode_fields(data)"]
+    return "\n".join(out) + "\n"
 
 
-def _range_error(name: str, value: float, lo: float | None, hi: float | None) -> CodecError:
-    return CodecError(f"signal {name} = {value} is outside its range [{lo}, {hi}]")
+class _PythonLayout:
+    """Pure-Python backend with the C ``Layout``'s methods (used when it is not built)."""
+
+    def __init__(self, message: Message, layouts: tuple[SignalLayout, ...], payload: list[int],
+                 e2e: bool) -> None:
+        env = {"_from_bytes": int.from_bytes, "_crc": e2e_crc, "_check": e2e_check_code}
+        fns = _compile(_python_source(message.length, layouts, payload, message.frame_id, e2e), env)
+        self.decode_fields: Callable[[bytes], tuple[Any, ...]] = fns["decode_fields"]
+        self.encode_fields: Callable[[Sequence[float]], bytes] = fns["encode_fields"]
+        self.pack_e2e: Callable[[Sequence[float], int], bytes] = fns.get("pack_e2e", _not_e2e)
+        self.check_decode: Callable[[bytes, int, int], Any] = fns.get("check_decode", _not_e2e)
+
+
+def _not_e2e(*_args: Any) -> Any:
+    raise TypeError("message is not E2E protected")
+
+
+def _compiled_layout(message: Message, layouts: tuple[SignalLayout, ...], e2e: bool,
+                     crc_index: int, counter_index: int) -> Any | None:
+    """The C ``Layout`` for this message, or None if the extension is not built or cannot."""
+    if message.length > 8:
+        return None
+    try:
+        from hdrive_hil.protocol import _fastcodec  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    specs = []
+    for s in layouts:
+        lo, hi = _bounds(s)
+        int_result = isinstance(s.scale, int) and isinstance(s.offset, int)
+        specs.append((s.shift, s.length, int(s.is_signed), int(s.big_endian), int(s.is_identity),
+                      int(int_result), float(s.scale), float(s.offset), lo, hi))
+    return _fastcodec.Layout(message.length, specs, e2e, message.frame_id, crc_index,
+                             counter_index)
+
+
+def compiled_available() -> bool:
+    """True if the C codec core (``hdrive_hil.protocol._fastcodec``) is importable."""
+    try:
+        from hdrive_hil.protocol import _fastcodec  # type: ignore[attr-defined]  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 class MessageCodec:
     """Pure ``bytes <-> values`` functions for one DBC message, built once.
+
+    Two interfaces: ``encode(mapping)``/``decode(data) -> dict`` for tools and
+    tests, and the hot-path ``encode_fields(seq)``/``decode_fields(data) -> tuple``
+    with values in DBC signal order (see :attr:`signal_names`, :meth:`index`).
+
+    Parameters
+    ----------
+    message
+        The cantools message whose layout to compile.
+    compiled
+        Use the C core when it is built (default); ``False`` forces the Python backend.
 
     Attributes
     ----------
@@ -202,13 +265,15 @@ class MessageCodec:
         From the DBC.
     signal_names
         Signal names in DBC order.
+    payload_names
+        Signal names other than ``CRC`` and ``Counter`` (what an E2E sender fills in).
     is_e2e
         True if the message carries ``CRC`` (byte 0) and ``Counter`` (low nibble of byte 1).
-    fast
-        False if this message fell back to cantools' codec.
+    backend
+        ``"c"``, ``"python"`` or ``"cantools"`` (multiplexed or float signals).
     """
 
-    def __init__(self, message: Message) -> None:
+    def __init__(self, message: Message, compiled: bool = True) -> None:
         self.message = message
         self.name: str = message.name
         self.frame_id: int = message.frame_id
@@ -217,36 +282,99 @@ class MessageCodec:
         self.is_fd: bool = message.is_fd
         self.signal_names: tuple[str, ...] = tuple(s.name for s in message.signals)
         self.is_e2e = _has_e2e_layout(message)
-        env = {"CodecError": CodecError, "_from_bytes": int.from_bytes, "_range": _range_error}
+        self.crc_index = self.signal_names.index("CRC") if self.is_e2e else -1
+        self.counter_index = self.signal_names.index("Counter") if self.is_e2e else -1
+        payload = [i for i in range(len(self.signal_names))
+                   if i not in (self.crc_index, self.counter_index)]
+        self.payload_names: tuple[str, ...] = tuple(self.signal_names[i] for i in payload)
         try:
-            layouts = signal_layouts(message)
+            self.layouts: tuple[SignalLayout, ...] = signal_layouts(message)
         except CodecError:
-            self.fast = False
-            self.layouts: tuple[SignalLayout, ...] = ()
-            self.encode: Callable[[Values], bytes] = self._cantools_encode
-            self.decode: Callable[[bytes], Decoded] = self._cantools_decode
-        else:
-            self.fast = True
-            self.layouts = layouts
-            self.encode = _compile(_encode_source(message, layouts), "encode", env)
-            self.decode = _compile(_decode_source(message, layouts), "decode", env)
+            self.layouts = ()
+            self.backend = "cantools"
+            self._impl: Any = None
+            return
+        impl = None
+        if compiled:
+            impl = _compiled_layout(message, self.layouts, self.is_e2e, self.crc_index,
+                                    self.counter_index)
+        self.backend = "c" if impl is not None else "python"
+        self._impl = impl if impl is not None else _PythonLayout(
+            message, self.layouts, payload, self.is_e2e)
+        # Hot-path entry points: the backend's own callables, no wrapper frame.
+        self.raw_decode_fields: Callable[[bytes], tuple[Any, ...]] = self._impl.decode_fields
+        self.raw_check_decode: Callable[[bytes, int, int], Any] = self._impl.check_decode
+        self.raw_pack_e2e: Callable[[Sequence[float], int], bytes] = self._impl.pack_e2e
 
-    def _cantools_encode(self, values: Values) -> bytes:
-        try:
-            return bytes(self.message.encode(dict(values), strict=True))
-        except Exception as err:
-            raise CodecError(f"{self.name}: {err}") from err
+    @property
+    def fast(self) -> bool:
+        """True unless the message fell back to cantools' codec."""
+        return self.backend != "cantools"
 
-    def _cantools_decode(self, data: bytes) -> Decoded:
+    def index(self, signal: str) -> int:
+        """Position of ``signal`` in the field tuples."""
         try:
-            decoded = self.message.decode(bytes(data), decode_choices=False)
-        except Exception as err:
-            raise CodecError(f"{self.name}: {err}") from err
-        return dict(decoded)  # type: ignore[arg-type]
+            return self.signal_names.index(signal)
+        except ValueError:
+            raise CodecError(f"{self.name} has no signal {signal!r}") from None
+
+    def _error(self, err: Exception) -> CodecError:
+        if isinstance(err, ValueError) and len(err.args) == 2 and isinstance(err.args[0], int):
+            index, value = err.args  # both backends raise ValueError(index, value)
+            layout = self.layouts[index]
+            return CodecError(f"{self.name}: signal {layout.name} = {value} is outside its range "
+                              f"[{layout.minimum}, {layout.maximum}]")
+        if isinstance(err, ValueError):
+            return CodecError(f"{self.name}: {err}")
+        return CodecError(f"{self.name}: bad signal values ({err})")
+
+    def encode_fields(self, values: Sequence[float]) -> bytes:
+        """Encode values given in DBC signal order (strict range check)."""
+        if self._impl is None:
+            return self.encode(dict(zip(self.signal_names, values, strict=True)))
+        try:
+            data: bytes = self._impl.encode_fields(values)
+        except (ValueError, TypeError, OverflowError) as err:
+            raise self._error(err) from None
+        return data
+
+    def decode_fields(self, data: bytes) -> tuple[Any, ...]:
+        """Decode into a tuple in DBC signal order."""
+        if self._impl is None:
+            decoded = self.decode(data)
+            return tuple(decoded[n] for n in self.signal_names)
+        try:
+            values: tuple[Any, ...] = self._impl.decode_fields(data)
+        except (ValueError, TypeError) as err:
+            raise self._error(err) from None
+        return values
+
+    def encode(self, values: Values) -> bytes:
+        """Encode a mapping of every signal's physical value (strict, like cantools)."""
+        if self._impl is None:
+            try:
+                return bytes(self.message.encode(dict(values), strict=True))
+            except Exception as err:
+                raise CodecError(f"{self.name}: {err}") from err
+        try:
+            ordered = [values[n] for n in self.signal_names]
+        except KeyError as err:
+            raise CodecError(f"{self.name}: missing signal {err}") from None
+        return self.encode_fields(ordered)
+
+    def decode(self, data: bytes) -> Decoded:
+        """Decode into a dict of physical values (numbers, not choice names)."""
+        if self._impl is None:
+            try:
+                decoded = self.message.decode(bytes(data), decode_choices=False)
+            except Exception as err:
+                raise CodecError(f"{self.name}: {err}") from err
+            return dict(decoded)  # type: ignore[arg-type]
+        return dict(zip(self.signal_names, self.decode_fields(data), strict=True))
 
     def choice_name(self, signal: str, value: int) -> str:
         """Text of an enumerated value (``VAL_``), or the number as text."""
-        choices = self.message.get_signal_by_name(signal).choices or {}
+        choices: dict[Any, Any] = dict(self.message.get_signal_by_name(signal).choices or {})
         named = choices.get(int(value))
         return str(named) if named is not None else str(int(value))
 
@@ -258,14 +386,14 @@ class MessageCodec:
         CodecError
             If ``name`` is not one of the signal's choices.
         """
-        choices = self.message.get_signal_by_name(signal).choices or {}
+        choices: dict[Any, Any] = dict(self.message.get_signal_by_name(signal).choices or {})
         for number, text in choices.items():
             if str(text) == name:
                 return int(number)
         raise CodecError(f"{self.name}.{signal}: no choice named {name!r}")
 
     def __repr__(self) -> str:
-        return f"MessageCodec({self.name!r}, id={self.frame_id:#05x}, fast={self.fast})"
+        return f"MessageCodec({self.name!r}, id={self.frame_id:#05x}, backend={self.backend})"
 
 
 def _has_e2e_layout(message: Message) -> bool:

@@ -57,6 +57,37 @@ def e2e_crc(frame_id: int, payload_after_crc: bytes | bytearray | memoryview) ->
     return crc ^ 0xFF
 
 
+#: Rejection codes shared by the compiled and the Python codec (0 = accepted).
+CODE_DLC = 1
+CODE_CRC = 2
+CODE_REPEATED = 3
+CODE_STALE_BASE = 16  # 16 + counter: counter jumped too far; the receiver resyncs on it
+
+
+def e2e_check_code(
+    frame_id: int, length: int, data: bytes | bytearray, last_counter: int, max_delta: int
+) -> int:
+    """Check length, CRC and alive counter of one payload (the Python reference).
+
+    Returns 0 if the frame is acceptable, else :data:`CODE_DLC`, :data:`CODE_CRC`,
+    :data:`CODE_REPEATED` or ``CODE_STALE_BASE + counter``.  ``last_counter < 0``
+    means no frame was accepted yet.  The compiled codec implements the same
+    function in C (``Layout.check_decode``); the tests hold the two together.
+    """
+    if len(data) != length or length < 2:
+        return CODE_DLC
+    if e2e_crc(frame_id, data[1:]) != data[0]:
+        return CODE_CRC
+    counter = data[1] & 0x0F
+    if last_counter >= 0:
+        delta = (counter - last_counter) & 0x0F
+        if delta == 0:
+            return CODE_REPEATED
+        if delta > max_delta:
+            return CODE_STALE_BASE + counter
+    return 0
+
+
 @dataclass
 class E2ECounters:
     """How many frames of one message were accepted or rejected, by reason."""
@@ -75,7 +106,7 @@ class E2ECounters:
 
 
 class E2EState:
-    """Receiver-side E2E check of one message: length, CRC and alive counter.
+    """Receiver-side E2E state of one message: the last accepted counter and the counts.
 
     Parameters
     ----------
@@ -95,33 +126,39 @@ class E2EState:
         self.frame_id = frame_id
         self.length = length
         self.max_delta = max_delta
-        self.last_counter: int | None = None
+        self.last_counter = -1
         self.counters = E2ECounters()
 
-    def check(self, data: bytes | bytearray) -> str | None:
-        """Check one payload; return ``None`` if accepted, else the rejection reason."""
-        if len(data) != self.length:
-            self.counters.dlc += 1
-            return "dlc"
-        if e2e_crc(self.frame_id, data[1:]) != data[0]:
-            self.counters.crc += 1
-            return "crc"
-        counter = data[1] & 0x0F
-        last = self.last_counter
-        if last is not None:
-            delta = (counter - last) & 0x0F
-            if delta == 0:
-                self.counters.repeated += 1
-                return "repeated"
-            if delta > self.max_delta:
-                self.last_counter = counter
-                self.counters.stale += 1
-                return "stale"
-            self.counters.lost += delta - 1
+    def accepted(self, counter: int) -> None:
+        """Record an accepted frame with alive counter ``counter``."""
+        if self.last_counter >= 0:
+            self.counters.lost += ((counter - self.last_counter) & 0x0F) - 1
         self.last_counter = counter
         self.counters.accepted += 1
+
+    def rejected(self, code: int) -> str:
+        """Record a rejection by code; return its reason name."""
+        if code == CODE_DLC:
+            self.counters.dlc += 1
+            return "dlc"
+        if code == CODE_CRC:
+            self.counters.crc += 1
+            return "crc"
+        if code == CODE_REPEATED:
+            self.counters.repeated += 1
+            return "repeated"
+        self.last_counter = code - CODE_STALE_BASE  # profile 1: resynchronise
+        self.counters.stale += 1
+        return "stale"
+
+    def check(self, data: bytes | bytearray) -> str | None:
+        """Check one payload and update the state; ``None`` if accepted, else the reason."""
+        code = e2e_check_code(self.frame_id, self.length, data, self.last_counter, self.max_delta)
+        if code:
+            return self.rejected(code)
+        self.accepted(data[1] & 0x0F)
         return None
 
     def reset(self) -> None:
         """Forget the last counter (e.g. after the peer restarted on purpose)."""
-        self.last_counter = None
+        self.last_counter = -1

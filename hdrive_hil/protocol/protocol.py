@@ -6,7 +6,7 @@ there is no module-level global database.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,35 +15,52 @@ from cantools.database.can import Database
 from hdrive_hil.errors import CodecError, DbcError
 from hdrive_hil.protocol.codec import Decoded, MessageCodec, Values
 from hdrive_hil.protocol.dbc import load_dbc, traffic_class
-from hdrive_hil.protocol.e2e import E2EState, e2e_crc
+from hdrive_hil.protocol.e2e import E2EState
 
 
 class E2ESender:
     """Packs an E2E-protected message: fills the alive counter and the CRC.
 
-    The counter starts at 0 and increments by one (mod 16) per :meth:`pack`.
+    The counter starts at ``first_counter`` and increments by one (mod 16) per
+    :meth:`pack` / :meth:`pack_fields`.
     """
 
-    __slots__ = ("_encode", "codec", "counter")
+    __slots__ = ("_names", "_pack", "codec", "counter")
 
     def __init__(self, codec: MessageCodec, first_counter: int = 0) -> None:
         if not codec.is_e2e:
             raise CodecError(f"{codec.name} has no CRC/Counter signals")
         self.codec = codec
-        self._encode = codec.encode
+        self._pack = codec.raw_pack_e2e
+        self._names = codec.payload_names
         self.counter = first_counter & 0x0F
 
-    def pack(self, values: Values) -> bytes:
-        """Encode ``values`` (without CRC/Counter) with the next counter and its CRC."""
+    def pack_fields(self, values: Sequence[float]) -> bytes:
+        """Hot path: encode ``values`` (the codec's ``payload_names``, in order) with the
+        next counter and its CRC."""
         counter = self.counter
         self.counter = (counter + 1) & 0x0F
-        return self.pack_with_counter(values, counter)
+        try:
+            return self._pack(values, counter)
+        except (ValueError, TypeError, OverflowError) as err:
+            raise self.codec._error(err) from None
+
+    def pack(self, values: Values) -> bytes:
+        """Encode a mapping of the payload signals with the next counter and its CRC."""
+        return self.pack_fields(self._ordered(values))
 
     def pack_with_counter(self, values: Values, counter: int) -> bytes:
         """Encode with an explicit counter (e.g. a drive echoing the setpoint's counter)."""
-        payload = bytearray(self._encode({**values, "CRC": 0, "Counter": counter & 0x0F}))
-        payload[0] = e2e_crc(self.codec.frame_id, memoryview(payload)[1:])
-        return bytes(payload)
+        try:
+            return self._pack(self._ordered(values), counter & 0x0F)
+        except (ValueError, TypeError, OverflowError) as err:
+            raise self.codec._error(err) from None
+
+    def _ordered(self, values: Values) -> list[float]:
+        try:
+            return [values[n] for n in self._names]
+        except KeyError as err:
+            raise CodecError(f"{self.codec.name}: missing signal {err}") from None
 
 
 @dataclass
@@ -80,27 +97,41 @@ class FrameReceiver:
             for c in self._codecs.values()
             if c.is_e2e
         }
+        self._entries: dict[int, tuple[MessageCodec, E2EState | None]] = {
+            fid: (c, self.e2e.get(fid)) for fid, c in self._codecs.items()
+        }
         self.stats = ReceiverStats()
 
-    def accept(self, frame_id: int, data: bytes) -> tuple[MessageCodec, Decoded] | None:
-        """Check and decode one frame; ``None`` if it is unknown or rejected."""
-        codec = self._codecs.get(frame_id)
-        if codec is None:
+    def accept_fields(self, frame_id: int, data: bytes) -> tuple[MessageCodec, tuple] | None:
+        """Hot path: check and decode one frame into a field tuple; ``None`` if rejected."""
+        entry = self._entries.get(frame_id)
+        if entry is None:
             self.stats.unknown_id += 1
             return None
-        state = self.e2e.get(frame_id)
-        if state is not None:
-            reason = state.check(data)
-            if reason is not None:
-                self.stats.e2e_rejected[reason] += 1
+        codec, state = entry
+        if state is None:
+            try:
+                values = codec.decode_fields(data)
+            except CodecError:
+                self.stats.malformed += 1
                 return None
-        try:
-            values = codec.decode(data)
-        except CodecError:  # wrong length of an unprotected message
-            self.stats.malformed += 1
-            return None
+        else:
+            result = codec.raw_check_decode(data, state.last_counter, state.max_delta)
+            if result.__class__ is not tuple:
+                self.stats.e2e_rejected[state.rejected(result)] += 1
+                return None
+            state.accepted(result[codec.counter_index])
+            values = result
         self.stats.accepted += 1
         return codec, values
+
+    def accept(self, frame_id: int, data: bytes) -> tuple[MessageCodec, Decoded] | None:
+        """Check and decode one frame into a dict; ``None`` if unknown or rejected."""
+        result = self.accept_fields(frame_id, data)
+        if result is None:
+            return None
+        codec, values = result
+        return codec, dict(zip(codec.signal_names, values, strict=True))
 
     def check(self, frame_id: int, data: bytes) -> Decoded | None:
         """Like :meth:`accept` but return only the decoded values."""
@@ -119,10 +150,12 @@ class Protocol:
         Where it was loaded from, for messages.
     """
 
-    def __init__(self, db: Database, path: Path | None = None) -> None:
+    def __init__(self, db: Database, path: Path | None = None, compiled: bool = True) -> None:
         self.db = db
         self.path = path
-        self.codecs: dict[str, MessageCodec] = {m.name: MessageCodec(m) for m in db.messages}
+        self.codecs: dict[str, MessageCodec] = {
+            m.name: MessageCodec(m, compiled) for m in db.messages
+        }
         self.by_id: dict[int, MessageCodec] = {c.frame_id: c for c in self.codecs.values()}
 
     def codec(self, name: str) -> MessageCodec:
@@ -163,10 +196,13 @@ class Protocol:
         return codec.decode(data)
 
 
-def load_protocol(dbc_path: str | Path | None = None) -> Protocol:
-    """Load the DBC and build every codec (once; do this at start-up)."""
+def load_protocol(dbc_path: str | Path | None = None, compiled: bool = True) -> Protocol:
+    """Load the DBC and build every codec (once; do this at start-up).
+
+    ``compiled=False`` forces the pure-Python backend even where the C core is built.
+    """
     db = load_dbc(dbc_path)
-    return Protocol(db, Path(dbc_path) if dbc_path is not None else None)
+    return Protocol(db, Path(dbc_path) if dbc_path is not None else None, compiled)
 
 
 def values_with_defaults(codec: MessageCodec, values: Mapping[str, float]) -> dict[str, float]:

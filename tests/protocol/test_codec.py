@@ -11,9 +11,14 @@ from hypothesis import strategies as st
 
 from hdrive_hil.errors import CodecError
 from hdrive_hil.protocol import load_protocol
+from hdrive_hil.protocol.codec import compiled_available
 
 PROTO = load_protocol()
+BACKENDS = {"python": load_protocol(compiled=False)}
+if compiled_available():
+    BACKENDS["c"] = load_protocol(compiled=True)
 MESSAGES = sorted(PROTO.codecs)
+backend_param = pytest.mark.parametrize("backend", sorted(BACKENDS))
 
 
 def _raw_bounds(message: Message, name: str) -> tuple[int, int]:
@@ -48,27 +53,37 @@ def physical_values(message: Message) -> st.SearchStrategy[dict[str, float]]:
     return st.fixed_dictionaries(fields)
 
 
+def test_the_c_core_is_built_in_this_install() -> None:
+    """CI installs with a compiler; a silent fall-back to Python would lose the 10x."""
+    assert compiled_available()
+    assert PROTO.codec("Setpoint").backend == "c"
+
+
 @pytest.mark.parametrize("name", MESSAGES)
 def test_every_message_uses_the_fast_path(name: str) -> None:
     assert PROTO.codec(name).fast
 
 
+@backend_param
 @pytest.mark.parametrize("name", MESSAGES)
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(data=st.data())
-def test_encode_matches_cantools_byte_for_byte(name: str, data: st.DataObject) -> None:
-    codec = PROTO.codec(name)
+def test_encode_matches_cantools_byte_for_byte(backend: str, name: str,
+                                               data: st.DataObject) -> None:
+    codec = BACKENDS[backend].codec(name)
     values = data.draw(physical_values(codec.message))
     ours = codec.encode(values)
     theirs = PROTO.db.encode_message(name, values, strict=True)
     assert ours == theirs, (values, ours.hex(), theirs.hex())
 
 
+@backend_param
 @pytest.mark.parametrize("name", MESSAGES)
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(data=st.data())
-def test_decode_matches_cantools_for_random_payloads(name: str, data: st.DataObject) -> None:
-    codec = PROTO.codec(name)
+def test_decode_matches_cantools_for_random_payloads(backend: str, name: str,
+                                                     data: st.DataObject) -> None:
+    codec = BACKENDS[backend].codec(name)
     payload = data.draw(st.binary(min_size=codec.length, max_size=codec.length))
     ours = codec.decode(payload)
     theirs = PROTO.db.decode_message(codec.frame_id, payload, decode_choices=False)
@@ -76,18 +91,42 @@ def test_decode_matches_cantools_for_random_payloads(name: str, data: st.DataObj
     assert {k: type(v) for k, v in ours.items()} == {k: type(v) for k, v in theirs.items()}
 
 
-def test_decode_rejects_wrong_length() -> None:
+@pytest.mark.parametrize("name", sorted(n for n, c in PROTO.codecs.items() if c.is_e2e))
+@settings(max_examples=100, deadline=None)
+@given(data=st.data())
+def test_c_and_python_e2e_paths_agree(name: str, data: st.DataObject) -> None:
+    if len(BACKENDS) < 2:
+        pytest.skip("C core not built")
+    c, py = BACKENDS["c"].codec(name), BACKENDS["python"].codec(name)
+    values = data.draw(physical_values(c.message))
+    counter = data.draw(st.integers(0, 15))
+    payload = [values[n] for n in c.payload_names]
+    frame = c.raw_pack_e2e(payload, counter)
+    assert frame == py.raw_pack_e2e(payload, counter)
+    noisy = data.draw(st.binary(min_size=c.length - 1, max_size=c.length + 1))
+    last = data.draw(st.integers(-1, 15))
+    for candidate in (frame, noisy, frame[:1] + bytes([frame[1] ^ 0x40]) + frame[2:]):
+        assert c.raw_check_decode(candidate, last, 3) == py.raw_check_decode(candidate, last, 3)
+
+
+@backend_param
+def test_decode_rejects_wrong_length(backend: str) -> None:
     with pytest.raises(CodecError, match="expected 8 bytes, got 7"):
-        PROTO.codec("Encoder_X").decode(bytes(7))
+        BACKENDS[backend].codec("Encoder_X").decode(bytes(7))
 
 
-def test_encode_is_strict_about_range_and_missing_signals() -> None:
-    codec = PROTO.codec("Setpoint")
+@backend_param
+def test_encode_is_strict_about_range_and_missing_signals(backend: str) -> None:
+    codec = BACKENDS[backend].codec("Setpoint")
     good = {"CRC": 0, "Counter": 0, "Control": 0, "Mode": 0,
             "CurrentY1": 0.0, "CurrentY2": 0.0, "CurrentX": 0.0}
     codec.encode(good)
-    with pytest.raises(CodecError, match="CurrentX = 9.0 is outside"):
+    with pytest.raises(CodecError, match=r"CurrentX = 9\.0 is outside"):
         codec.encode({**good, "CurrentX": 9.0})
+    with pytest.raises(CodecError, match="CurrentY1 = nan is outside"):
+        codec.encode({**good, "CurrentY1": float("nan")})
+    with pytest.raises(CodecError, match="bad signal values"):
+        codec.encode({**good, "CurrentY1": "one amp"})
     missing = dict(good)
     del missing["Mode"]
     with pytest.raises(CodecError, match="missing signal 'Mode'"):
