@@ -34,6 +34,8 @@ import pytest
 from hdrive_hil.transport import base as transport_base
 from hdrive_hil.transport import open_transport, resolve_interface
 
+pytest_plugins = ("pytester",)  # for the leak checker's own tests
+
 # -- tracking python-can buses ----------------------------------------------------------------
 _BUSES: weakref.WeakSet[can.BusABC] = weakref.WeakSet()
 _created = itertools.count()
@@ -158,7 +160,7 @@ def _no_leaks(request: pytest.FixtureRequest) -> Iterator[None]:
     problems: list[str] = []
 
     # Child processes: give exiting ones a moment, reap multiprocessing's.
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 1.0
     while True:
         multiprocessing.active_children()  # joins finished multiprocessing children
         new_children = _children() - children_before

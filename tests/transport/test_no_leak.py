@@ -135,6 +135,7 @@ class Capture:
                 self.proc.wait(timeout=10)
         match = re.search(r"(\d+) packets? received by filter", err or "")
         by_filter = int(match.group(1)) if match else -1
+        self.summary = " / ".join(line.strip() for line in (err or "").splitlines() if line)
         return count_pcap_packets(self.path), by_filter
 
 
@@ -157,6 +158,8 @@ def _burst(channel: str) -> int:
             )
             while rx.recv(0.0) is not None:
                 received += 1
+            if i % 100 == 99:
+                time.sleep(0.002)  # still a burst, but one tcpdump keeps up with
         while rx.recv(0.3) is not None:
             received += 1
     return received
@@ -177,9 +180,11 @@ def test_no_datagram_on_non_loopback_interface(tmp_path: Path, unique_channel: s
         counts = {c.iface: c.stop() for c in [*captures, control]}
     assert received == BURST
     # Positive control: the same capture on lo sees the bus's datagrams (one per frame).
+    # "received by filter" is counted in the kernel before tcpdump's buffer, so it includes
+    # packets tcpdump was too slow to write (it may drop a few of a 35k frames/s burst).
     lo_written, lo_matched = counts["lo"]
-    assert lo_written >= BURST, f"capture on lo wrote only {lo_written} of {BURST} packets"
-    assert lo_matched >= BURST
+    assert lo_matched >= BURST, f"lo: {control.summary}"
+    assert lo_written >= BURST * 0.8, f"lo: {lo_written} of {BURST} in pcap; {control.summary}"
     leaked = {i: c for i, c in counts.items() if i != "lo" and (c[0] != 0 or c[1] != 0)}
     assert not leaked, f"emulated-bus packets captured off loopback (pcap, filter): {leaked} {bpf}"
     assert all(c[1] == 0 for i, c in counts.items() if i != "lo")  # and tcpdump said so too

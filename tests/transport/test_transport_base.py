@@ -1,0 +1,202 @@
+"""Transport: timeouts, statistics, error translation, shutdown, frame logs."""
+
+from __future__ import annotations
+
+import errno
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from hdrive_hil.errors import BusTimeoutError, TransportError
+from hdrive_hil.transport import open_transport
+from hdrive_hil.transport.base import Transport, live_transports
+from hdrive_hil.transport.socketcan import SocketCanTransport
+
+
+class FakeBus(can.BusABC):
+    """A python-can bus whose send raises what it is told to."""
+
+    def __init__(self, channel: Any = "fake0", **kwargs: Any) -> None:
+        self.raise_on_send: list[BaseException] = []
+        self.sent: list[can.Message] = []
+        self.channel_info = f"fake {channel}"
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.raise_on_send:
+            raise self.raise_on_send.pop(0)
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        raise can.CanOperationError("interface went away", errno.ENETDOWN)
+
+
+def fake_socketcan(channel: str = "vcan0") -> tuple[SocketCanTransport, FakeBus]:
+    """A SocketCanTransport around a FakeBus (this machine has no SocketCAN)."""
+    bus = FakeBus(channel)
+    transport = SocketCanTransport.__new__(SocketCanTransport)
+    Transport.__init__(transport, bus, channel=channel)
+    return transport, bus
+
+
+MSG = can.Message(arbitration_id=0x42, is_extended_id=False, data=b"\x01\x02")
+
+
+def test_enobufs_is_a_clear_transport_error() -> None:
+    transport, bus = fake_socketcan()
+    with transport:
+        bus.raise_on_send = [can.CanOperationError("Failed to transmit: No buffer space", 105)] * 50
+        start = time.monotonic()
+        with pytest.raises(TransportError) as info:
+            transport.send(MSG, timeout_s=0.02)
+        assert time.monotonic() - start < 1.0
+        assert str(info.value) == (
+            "transmit queue full (ENOBUFS) on vcan0: raise txqueuelen, e.g. "
+            "`ip link set vcan0 txqueuelen 1000`"
+        )
+        assert isinstance(info.value.__cause__, can.CanOperationError)
+        assert transport.stats.send_errors == 1
+        assert transport.stats.sent == 0
+
+
+def test_enobufs_retried_within_timeout() -> None:
+    transport, bus = fake_socketcan()
+    with transport:
+        bus.raise_on_send = [can.CanOperationError("Failed to transmit", errno.ENOBUFS)] * 3
+        transport.send(MSG, timeout_s=1.0)
+        assert bus.sent == [MSG]
+        assert transport.stats.sent == 1 and transport.stats.send_errors == 0
+
+
+def test_send_timeout_and_other_errors() -> None:
+    transport, bus = fake_socketcan("can0")
+    with transport:
+        bus.raise_on_send = [can.CanOperationError("Transmit buffer full")]
+        with pytest.raises(BusTimeoutError, match="timed out"):
+            transport.send(MSG, 0.01)
+        bus.raise_on_send = [can.CanOperationError("Failed to transmit", errno.ENETDOWN)]
+        with pytest.raises(TransportError, match=r"'can0' went down: `ip link set can0 up`"):
+            transport.send(MSG, 0.01)
+        bus.raise_on_send = [can.CanOperationError("Failed to transmit", errno.EIO)]
+        with pytest.raises(TransportError, match="send on socketcan:can0 failed") as info:
+            transport.send(MSG, 0.01)
+        assert isinstance(info.value.__cause__, can.CanOperationError)
+        bus.raise_on_send = [can.CanTimeoutError("slow")]
+        with pytest.raises(BusTimeoutError):
+            transport.send(MSG, 0.01)
+        with pytest.raises(TransportError, match="opened without --fd"):
+            transport.send(can.Message(arbitration_id=1, is_fd=True, data=bytes(12)), 0.01)
+        with pytest.raises(TransportError, match="recv on socketcan:can0 failed"):
+            transport.recv(0.01)
+        s = transport.stats
+        assert (s.send_errors, s.send_timeouts, s.recv_errors) == (5, 2, 1)
+
+
+@pytest.mark.parametrize("bad", [None, -0.1, float("inf"), float("nan")])
+def test_timeouts_must_be_finite(bad: Any, open_bus: Any) -> None:
+    bus = open_bus("virtual")
+    with pytest.raises(ValueError):
+        bus.recv(bad)
+    with pytest.raises(ValueError):
+        bus.send(MSG, bad)
+
+
+def test_stats_and_registry(unique_channel: str) -> None:
+    with (
+        open_transport("virtual", unique_channel) as a,
+        open_transport("virtual", unique_channel) as b,
+    ):
+        assert a in live_transports() and b in live_transports()
+        assert a.send_many([MSG] * 5) == 5
+        got = [b.recv(1.0) for _ in range(5)]
+        assert all(m is not None and m.arbitration_id == 0x42 for m in got)
+        assert b.recv(0.0) is None
+        assert a.stats.sent == 5 and b.stats.received == 5 and b.stats.recv_timeouts == 1
+        assert b.stats.as_dict()["received"] == 5
+        assert isinstance(a.bus, can.BusABC)
+        assert "virtual" in repr(a) and "open" in repr(a)
+    assert a not in live_transports()
+    assert "closed" in repr(a)
+
+
+def test_shutdown_idempotent_and_closes_bus(unique_channel: str) -> None:
+    t = open_transport("loopback", unique_channel)
+    t.shutdown()
+    t.shutdown()
+    assert t.closed and t.bus._is_shutdown
+    with pytest.raises(TransportError, match="after shutdown"):
+        t.send(MSG)
+
+
+FORMATS = [".asc", ".blf", ".log", ".csv", ".trc"]
+
+
+@pytest.mark.parametrize("suffix", FORMATS)
+def test_frame_log_formats(tmp_path: Path, unique_channel: str, suffix: str) -> None:
+    path = tmp_path / f"frames{suffix}"
+    frames = [
+        can.Message(arbitration_id=0x100 + i, is_extended_id=i % 2 == 0, data=bytes([i] * i))
+        for i in range(8)
+    ]
+    fd = suffix in (".asc", ".blf", ".log")  # formats that record CAN FD
+    if fd:
+        frames.append(
+            can.Message(
+                arbitration_id=0x7F0, is_fd=True, bitrate_switch=True, data=bytes(range(24))
+            )
+        )
+    with (
+        open_transport("virtual", unique_channel, fd=fd, log_path=path) as tx,
+        open_transport("virtual", unique_channel, fd=fd, log_path=tmp_path / f"rx{suffix}") as rx,
+    ):
+        tx.send_many(frames)
+        for _ in frames:
+            assert rx.recv(1.0) is not None
+        assert tx.stats.logged == len(frames)
+    for log in (path, tmp_path / f"rx{suffix}"):
+        read = list(can.LogReader(log))
+        assert [m.arbitration_id for m in read] == [f.arbitration_id for f in frames]
+        assert [bytes(m.data) for m in read] == [bytes(f.data) for f in frames]
+        assert [m.is_extended_id for m in read] == [f.is_extended_id for f in frames]
+        if fd:
+            assert read[-1].is_fd
+    if suffix in (".asc", ".blf"):
+        assert [m.is_rx for m in can.LogReader(path)] == [False] * len(frames)
+        assert [m.is_rx for m in can.LogReader(tmp_path / f"rx{suffix}")] == [True] * len(frames)
+
+
+def test_frame_log_survives_an_error(tmp_path: Path, unique_channel: str) -> None:
+    path = tmp_path / "crash.blf"
+    with pytest.raises(RuntimeError), open_transport("virtual", unique_channel, log_path=path) as t:
+        t.send_many([MSG] * 3)
+        raise RuntimeError("test run failed")
+    assert len(list(can.LogReader(path))) == 3
+
+
+def test_bad_log_path(tmp_path: Path, unique_channel: str) -> None:
+    with pytest.raises(TransportError, match=r"unknown format '.txt' \(choose from: .asc"):
+        open_transport("loopback", unique_channel, log_path=tmp_path / "x.txt")
+    with pytest.raises(TransportError, match="cannot open frame log"):
+        open_transport("loopback", unique_channel, log_path=tmp_path / "no" / "dir" / "x.asc")
+    # the bus opened before the log failed was shut down again (the leak check would say so)
+
+
+def test_atexit_closes_logs(tmp_path: Path, unique_channel: str) -> None:
+    import subprocess
+    import sys
+
+    path = tmp_path / "exit.blf"
+    code = (
+        "import can, sys\n"
+        "from hdrive_hil.transport import open_transport\n"
+        f"t = open_transport('virtual', {unique_channel!r}, log_path={str(path)!r})\n"
+        "t.send(can.Message(arbitration_id=7, is_extended_id=False, data=b'z'))\n"
+        "sys.exit(3)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60)
+    assert proc.returncode == 3, proc.stderr
+    read = list(can.LogReader(path))
+    assert [m.arbitration_id for m in read] == [7]
