@@ -15,38 +15,26 @@ COORDS = ('y1', 'y2', 'yb', 'phi', 'ub', 'x')
 
 def bias_forces(y1, y2, yb, phi, ub, x, y1d, y2d, ybd, phid, ubd, xd, sphi, cphi, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2):
     """Q(q, q'): minus velocity-product, spring and damper generalized forces."""
-    _t0 = c_y1*y1d
-    _t1 = k_y1*y1
-    _t2 = d*sphi
-    _t3 = cphi*d
-    _t4 = c_y1*phid
-    _t5 = _t0 + _t1 + _t2*k_y1 + _t3*_t4 - c_y1*ybd - k_y1*yb
-    _t6 = c_y2*ybd
-    _t7 = k_y2*yb
-    _t8 = c_y2*y2d
-    _t9 = k_y2*y2
-    _t10 = _t2*k_y2
-    _t11 = c_y2*phid
-    _t12 = _t11*_t3
-    _t13 = phid**2
-    _t14 = m_x*x
-    _t15 = _t13*_t14
-    _t16 = 2*phid*xd
-    _t17 = c_x1*ubd
-    _t18 = k_x1*ub
-    _t19 = d**2
-    _t20 = _t19*sphi
-    _t21 = _t20*cphi
-    _t22 = c_x1*phid
-    _t23 = _t19*sphi**2
-    _t24 = _t19*cphi**2
+    _t0 = d*sphi
+    _t1 = _t0 + y1 - yb
+    _t2 = cphi*d
+    _t3 = _t2*phid
+    _t4 = _t3 + y1d - ybd
+    _t5 = _t1*k_y1 + _t4*c_y1
+    _t6 = c_y2*(_t3 - y2d + ybd) + k_y2*(_t0 - y2 + yb)
+    _t7 = 2*xd
+    _t8 = phid*x
+    _t9 = _t0*phid
+    _t10 = c_x1*(_t9 + ubd) + k_x1*(-_t2 + d + ub)
+    _t11 = c_x2*(_t9 - ubd)
+    _t12 = k_x2*(_t2 - d + ub)
     return (
         -_t5,
-        _t10 + _t12 + _t6 + _t7 - _t8 - _t9,
-        -_t10 - _t12 + _t15*sphi - _t16*cphi*m_x + _t5 - _t6 - _t7 + _t8 + _t9,
-        -_t0*_t3 - _t1*_t3 - _t11*_t24 - _t14*_t16 - _t17*_t2 - _t18*_t2 + _t19*cphi*k_x1*sphi + _t19*cphi*k_x2*sphi - _t20*k_x1 - _t20*k_x2 - _t21*k_y1 - _t21*k_y2 - _t22*_t23 - _t23*c_x2*phid - _t24*_t4 - _t3*_t6 - _t3*_t7 - c_r1*phid - c_r2*phid + c_x2*d*sphi*ubd + c_y1*cphi*d*ybd + c_y2*cphi*d*y2d + cphi*d*k_y1*yb + cphi*d*k_y2*y2 + d*k_x2*sphi*ub - k_r1*phi - k_r2*phi,
-        _t13*cphi*m_x*x - _t17 - _t18 - _t2*_t22 + c_x2*d*phid*sphi - c_x2*ubd + cphi*d*k_x1 - cphi*d*k_x2 - d*k_x1 + d*k_x2 - k_x2*ub + 2*m_x*phid*sphi*xd,
-        _t15,
+        _t6,
+        _t1*k_y1 + _t4*c_y1 - _t6 - m_x*phid*(_t7*cphi - _t8*sphi),
+        -_t0*_t10 - _t2*_t5 - _t2*_t6 - _t7*_t8*m_x + d*sphi*(-_t11 + _t12) - phi*(k_r1 + k_r2) - phid*(c_r1 + c_r2),
+        -_t10 + _t11 - _t12 + m_x*phid*(_t7*sphi + _t8*cphi),
+        m_x*phid**2*x,
     )
 
 

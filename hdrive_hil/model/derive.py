@@ -62,15 +62,15 @@ def derive() -> dict[str, Any]:
 
     N = me.ReferenceFrame("N")
     B = N.orientnew("B", "Axis", (phi, N.z))  # beam frame, rotates with the yaw
-    O = me.Point("O")
-    O.set_vel(N, 0)
+    origin = me.Point("O")
+    origin.set_vel(N, 0)
     # carriages: translate along Y only (their X position is fixed by the guide)
-    p1 = O.locatenew("P1", -P["d"] * N.x + y1 * N.y)
-    p2 = O.locatenew("P2", P["d"] * N.x + y2 * N.y)
-    pb = O.locatenew("PB", ub * N.x + yb * N.y)  # beam reference point = beam centre of mass
+    p1 = origin.locatenew("P1", -P["d"] * N.x + y1 * N.y)
+    p2 = origin.locatenew("P2", P["d"] * N.x + y2 * N.y)
+    pb = origin.locatenew("PB", ub * N.x + yb * N.y)  # beam reference point = beam centre of mass
     px = pb.locatenew("PX", x * B.x)  # X carriage on the beam axis
     for pt in (p1, p2, pb, px):
-        pt.set_vel(N, pt.pos_from(O).dt(N))
+        pt.set_vel(N, pt.pos_from(origin).dt(N))
     inertia_b = me.inertia(B, 0, 0, P["J_b"])
     inertia_x = me.inertia(B, 0, 0, P["J_x"])
     bodies = [
@@ -86,24 +86,25 @@ def derive() -> dict[str, Any]:
     j2 = pb.locatenew("J2", P["d"] * B.x).pos_from(p2)
     dx1, dy1 = j1.dot(N.x), j1.dot(N.y)
     dx2, dy2 = j2.dot(N.x), j2.dot(N.y)
-    V = sp.Rational(1, 2) * (
-        P["k_y1"] * dy1**2 + P["k_y2"] * dy2**2 + P["k_x1"] * dx1**2 + P["k_x2"] * dx2**2
-        + (P["k_r1"] + P["k_r2"]) * phi**2
-    )  # fmt: skip
-    R = sp.Rational(1, 2) * (
-        P["c_y1"] * sp.diff(dy1, t) ** 2 + P["c_y2"] * sp.diff(dy2, t) ** 2
-        + P["c_x1"] * sp.diff(dx1, t) ** 2 + P["c_x2"] * sp.diff(dx2, t) ** 2
-        + (P["c_r1"] + P["c_r2"]) * sp.diff(phi, t) ** 2
-    )  # fmt: skip
+    # leaf-spring joints: (deflection, stiffness, damping); the carriages do not rotate
+    joints = [
+        (dy1, P["k_y1"], P["c_y1"]), (dy2, P["k_y2"], P["c_y2"]),
+        (dx1, P["k_x1"], P["c_x1"]), (dx2, P["k_x2"], P["c_x2"]),
+        (phi, P["k_r1"] + P["k_r2"], P["c_r1"] + P["c_r2"]),
+    ]  # fmt: skip
+    V = sum(sp.Rational(1, 2) * k * e**2 for e, k, _ in joints)
+    R = sum(sp.Rational(1, 2) * c * sp.diff(e, t) ** 2 for e, _, c in joints)
 
-    L = T - V
+    # Lagrange's equations of the kinetic energy: M(q) q'' - Q_inertial(q, q') = 0
     qdd = [sp.diff(v, t) for v in qdf]
-    eqs = [
-        sp.diff(sp.diff(L, qdf[i]), t) - sp.diff(L, qf[i]) + sp.diff(R, qdf[i])
-        for i in range(len(qf))
-    ]
+    eqs = [sp.diff(sp.diff(T, qdf[i]), t) - sp.diff(T, qf[i]) for i in range(len(qf))]
     Mm = sp.Matrix([[sp.diff(e, a) for a in qdd] for e in eqs])
-    Qv = sp.Matrix([-e.subs({a: 0 for a in qdd}) for e in eqs])
+    Q_inertial = [-e.subs({a: 0 for a in qdd}) for e in eqs]
+    # joint forces -dV/dq - dR/dq', kept in the factored form sum_j -(k e_j + c e_j') de_j/dq
+    # so that the generated code computes each deflection once
+    Q_joint = [
+        -sum((k * e + c * sp.diff(e, t)) * sp.diff(e, qi) for e, k, c in joints) for qi in qf
+    ]
 
     # plain symbols in place of functions of time
     qs = sp.symbols(" ".join(COORDS))
@@ -113,11 +114,16 @@ def derive() -> dict[str, Any]:
     def plain(expr: Any) -> Any:
         return sp.expand(sp.sympify(expr).subs(sub))
 
+    Q = [
+        sp.trigsimp(plain(qi)) + sp.sympify(qj).subs(sub)
+        for qi, qj in zip(Q_inertial, Q_joint, strict=True)
+    ]
     Vs, Rs = plain(V), plain(R)
     Ks = sp.hessian(Vs, qs)
     Cs = sp.hessian(Rs, qds)
     return {
-        "q": qs, "qd": qds, "p": p, "M": Mm.applyfunc(plain), "Q": Qv.applyfunc(plain),
+        "q": qs, "qd": qds, "p": p, "M": Mm.applyfunc(plain),
+        "Q": sp.Matrix(Q),
         "T": plain(T), "V": Vs, "K": Ks.applyfunc(sp.expand), "C": Cs.applyfunc(sp.expand),
     }  # fmt: skip
 
@@ -128,7 +134,7 @@ def _emit(name: str, args: str, doc: str, exprs: list[Any], ret: str) -> str:
     from sympy.printing.pycode import PythonCodePrinter
 
     class _Printer(PythonCodePrinter):  # sin/cos from the module namespace, not math.sin
-        def _print_Function(self, expr: Any) -> str:
+        def _print_Function(self, expr: Any) -> str:  # noqa: N802
             return f"{expr.func.__name__}({', '.join(self._print(a) for a in expr.args)})"
 
         _print_sin = _print_Function
@@ -145,7 +151,7 @@ def _emit(name: str, args: str, doc: str, exprs: list[Any], ret: str) -> str:
         lines.extend(f"        {v}," for v in vals)
         lines.append("    )")
     else:  # square matrix given row-major
-        n = int(round(len(vals) ** 0.5))
+        n = round(len(vals) ** 0.5)
         lines.append("    return [")
         for r in range(n):
             lines.append("        [" + ", ".join(vals[r * n : (r + 1) * n]) + "],")
@@ -167,7 +173,8 @@ def generate() -> str:
     phi = q[3]
 
     def trig(e: Any) -> Any:
-        return sp.sympify(e).subs({sp.sin(phi): sphi, sp.cos(phi): cphi})
+        rules = {sp.sin(2 * phi): 2 * sphi * cphi, sp.cos(2 * phi): cphi**2 - sphi**2}
+        return sp.sympify(e).subs(rules).subs({sp.sin(phi): sphi, sp.cos(phi): cphi})
 
     header = (
         '"""Generated by ``python -m hdrive_hil.model.derive``: do not edit.\n\n'

@@ -1,0 +1,373 @@
+"""The H-drive plant: LiMMS motor forces, friction and the equations of motion.
+
+State vector (``STATE_NAMES``): the six minimal coordinates of :mod:`hdrive_hil.model.derive`,
+their velocities and, when any axis uses LuGre friction, the three bristle deflections::
+
+    y1 y2 yb phi ub x | y1d y2d ybd phid ubd xd | [z_y1 z_y2 z_x]
+
+Input ``u = (i_y1, i_y2, i_x)``: peak phase current of each drive in A with aligned sinusoidal
+commutation.  Outputs (``OUTPUT_NAMES``): the three encoder positions, their velocities and the
+true beam yaw.  :func:`dynamics` is the public right-hand side ``dx/dt = f(t, x, u, params)``;
+:class:`_Core` is the float-only fast path that both integrators share.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hdrive_hil.model import _equations as eq
+from hdrive_hil.model.params import FrictionParams, HDriveParams, MotorParams
+
+COORD_NAMES: tuple[str, ...] = eq.COORDS
+STATE_NAMES: tuple[str, ...] = (
+    *COORD_NAMES,
+    *(c + "d" for c in COORD_NAMES),
+)
+BRISTLE_NAMES: tuple[str, ...] = ("z_y1", "z_y2", "z_x")
+INPUT_NAMES: tuple[str, ...] = ("i_y1", "i_y2", "i_x")
+OUTPUT_NAMES: tuple[str, ...] = (
+    "y1_m",
+    "y2_m",
+    "x_m",
+    "v_y1_mps",
+    "v_y2_mps",
+    "v_x_mps",
+    "yaw_rad",
+)
+
+_TWO_PI = 2.0 * math.pi
+_TWO_OVER_PI = 2.0 / math.pi
+_THIRD = 2.0 * math.pi / 3.0
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def uses_lugre(params: HDriveParams) -> bool:
+    """True if any axis uses LuGre friction (the state then carries three bristle states)."""
+    return any(params.friction(a).model == "lugre" for a in ("y1", "y2", "x"))
+
+
+def state_names(params: HDriveParams) -> tuple[str, ...]:
+    """Names of the state vector for ``params`` (12 entries, 15 with LuGre friction)."""
+    return STATE_NAMES + BRISTLE_NAMES if uses_lugre(params) else STATE_NAMES
+
+
+# --- LiMMS motor ----------------------------------------------------------------------------
+
+
+def motor_force(pos_m: Any, current_a: Any, motor: MotorParams) -> Any:
+    """Thrust of a LiMMS in N: ``K_f i (1 + r6 cos 6 theta_e) + A_cog sin(2 pi pos / tau)``.
+
+    ``pos_m`` is the translator position over its magnet track (its encoder), ``current_a`` the
+    peak phase current with aligned commutation.  The ripple is the 6th electrical harmonic
+    that a three-phase machine shows; cogging is periodic in the pole pitch ``tau``.
+    """
+    tau = motor.pole_pitch_m
+    theta = math.pi * np.asarray(pos_m) / tau + motor.phase_offset_rad
+    ripple = 1.0 + motor.ripple_6th * np.cos(6.0 * theta)
+    f = motor.k_f_n_per_a * np.asarray(current_a) * ripple + motor.cogging_n * np.sin(
+        _TWO_PI * np.asarray(pos_m) / tau
+    )
+    return float(f) if np.ndim(f) == 0 else f
+
+
+def cogging_energy(pos_m: float, motor: MotorParams) -> float:
+    """Potential of the cogging force in J (its negative gradient is the cogging force)."""
+    tau = motor.pole_pitch_m
+    return motor.cogging_n * tau / _TWO_PI * math.cos(_TWO_PI * pos_m / tau)
+
+
+@dataclass(frozen=True)
+class PhaseEmf:
+    """Back-EMF of one motor in V: phase EMFs and the open-circuit line voltages."""
+
+    e_a: Any
+    e_b: Any
+    e_c: Any
+
+    @property
+    def u_ab(self) -> Any:
+        """Line voltage a-b (amplitude sqrt(3) K_phase |v| without harmonics)."""
+        return self.e_a - self.e_b
+
+    @property
+    def u_bc(self) -> Any:
+        """Line voltage b-c."""
+        return self.e_b - self.e_c
+
+
+def back_emf(
+    pos_m: Any, vel_mps: Any, motor: MotorParams, h5_ratio: float | None = None
+) -> PhaseEmf:
+    """Phase EMFs of a LiMMS moving at ``vel_mps`` over position ``pos_m`` (arrays allowed).
+
+    Convention (REFERENCE.md): ``theta_e = pi pos / tau``, flux linkage
+    ``lambda_a = Lambda cos(theta_e + p)`` (b, c shifted by -/+120 deg), ``K_phase = pi Lambda /
+    tau`` and ``e_a = d lambda_a / dt = -K_phase v sin(theta_e + p)``.  An optional 5th
+    harmonic of relative amplitude ``h5_ratio`` (default: the motor's ``emf_h5_ratio``) adds
+    ``-h5 K_phase v sin(5 (theta_e + p))`` per phase; it cancels in no line voltage.
+    """
+    h5 = motor.emf_h5_ratio if h5_ratio is None else h5_ratio
+    th = math.pi * np.asarray(pos_m, dtype=float) / motor.pole_pitch_m + motor.phase_offset_rad
+    kv = -motor.k_phase_n_per_a * np.asarray(vel_mps, dtype=float)
+
+    def e(shift: float) -> Any:
+        return kv * (np.sin(th + shift) + h5 * np.sin(5.0 * (th + shift)))
+
+    return PhaseEmf(e(0.0), e(-_THIRD), e(_THIRD))
+
+
+def phase_currents(pos_m: Any, current_a: Any, motor: MotorParams) -> tuple[Any, Any, Any]:
+    """Aligned sinusoidal commutation: phase currents that give thrust ``K_f current_a``.
+
+    ``i_k = -I sin(theta_e + p + shift_k)``, so that ``sum e_k i_k = 1.5 K_phase I v``.
+    """
+    th = math.pi * np.asarray(pos_m, dtype=float) / motor.pole_pitch_m + motor.phase_offset_rad
+    i = np.asarray(current_a, dtype=float)
+    return (-i * np.sin(th), -i * np.sin(th - _THIRD), -i * np.sin(th + _THIRD))
+
+
+# --- friction -------------------------------------------------------------------------------
+
+
+def friction_force(vel_mps: Any, fp: FrictionParams) -> Any:
+    """Steady-state friction force in N opposing ``vel_mps`` (positive for positive velocity).
+
+    ``coulomb_viscous``: ``b_v v + F_c (2/pi) atan(C v)`` (the thesis writes ``b_c atan(C v)``,
+    which saturates at ``pi/2 F_c``; the 2/pi makes ``coulomb_n`` the Coulomb level).
+    ``stribeck``: the Coulomb level becomes ``F_c + (F_s - F_c) exp(-(v/v_s)^2)``.  ``lugre``:
+    the same curve (its steady state); the bristle dynamics are in the plant.
+    """
+    v = np.asarray(vel_mps, dtype=float)
+    level = _level(v, fp)
+    f = fp.viscous_ns_per_m * v + level * _TWO_OVER_PI * np.arctan(fp.atan_c_s_per_m * v)
+    return float(f) if np.ndim(f) == 0 else f
+
+
+def _level(v: Any, fp: FrictionParams) -> Any:
+    if fp.model == "coulomb_viscous":
+        return fp.coulomb_n
+    return fp.coulomb_n + (fp.static_n - fp.coulomb_n) * np.exp(-((v / fp.stribeck_v_mps) ** 2))
+
+
+class _Fric:
+    """Float-only friction of one axis; ``force(v, z, dt)`` returns (force, slope, z_new)."""
+
+    __slots__ = ("bv", "c", "fc", "fs", "kind", "s0", "s1", "vs")
+
+    def __init__(self, fp: FrictionParams) -> None:
+        self.kind = FRICTION_KIND[fp.model]
+        self.bv = fp.viscous_ns_per_m
+        self.fc = fp.coulomb_n
+        self.fs = fp.static_n
+        self.c = fp.atan_c_s_per_m
+        self.vs = fp.stribeck_v_mps
+        self.s0 = fp.lugre_sigma0_n_per_m
+        self.s1 = fp.lugre_sigma1_ns_per_m
+
+    def force(self, v: float, z: float, dt: float) -> tuple[float, float, float]:
+        """Friction force, its slope d force / d v (for a linearly implicit step) and the new
+        bristle state.  ``dt = 0`` asks for the continuous-time bristle rate instead of z_new."""
+        if self.kind == 0:
+            cv = self.c * v
+            k = self.fc * _TWO_OVER_PI
+            return (self.bv * v + k * math.atan(cv), self.bv + k * self.c / (1.0 + cv * cv), 0.0)
+        r = v / self.vs
+        e = math.exp(-r * r)
+        g = self.fc + (self.fs - self.fc) * e
+        if self.kind == 1:
+            cv = self.c * v
+            at = math.atan(cv)
+            dg = -2.0 * r / self.vs * (self.fs - self.fc) * e
+            slope = self.bv + _TWO_OVER_PI * (dg * at + g * self.c / (1.0 + cv * cv))
+            return (self.bv * v + g * _TWO_OVER_PI * at, slope, 0.0)
+        # LuGre: z' = v - sigma0 |v| z / g(v); F = sigma0 z + sigma1 z' + bv v
+        a = self.s0 * abs(v) / g
+        if dt == 0.0:
+            zd = v - a * z
+            return (self.s0 * z + self.s1 * zd + self.bv * v, self.s1 + self.bv, zd)
+        ad = a * dt
+        if ad < 1e-9:
+            z_new = z + v * dt
+            z_avg = z + 0.5 * v * dt
+            dzn = dt
+        else:  # exact update for v held over the step: stable for any stiffness
+            sg = 1.0 if v > 0.0 else -1.0
+            zss = sg * g / self.s0
+            ex = math.exp(-ad)
+            z_new = zss + (z - zss) * ex
+            z_avg = zss + (z - zss) * (1.0 - ex) / ad  # mean over the step
+            # sensitivity d z_new / d v, for the linearly implicit velocity update: dt while the
+            # bristles stick, ~0 in steady sliding (z sits at its steady state g/sigma0)
+            dg = -2.0 * r / self.vs * (self.fs - self.fc) * e
+            dzss = sg * dg / self.s0
+            dad = dt * self.s0 * (sg * g - abs(v) * dg) / (g * g)
+            dzn = dzss * (1.0 - ex) - (z - zss) * ex * dad
+        zd = (z_new - z) / dt
+        slope = self.bv + (0.5 * self.s0 + self.s1 / dt) * dzn
+        return (self.s0 * z_avg + self.s1 * zd + self.bv * v, slope, z_new)
+
+
+FRICTION_KIND = {"coulomb_viscous": 0, "stribeck": 1, "lugre": 2}
+
+
+# --- the fast core --------------------------------------------------------------------------
+
+
+class _Core:
+    """Everything the equations need, as plain floats, and the structured acceleration solve.
+
+    The carriages have scalar masses; the remaining block of the mass matrix (yb, phi, ub, x),
+    expressed in beam-frame velocities (along / across the beam), splits into two 2x2 blocks
+    with determinants ``m_b m_x`` and ``(m_b + m_x)(J_b + J_x) + m_b m_x x^2``: both positive for
+    every ``x``, so the solve never divides by the X position or by anything that can vanish.
+    """
+
+    def __init__(self, params: HDriveParams) -> None:
+        self.params = params
+        self.mech = params.mech_tuple()
+        self.m1, self.m2, self.mb, self.mx, jb, jx = self.mech[:6]
+        self.mtot = self.mb + self.mx
+        self.jt = jb + jx
+        self.motors = [params.motor(a) for a in ("y1", "y2", "x")]
+        self.kf = [m.k_f_n_per_a for m in self.motors]
+        self.wr = [math.pi / m.pole_pitch_m for m in self.motors]  # electrical rad per m
+        self.ph = [m.phase_offset_rad for m in self.motors]
+        self.r6 = [m.ripple_6th for m in self.motors]
+        self.cog = [m.cogging_n for m in self.motors]
+        self.fr = [_Fric(params.friction(a)) for a in ("y1", "y2", "x")]
+        self.lugre = uses_lugre(params)
+
+    def thrust(self, k: int, pos: float, i: float) -> float:
+        """Motor force of axis ``k`` (0 = y1, 1 = y2, 2 = x)."""
+        th = self.wr[k] * pos
+        return self.kf[k] * i * (1.0 + self.r6[k] * math.cos(6.0 * (th + self.ph[k]))) + self.cog[
+            k
+        ] * math.sin(2.0 * th)
+
+    def accel(
+        self,
+        s: Sequence[float],
+        i1: float,
+        i2: float,
+        ix: float,
+        dt: float,
+        theta: float = 0.5,
+    ) -> tuple[float, float, float, float, float, float, float, float, float]:
+        """Accelerations of the six coordinates and the three bristle results.
+
+        With ``dt > 0`` the friction is linearly implicit: ``theta dt`` times its slope is added
+        to the mass of its axis (``theta = 1/2``: trapezoidal, second order; an axis whose
+        friction slope is so steep that ``dt slope > mass`` falls back to ``theta = 1``, which
+        damps instead of ringing), and the bristle entries are the new bristle states.  With
+        ``dt = 0`` the plain accelerations and the bristle rates are returned.
+        """
+        y1, y2, yb, phi, ub, x, v1, v2, vb, wp, vu, vx = s[:12]
+        if self.lugre:
+            z1, z2, zx = s[12], s[13], s[14]
+        else:
+            z1 = z2 = zx = 0.0
+        sp = math.sin(phi)
+        cp = math.cos(phi)
+        q1, q2, q3, q4, q5, q6 = eq.bias_forces(
+            y1, y2, yb, phi, ub, x, v1, v2, vb, wp, vu, vx, sp, cp, *self.mech
+        )
+        f1, d1, n1 = self.fr[0].force(v1, z1, dt)
+        f2, d2, n2 = self.fr[1].force(v2, z2, dt)
+        fx, dx, nx = self.fr[2].force(vx, zx, dt)
+        q1 += self.thrust(0, y1, i1) - f1
+        q2 += self.thrust(1, y2, i2) - f2
+        q6 += self.thrust(2, x, ix) - fx
+        h1, h2, hx = dt * d1, dt * d2, dt * dx
+        a1 = q1 / (self.m1 + (h1 if h1 > self.m1 else theta * h1))
+        a2 = q2 / (self.m2 + (h2 if h2 > self.m2 else theta * h2))
+        # beam-frame components of the (yb, ub) generalized forces
+        mt, mx = self.mtot, self.mx
+        qpar = cp * q5 + sp * q3
+        qperp = cp * q3 - sp * q5
+        mxx = mx + (hx if hx > mx else theta * hx)
+        det1 = mt * mxx - mx * mx
+        zpar = (mxx * qpar - mx * q6) / det1
+        ax = (mt * q6 - mx * qpar) / det1
+        mxo = mx * x
+        jphi = self.jt + mxo * x
+        det2 = mt * jphi - mxo * mxo
+        zperp = (jphi * qperp - mxo * q4) / det2
+        aphi = (mt * q4 - mxo * qperp) / det2
+        ayb = sp * zpar + cp * zperp
+        aub = cp * zpar - sp * zperp
+        return (a1, a2, ayb, aphi, aub, ax, n1, n2, nx)
+
+
+def _as_state(x: Any, n: int) -> FloatArray:
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"state must have {n} entries, got shape {arr.shape}")
+    return arr
+
+
+def dynamics(
+    t: float, x: Sequence[float] | FloatArray, u: Sequence[float], params: HDriveParams
+) -> FloatArray:
+    """Right-hand side ``dx/dt`` of the plant (python-control's ``updfcn`` signature).
+
+    Parameters
+    ----------
+    t : float
+        Time in s (the plant is time-invariant; kept for the standard signature).
+    x : array_like
+        State, see :func:`state_names`.
+    u : array_like
+        Currents ``(i_y1, i_y2, i_x)`` in A.
+    params : HDriveParams
+        Model parameters.
+
+    Notes
+    -----
+    Builds the float core on every call; loops should use :class:`FixedStepPlant` or
+    :func:`~hdrive_hil.model.integrate.simulate`, which build it once.
+    """
+    core = _Core(params)
+    return _rates(core, _as_state(x, 15 if core.lugre else 12), u)
+
+
+def _rates(core: _Core, x: Any, u: Sequence[float]) -> FloatArray:
+    a = core.accel(x, float(u[0]), float(u[1]), float(u[2]), 0.0)
+    n = 15 if core.lugre else 12
+    out = np.empty(n)
+    out[:6] = x[6:12]
+    out[6:12] = a[:6]
+    if core.lugre:
+        out[12:15] = a[6:9]
+    return out
+
+
+def outputs(x: Sequence[float] | FloatArray) -> FloatArray:
+    """Output vector ``OUTPUT_NAMES`` of a state (or of states stacked along the last axis)."""
+    arr = np.asarray(x, dtype=float)
+    return np.stack([arr[0], arr[1], arr[5], arr[6], arr[7], arr[11], arr[3]])
+
+
+def energy(x: Sequence[float] | FloatArray, params: HDriveParams) -> tuple[float, float]:
+    """(kinetic, potential) energy of a state in J; the potential includes the cogging."""
+    s = [float(v) for v in x[:12]]
+    kin, pot = eq.energies(*s, *params.mech_tuple())
+    pot += cogging_energy(s[0], params.motor_y1)
+    pot += cogging_energy(s[1], params.motor_y2)
+    pot += cogging_energy(s[5], params.motor_x)
+    return float(kin), float(pot)
+
+
+def rest_state(params: HDriveParams, y_m: float = 0.0, x_m: float = 0.0) -> FloatArray:
+    """State at rest with both carriages and the beam at ``y_m`` and the X carriage at ``x_m``."""
+    n = 15 if uses_lugre(params) else 12
+    s = np.zeros(n)
+    s[0] = s[1] = s[2] = y_m
+    s[5] = x_m
+    return s
