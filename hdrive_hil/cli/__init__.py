@@ -18,6 +18,7 @@ from hdrive_hil import __version__
 #: command name -> "module:attribute" of its click command.
 COMMANDS: dict[str, str] = {
     "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
+    "dump": "hdrive_hil.cli.dump:dump",
     "frf": "hdrive_hil.cli.frf:frf",
     "mock": "hdrive_hil.cli.mock:mock",
 }

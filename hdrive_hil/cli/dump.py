@@ -1,0 +1,84 @@
+"""``hdrive-hil dump``: print the bus traffic decoded with the DBC, E2E checks included."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import click
+
+from hdrive_hil.cli._common import bus_options, user_errors
+
+
+@click.command("dump")
+@bus_options
+@click.option("--count", "-n", type=click.IntRange(min=1), default=None,
+              help="Stop after this many frames.")
+@click.option("--duration", "duration_s", type=click.FloatRange(min=0, min_open=True),
+              default=None, help="Stop after this many seconds.")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False, writable=True), default=None,
+              help="Also record every frame (.asc .blf .csv .log .mf4 .trc).")
+@click.option("--dbc", "dbc_path", type=click.Path(dir_okay=False), default=None,
+              help="DBC file (default: the shipped dbc/hdrive.dbc).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object per frame.")
+def dump(interface: str, channel: str | None, fd: bool, count: int | None,
+         duration_s: float | None, log_path: str | None, dbc_path: str | None,
+         as_json: bool) -> None:
+    """Print frames from the bus, decoded; E2E-failing and unknown frames are flagged.
+
+    Ends after --count frames, --duration seconds or Ctrl-C, then prints the
+    receiver's statistics (accepted, unknown IDs, E2E rejections by reason).
+    Only listens: it never sends a frame.
+    """
+    from hdrive_hil.protocol import load_protocol
+    from hdrive_hil.transport import open_transport
+
+    with user_errors():
+        proto = load_protocol(dbc_path)
+        receiver = proto.receiver()
+        seen = 0
+        deadline = time.monotonic() + duration_s if duration_s is not None else None
+        with open_transport(interface, channel, fd=fd, log_path=log_path) as bus:
+            try:
+                while count is None or seen < count:
+                    remaining = 0.25 if deadline is None else deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    msg = bus.recv(timeout_s=min(remaining, 0.25))
+                    if msg is None:
+                        continue
+                    seen += 1
+                    data = bytes(msg.data)
+                    result = receiver.accept(msg.arbitration_id, data)
+                    _print_frame(proto, msg.timestamp, msg.arbitration_id, data, result, as_json)
+            except KeyboardInterrupt:
+                pass
+    stats = receiver.stats
+    summary = {"frames": seen, "accepted": stats.accepted, "unknown_id": stats.unknown_id,
+               "malformed": stats.malformed, "e2e_rejected": stats.e2e_rejected}
+    if as_json:
+        click.echo(json.dumps({"summary": summary}))
+    else:
+        rejected = ", ".join(f"{k} {v}" for k, v in stats.e2e_rejected.items())
+        click.echo(f"-- {seen} frames: {stats.accepted} accepted, {stats.unknown_id} unknown id, "
+                   f"{stats.malformed} malformed; E2E rejected: {rejected}")
+
+
+def _print_frame(proto, timestamp, frame_id, data, result, as_json):  # type: ignore[no-untyped-def]
+    codec = proto.by_id.get(frame_id)
+    name = codec.name if codec is not None else "?"
+    if result is None:
+        status = "unknown-id" if codec is None else "REJECTED"
+        values = None
+    else:
+        status, values = "ok", result[1]
+    if as_json:
+        click.echo(json.dumps({"t": timestamp, "id": frame_id, "name": name, "status": status,
+                               "data": data.hex(), "values": values}))
+        return
+    text = " ".join(f"{k}={_fmt(v)}" for k, v in values.items()) if values else data.hex(" ")
+    click.echo(f"{timestamp:17.6f}  {frame_id:03x}  {name:<16} {status:<10} {text}")
+
+
+def _fmt(value: float | int) -> str:
+    return str(value) if isinstance(value, int) else f"{value:.6g}"
