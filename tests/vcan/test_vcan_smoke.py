@@ -51,8 +51,11 @@ def test_vcan0_is_a_can_fd_device() -> None:
 def test_classic_frame_between_two_buses() -> None:
     tx, rx = _open(), _open()
     try:
-        sent = can.Message(arbitration_id=0x123, data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 1, 2, 3, 4]),
-                           is_extended_id=False)
+        sent = can.Message(
+            arbitration_id=0x123,
+            data=bytes([0xDE, 0xAD, 0xBE, 0xEF, 1, 2, 3, 4]),
+            is_extended_id=False,
+        )
         tx.send(sent, timeout=1.0)
         got = _recv_matching(rx, 0x123)
         assert got.data == sent.data
@@ -83,8 +86,13 @@ def test_fd_frame_with_bitrate_switch_between_two_buses() -> None:
     tx, rx = _open(fd=True), _open(fd=True)
     try:
         payload = bytes(range(16))
-        sent = can.Message(arbitration_id=0x321, data=payload, is_fd=True, bitrate_switch=True,
-                           is_extended_id=False)
+        sent = can.Message(
+            arbitration_id=0x321,
+            data=payload,
+            is_fd=True,
+            bitrate_switch=True,
+            is_extended_id=False,
+        )
         tx.send(sent, timeout=1.0)
         got = _recv_matching(rx, 0x321)
         assert got.is_fd
@@ -104,8 +112,9 @@ def test_burst_arrives_complete_with_a_forced_receive_buffer() -> None:
         rx.socket.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, 8 * 1024 * 1024)
         rx.set_filters([{"can_id": 0x1F0, "can_mask": 0x7FF, "extended": False}])
         for i in range(n):
-            msg = can.Message(arbitration_id=0x1F0, data=i.to_bytes(2, "little"),
-                              is_extended_id=False)
+            msg = can.Message(
+                arbitration_id=0x1F0, data=i.to_bytes(2, "little"), is_extended_id=False
+            )
             for _attempt in range(1000):  # ENOBUFS: the tx queue is momentarily full
                 try:
                     tx.send(msg, timeout=1.0)
