@@ -212,7 +212,8 @@ def assert_echo(sent: can.Message, echo: can.Message) -> None:
         assert bytes(echo.data) == bytes(sent.data)
     if sent.is_fd:
         assert echo.bitrate_switch == sent.bitrate_switch
-    assert echo.is_rx
+    # No is_rx check: SocketCAN marks every frame created on this host (vcan: all of them) as
+    # MSG_DONTROUTE, which python-can reports as is_rx=False; only own frames are specified.
 
 
 CLASSIC = [
@@ -321,14 +322,14 @@ def test_receive_own_messages(peer: Peer) -> None:
         assert mine is not None and bytes(mine.data) == b"own"
         assert not mine.is_rx
         seen = recv_where(plain, lambda m: m.arbitration_id == 0x2A, REPLY_TIMEOUT_S)
-        assert seen is not None and seen.is_rx
+        assert seen is not None and bytes(seen.data) == b"own"
         # the peer's echo reaches both
         assert recv_where(own, lambda m: m.arbitration_id == 0x42A, REPLY_TIMEOUT_S) is not None
         assert recv_where(plain, lambda m: m.arbitration_id == 0x42A, REPLY_TIMEOUT_S) is not None
 
         plain.send(can.Message(arbitration_id=0x2B, is_extended_id=False, data=b"x"), 1.0)
         seen = recv_where(own, lambda m: m.arbitration_id == 0x2B, REPLY_TIMEOUT_S)
-        assert seen is not None and seen.is_rx
+        assert seen is not None and bytes(seen.data) == b"x"
         # ... and the sender without receive_own_messages never sees its own frame
         assert recv_where(plain, lambda m: m.arbitration_id == 0x2B, 0.3) is None
 
