@@ -1,0 +1,139 @@
+"""Configuration of the mock: command-line options and the timing read from the DBC.
+
+Cycle times are never written here: :func:`bus_timing` reads ``GenMsgCycleTime`` of the
+Setpoint (the control cycle), Status, Heartbeat and Bemf messages from the loaded DBC, so a
+DBC edit changes the mock's rates with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from hdrive_hil.errors import DbcError, HdriveError
+from hdrive_hil.protocol.dbc import message_attribute
+
+if TYPE_CHECKING:
+    from hdrive_hil.protocol import Protocol
+
+__all__ = ["DRIVE_NAMES", "NODE_IDS", "BusTiming", "MockConfig", "bus_timing"]
+
+#: The three drives in bus order.
+DRIVE_NAMES: tuple[str, ...] = ("Y1", "Y2", "X")
+#: Node ids (DBC database comment; heartbeat id = 0x700 + node id).
+NODE_IDS: dict[str, int] = {"HOST": 1, "Y1": 2, "Y2": 3, "X": 4}
+
+
+class MockConfigError(HdriveError):
+    """An option of the mock is out of range."""
+
+
+@dataclass(frozen=True)
+class MockConfig:
+    """Everything the mock needs to start (the CLI options).
+
+    Attributes
+    ----------
+    interface, channel : str
+        Bus (see :func:`hdrive_hil.transport.open_transport`).
+    fd : bool
+        Send CAN FD frames.
+    lockstep : bool
+        Advance the plant one cycle per valid setpoint instead of with the wall clock.
+    perturb : float
+        Relative perturbation of the plant parameters (0: nominal).
+    seed : int
+        Seed of the perturbation, of the measurement noise and of fault injection.
+    plant_params : Path or None
+        Parameter file of the plant (default: the model's shipped file).
+    faults : str
+        ``--faults`` spec (see :mod:`firmware_mock.faults`).
+    watchdog_s : float
+        Watchdog time; 0 disables the watchdog.
+    log_path : Path or None
+        Frame log (format from the suffix).
+    duration_s : float or None
+        Stop after this many wall-clock seconds.
+    plant_dt_s : float
+        Plant integrator step (10 kHz).
+    current_bandwidth_hz : float
+        Bandwidth of the drives' current loops.
+    dc_bus_v : float
+        Reported DC bus voltage.
+    temperature_degc : float
+        Reported drive temperature.
+    """
+
+    interface: str = "auto"
+    channel: str | None = None
+    fd: bool = False
+    lockstep: bool = False
+    perturb: float = 0.0
+    seed: int = 0
+    plant_params: Path | None = None
+    faults: str = ""
+    watchdog_s: float = 0.005
+    log_path: Path | None = None
+    duration_s: float | None = None
+    plant_dt_s: float = 1e-4
+    current_bandwidth_hz: float = 1500.0
+    dc_bus_v: float = 48.0
+    temperature_degc: float = 35.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.perturb < 1.0:
+            raise MockConfigError(f"--perturb must be in [0, 1), got {self.perturb}")
+        if self.watchdog_s < 0:
+            raise MockConfigError(f"--watchdog-ms must be >= 0, got {self.watchdog_s * 1e3:g}")
+        if self.duration_s is not None and self.duration_s <= 0:
+            raise MockConfigError(f"--duration must be > 0, got {self.duration_s:g}")
+
+
+@dataclass(frozen=True)
+class BusTiming:
+    """Periods of the mock's traffic, from the DBC (seconds).
+
+    Attributes
+    ----------
+    cycle_s : float
+        Control cycle: the Setpoint's cycle time (1 ms); the lockstep advance, the truth and
+        back-EMF sample period.
+    status_s, heartbeat_s, bemf_s, truth_s : float
+        Cycle times of Status_*, Heartbeat_*, Bemf_* and Truth_* frames.
+    """
+
+    cycle_s: float
+    status_s: float
+    heartbeat_s: float
+    bemf_s: float
+    truth_s: float
+
+    def every(self, period_s: float) -> int:
+        """A period as a whole number of cycles (>= 1)."""
+        return max(1, round(period_s / self.cycle_s))
+
+
+def _cycle_time_s(proto: Protocol, name: str) -> float:
+    codec = proto.codec(name)
+    value = message_attribute(proto.db, codec.message, "GenMsgCycleTime")
+    if not isinstance(value, int | float) or value <= 0:
+        raise DbcError(f"DBC message {name} has no GenMsgCycleTime (needed by the mock)")
+    return float(value) * 1e-3
+
+
+def bus_timing(proto: Protocol) -> BusTiming:
+    """Read the cycle times the mock needs from the DBC.
+
+    Raises
+    ------
+    DbcError
+        If one of them is missing or zero.
+    """
+    return BusTiming(
+        cycle_s=_cycle_time_s(proto, "Setpoint"),
+        status_s=_cycle_time_s(proto, "Status_Y1"),
+        heartbeat_s=_cycle_time_s(proto, "Heartbeat_Y1"),
+        bemf_s=_cycle_time_s(proto, "Bemf_Y1"),
+        truth_s=_cycle_time_s(proto, "Truth_Carriages"),
+    )

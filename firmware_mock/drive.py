@@ -1,0 +1,396 @@
+"""One emulated LiMMS drive: CiA 402-style power state machine, current loop, supervision.
+
+The drive is firmware, not physics: it turns the host's commands into a motor current (what a
+current-controlled servo drive does) and watches its own encoder.  The plant that the current
+moves lives in :mod:`hdrive_hil.model`; the bus handling in :mod:`firmware_mock.emulator`.
+
+State machine
+-------------
+States and fault codes are the DBC's ``State`` and ``FaultCode`` tables (checked against the
+loaded DBC by :func:`check_enums`).  The ``Setpoint.Control`` field is acted on in every valid
+setpoint; ENABLE walks the CiA 402 sequence **one transition per valid setpoint** (as a master
+writing controlword 0x06, 0x07, 0x0F in successive cycles would), so the host sees every state
+and three ENABLE setpoints take a drive from SWITCH_ON_DISABLED to OPERATION_ENABLED:
+
+=====================  ===================  ===========  ===========  ===================
+state \\ control        ENABLE               DISABLE      FAULT_RESET  QUICK_STOP
+=====================  ===================  ===========  ===========  ===================
+SWITCH_ON_DISABLED     READY_TO_SWITCH_ON   --           --           --
+READY_TO_SWITCH_ON     SWITCHED_ON          S.O.DISABLED --           S.O.DISABLED
+SWITCHED_ON            OPERATION_ENABLED    S.O.DISABLED --           S.O.DISABLED
+OPERATION_ENABLED      --                   S.O.DISABLED --           QUICK_STOP_ACTIVE
+QUICK_STOP_ACTIVE      --                   S.O.DISABLED --           --
+FAULT                  --                   --           S.O.DISABLED --
+=====================  ===================  ===========  ===========  ===================
+
+NOT_READY_TO_SWITCH_ON is the state before :meth:`Drive.boot`.  QUICK_STOP_ACTIVE brakes the
+axis with a velocity-proportional current (a damped stop, like moteus's timeout mode) and goes
+to SWITCH_ON_DISABLED by itself once the axis is still (CiA 402 quick-stop option code 2).
+A fault is latched: the first fault code stays until FAULT_RESET, which is the only way out.
+The fault reaction (current to zero) completes within the cycle, so FAULT_REACTION_ACTIVE is
+never reported.  Only OPERATION_ENABLED and QUICK_STOP_ACTIVE power the motor.
+
+Current loop
+------------
+First order with the configured bandwidth (default 1.5 kHz), discretised exactly for the plant
+step: ``i <- i_ref + (i - i_ref) exp(-2 pi f_bw dt)``.  The reference is the setpoint clipped to
+the current limit (``Warning`` bit while clipping); with the power stage off the current is zero
+at once.  Beyond a travel limit (``LimitActive``) current that pushes further out is refused;
+more than ``overtravel_m`` beyond it the drive faults with TRAVEL_LIMIT.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import TYPE_CHECKING
+
+from hdrive_hil.errors import DbcError
+
+if TYPE_CHECKING:
+    from hdrive_hil.protocol import Protocol
+
+__all__ = [
+    "Control",
+    "Drive",
+    "DriveConfig",
+    "DriveState",
+    "FaultCode",
+    "Mode",
+    "check_enums",
+    "skew_exceeded",
+]
+
+
+class DriveState(IntEnum):
+    """CiA 402-like power state (DBC ``Status_*.State``)."""
+
+    NOT_READY_TO_SWITCH_ON = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+class FaultCode(IntEnum):
+    """Latched fault code (DBC ``Status_*.FaultCode``)."""
+
+    NONE = 0
+    COMM_TIMEOUT = 1
+    SKEW = 2
+    TRAVEL_LIMIT = 3
+    OVERCURRENT = 4
+    OVERTEMPERATURE = 5
+    ENCODER = 6
+    DC_BUS = 7
+    E_STOP = 8
+    INTERNAL = 9
+
+
+class Control(IntEnum):
+    """State-machine command (DBC ``Setpoint.Control``)."""
+
+    NONE = 0
+    ENABLE = 1
+    DISABLE = 2
+    FAULT_RESET = 3
+    QUICK_STOP = 4
+
+
+class Mode(IntEnum):
+    """Operating mode (DBC ``Setpoint.Mode``)."""
+
+    CURRENT = 0
+    BEMF_Y1 = 1
+    BEMF_Y2 = 2
+    BEMF_X = 3
+
+
+#: (message, signal, enum) triples that must match the DBC's value tables.
+_ENUM_SIGNALS: tuple[tuple[str, str, type[IntEnum]], ...] = (
+    ("Status_Y1", "State", DriveState),
+    ("Status_Y1", "FaultCode", FaultCode),
+    ("Setpoint", "Control", Control),
+    ("Setpoint", "Mode", Mode),
+)
+
+
+def check_enums(proto: Protocol) -> None:
+    """Check that the enums here equal the DBC's ``VAL_`` tables.
+
+    The DBC is the protocol; this makes a DBC edit that renumbers a state or a fault code fail
+    at start-up instead of making the mock speak a different protocol.
+
+    Raises
+    ------
+    DbcError
+        If a table differs.
+    """
+    for message, signal, enum in _ENUM_SIGNALS:
+        sig = proto.codec(message).message.get_signal_by_name(signal)
+        choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
+        expected = {int(m.value): m.name for m in enum}
+        if choices != expected:
+            raise DbcError(
+                f"DBC {message}.{signal} value table {choices} differs from the mock's {expected}"
+            )
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Fixed properties of one drive.
+
+    Attributes
+    ----------
+    name : str
+        ``Y1``, ``Y2`` or ``X``.
+    current_limit_a : float
+        Peak phase current limit (drive-side saturation).
+    travel_min_m, travel_max_m : float
+        Travel range of the encoder position.
+    k_f_n_per_a : float
+        Thrust constant the firmware assumes (for the quick-stop braking current).
+    dt_s : float
+        Step of the current loop (the plant step).
+    bandwidth_hz : float
+        Current-loop bandwidth.
+    overtravel_m : float
+        Distance beyond a travel limit at which the drive faults (TRAVEL_LIMIT).
+    quick_stop_damping_ns_per_m : float
+        Braking force per velocity in QUICK_STOP_ACTIVE.
+    quick_stop_still_mps : float
+        Speed below which the quick stop is complete.
+    quick_stop_timeout_s : float
+        The quick stop completes after this time at the latest.
+    encoder_resolution_m : float
+        Encoder quantisation.
+    """
+
+    name: str
+    current_limit_a: float
+    travel_min_m: float
+    travel_max_m: float
+    k_f_n_per_a: float
+    dt_s: float = 1e-4
+    bandwidth_hz: float = 1500.0
+    overtravel_m: float = 0.005
+    quick_stop_damping_ns_per_m: float = 800.0
+    quick_stop_still_mps: float = 0.002
+    quick_stop_timeout_s: float = 0.5
+    encoder_resolution_m: float = 1e-6
+
+
+_POWERED = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
+_STOPPABLE = (DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON)
+_ENABLE_NEXT = {
+    DriveState.SWITCH_ON_DISABLED: DriveState.READY_TO_SWITCH_ON,
+    DriveState.READY_TO_SWITCH_ON: DriveState.SWITCHED_ON,
+    DriveState.SWITCHED_ON: DriveState.OPERATION_ENABLED,
+}
+
+
+class Drive:
+    """Firmware state of one drive (see the module docstring).
+
+    Parameters
+    ----------
+    config : DriveConfig
+        Fixed properties.
+
+    Attributes
+    ----------
+    state : DriveState
+    fault_code : FaultCode
+        Latched code; NONE unless in FAULT.
+    setpoint_a : float
+        Last current setpoint received.
+    current_a : float
+        Actual (measured) current.
+    saturated : bool
+        The setpoint exceeds the current limit.
+    limit_active : bool
+        The encoder is beyond a travel limit.
+    skew_warning : bool
+        Set by the emulator's skew guard (Y drives).
+    bemf : bool
+        Back-EMF measurement mode: power stage off whatever the state.
+    encoder_offset_m : float
+        Added to the true position (encoder-jump fault injection).
+    """
+
+    __slots__ = (
+        "_qs_elapsed_s",
+        "alpha",
+        "bemf",
+        "config",
+        "current_a",
+        "encoder_offset_m",
+        "fault_code",
+        "limit_active",
+        "name",
+        "saturated",
+        "setpoint_a",
+        "skew_warning",
+        "state",
+    )
+
+    def __init__(self, config: DriveConfig) -> None:
+        self.config = config
+        self.name = config.name
+        self.state = DriveState.NOT_READY_TO_SWITCH_ON
+        self.fault_code = FaultCode.NONE
+        self.setpoint_a = 0.0
+        self.current_a = 0.0
+        self.saturated = False
+        self.limit_active = False
+        self.skew_warning = False
+        self.bemf = False
+        self.encoder_offset_m = 0.0
+        #: Per-step decay factor of the current loop's error.
+        self.alpha = math.exp(-2.0 * math.pi * config.bandwidth_hz * config.dt_s)
+        self._qs_elapsed_s = 0.0
+
+    # -- state machine --------------------------------------------------------------------
+    def boot(self) -> bool:
+        """Finish the power-on self test: NOT_READY_TO_SWITCH_ON -> SWITCH_ON_DISABLED."""
+        if self.state is DriveState.NOT_READY_TO_SWITCH_ON:
+            self.state = DriveState.SWITCH_ON_DISABLED
+            return True
+        return False
+
+    @property
+    def enabled(self) -> bool:
+        """True in OPERATION_ENABLED (the ``Enabled`` bit)."""
+        return self.state is DriveState.OPERATION_ENABLED
+
+    @property
+    def faulted(self) -> bool:
+        """True in FAULT or FAULT_REACTION_ACTIVE (the ``Fault`` bit)."""
+        return self.state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+
+    @property
+    def armed(self) -> bool:
+        """True when the watchdog and the guards apply: the state powers the motor."""
+        return self.state in _POWERED
+
+    @property
+    def powered(self) -> bool:
+        """True when the power stage drives current (armed and not in back-EMF mode)."""
+        return self.state in _POWERED and not self.bemf
+
+    def command(self, control: int) -> bool:
+        """Act on one valid setpoint's Control field; return True if the state changed.
+
+        Unknown values (5..15) act like NONE.
+        """
+        state = self.state
+        if control == Control.ENABLE:
+            nxt = _ENABLE_NEXT.get(state)
+            if nxt is None:
+                return False
+            self.state = nxt
+        elif control == Control.DISABLE:
+            if state is DriveState.FAULT or state is DriveState.SWITCH_ON_DISABLED:
+                return False
+            if state is DriveState.NOT_READY_TO_SWITCH_ON:
+                return False
+            self._power_off(DriveState.SWITCH_ON_DISABLED)
+        elif control == Control.FAULT_RESET:
+            if state is not DriveState.FAULT:
+                return False
+            self.fault_code = FaultCode.NONE
+            self._power_off(DriveState.SWITCH_ON_DISABLED)
+        elif control == Control.QUICK_STOP:
+            if state is DriveState.OPERATION_ENABLED:
+                self.state = DriveState.QUICK_STOP_ACTIVE
+                self._qs_elapsed_s = 0.0
+            elif state in _STOPPABLE:
+                self._power_off(DriveState.SWITCH_ON_DISABLED)
+            else:
+                return False
+        else:
+            return False
+        return True
+
+    def trip(self, code: int) -> bool:
+        """Enter FAULT with ``code`` (latched: an existing fault keeps its first code).
+
+        Returns
+        -------
+        bool
+            True if the drive was not already faulted.
+        """
+        if self.state is DriveState.FAULT:
+            return False
+        self.fault_code = FaultCode(code)
+        self._power_off(DriveState.FAULT)
+        return True
+
+    def _power_off(self, state: DriveState) -> None:
+        self.state = state
+        self.current_a = 0.0
+        self.saturated = False
+
+    # -- current loop ---------------------------------------------------------------------
+    def set_setpoint(self, current_a: float) -> None:
+        """Store the host's current setpoint (peak phase current, A)."""
+        self.setpoint_a = current_a
+        self.saturated = abs(current_a) > self.config.current_limit_a and self.powered
+
+    def reference_a(self, pos_m: float, vel_mps: float) -> float:
+        """Current reference for the next plant steps, after saturation and travel limits."""
+        if not self.powered:
+            self.current_a = 0.0
+            return 0.0
+        cfg = self.config
+        limit = cfg.current_limit_a
+        if self.state is DriveState.QUICK_STOP_ACTIVE:
+            ref = -cfg.quick_stop_damping_ns_per_m * vel_mps / cfg.k_f_n_per_a
+        else:
+            ref = self.setpoint_a
+        ref = max(-limit, min(limit, ref))
+        if (pos_m > cfg.travel_max_m and ref > 0) or (pos_m < cfg.travel_min_m and ref < 0):
+            ref = 0.0
+        return ref
+
+    def quick_stop_progress(self, vel_mps: float, elapsed_s: float) -> bool:
+        """Advance a quick stop by ``elapsed_s``; True when it completed (state changed)."""
+        if self.state is not DriveState.QUICK_STOP_ACTIVE:
+            return False
+        self._qs_elapsed_s += elapsed_s
+        cfg = self.config
+        if (
+            abs(vel_mps) < cfg.quick_stop_still_mps
+            or self._qs_elapsed_s >= cfg.quick_stop_timeout_s
+        ):
+            self._power_off(DriveState.SWITCH_ON_DISABLED)
+            return True
+        return False
+
+    # -- encoder and supervision ----------------------------------------------------------
+    def encoder_counts(self, pos_true_m: float) -> int:
+        """Encoder reading in counts of ``encoder_resolution_m`` (floor, like a real scale)."""
+        return math.floor((pos_true_m + self.encoder_offset_m) / self.config.encoder_resolution_m)
+
+    def supervise(self, pos_m: float) -> bool:
+        """Check the travel limits at encoder position ``pos_m``; True if the drive tripped."""
+        cfg = self.config
+        over = max(pos_m - cfg.travel_max_m, cfg.travel_min_m - pos_m)
+        self.limit_active = over > 0.0
+        if over > cfg.overtravel_m and self.armed:
+            return self.trip(FaultCode.TRAVEL_LIMIT)
+        return False
+
+    @property
+    def warning(self) -> bool:
+        """The ``Warning`` bit: current saturation or skew warning."""
+        return self.saturated or self.skew_warning
+
+
+def skew_exceeded(y1_pos_m: float, y2_pos_m: float, limit_m: float) -> bool:
+    """True if the two Y encoders differ by more than ``limit_m``."""
+    return abs(y1_pos_m - y2_pos_m) > limit_m
