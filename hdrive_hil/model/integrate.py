@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from hdrive_hil.model.dynamics import (
 from hdrive_hil.model.params import HDriveParams
 
 #: A current input: a constant ``(i_y1, i_y2, i_x)`` in A or a function of time returning one.
-Currents = Union[Sequence[float], Callable[[float], Sequence[float]]]
+Currents = Sequence[float] | Callable[[float], Sequence[float]]
 
 
 def _current_fn(currents: Currents) -> Callable[[float], Sequence[float]]:
