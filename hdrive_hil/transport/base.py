@@ -104,6 +104,19 @@ def _check_timeout(timeout_s: float, what: str) -> float:
     return value
 
 
+def _log_channel(channel: str, path: Path | None) -> str | int | None:
+    """The channel to record: the name for .log (candump), else a small number or None.
+
+    ASC, BLF and TRC store a channel number (BLF: 16 bits); python-can takes the number from a
+    name's trailing digits ("vcan0" -> 0), which for a loopback bus name may be anything.  None
+    lets the writer use its default channel (1).
+    """
+    if path is not None and path.suffix.lower() == ".log":
+        return channel if channel and not any(c.isspace() for c in channel) else None
+    number = can.util.channel2int(channel)
+    return number if number is not None and 0 <= number <= 254 else None
+
+
 class Transport(abc.ABC):
     """One open CAN bus.
 
@@ -154,7 +167,7 @@ class Transport(abc.ABC):
         self._shutdown_lock = threading.Lock()
         self._log_lock = threading.Lock()
         self._writer: can.io.generic.MessageWriter | None = None
-        self._log_start = time.time()
+        self._log_channel = _log_channel(channel, self.log_path)
         if self.log_path is not None:
             try:
                 self._writer = self._open_log(self.log_path)
@@ -328,8 +341,7 @@ class Transport(abc.ABC):
         if not entry.timestamp:
             entry.timestamp = time.time()
         entry.is_rx = rx and msg.is_rx
-        if entry.channel is None:
-            entry.channel = self.channel
+        entry.channel = self._log_channel
         with self._log_lock:
             writer = self._writer
             if writer is None:

@@ -200,3 +200,13 @@ def test_atexit_closes_logs(tmp_path: Path, unique_channel: str) -> None:
     assert proc.returncode == 3, proc.stderr
     read = list(can.LogReader(path))
     assert [m.arbitration_id for m in read] == [7]
+
+
+@pytest.mark.parametrize("suffix", FORMATS)
+def test_frame_log_with_any_channel_name(tmp_path: Path, unique_channel: str, suffix: str) -> None:
+    """A bus name ending in a big number must not break formats that store a channel number."""
+    channel = f"{unique_channel}-4294967296"
+    path = tmp_path / f"big{suffix}"
+    with open_transport("virtual", channel, log_path=path) as bus:
+        bus.send(MSG)
+    assert [m.arbitration_id for m in can.LogReader(path)] == [0x42]
