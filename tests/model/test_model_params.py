@@ -1,0 +1,137 @@
+"""Parameter file: provenance, validation with one-line messages, perturbation."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from hdrive_hil.errors import ParamsError
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params, params_from_dict
+
+
+def _doc() -> dict:
+    return tomllib.loads(DEFAULT_PARAMS_PATH.read_text(encoding="utf-8"))
+
+
+def test_nominal_file_every_value_has_unit_and_source() -> None:
+    doc = _doc()
+    n = 0
+    for section in doc.values():
+        for entry in section.values():
+            if "value" not in entry:  # a per-axis override table
+                continue
+            n += 1
+            assert set(entry) == {"value", "unit", "source"}
+            assert entry["source"].strip()
+    assert n == 35
+
+
+def test_nominal_values_match_the_thesis() -> None:
+    p = load_params()
+    assert p.motor_x.k_phase_n_per_a == 49.6
+    assert p.motor_x.k_f_n_per_a == pytest.approx(74.4)
+    assert p.motor_y1.pole_pitch_m == 0.012
+    assert p.x_carriage_kg == 9.21
+    # App. B: a_Y = 3.60 per ampere in each of the two Y motors -> 2 K_f / a_Y total Y mass
+    assert p.y_total_kg == pytest.approx(2 * 74.4 / 3.60, rel=2e-3)
+    assert p.friction_y1.viscous_ns_per_m == 16.0
+    assert p.friction_x.coulomb_n == 5.0
+    assert p.limits.max_velocity_mps == 1.0
+    assert p.limits.max_current_a == 4.0
+    assert p.limits.max_skew_m == 0.03
+    # the thesis's arbitrary 0.5 N/m spring is gone
+    assert p.joint_y1.k_y_n_per_m > 1e5 and p.joint_y1.k_x_n_per_m > 1e5
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value", "message"),
+    [
+        ("masses", "beam_kg", -1, "params: masses.beam_kg must be positive, got -1"),
+        ("masses", "x_carriage_kg", 0.0, "params: masses.x_carriage_kg must be positive, got 0"),
+        ("joints", "c_y_ns_per_m", -3.0, "params: joints.c_y_ns_per_m must not be negative"),
+        ("motor", "k_phase_n_per_a", math.inf, "params: motor.k_phase_n_per_a must be finite"),
+        ("friction", "coulomb_n", math.nan, "params: friction.coulomb_n must be finite"),
+        ("friction", "model", "magic", "params: friction.model must be one of"),
+        ("limits", "max_current_a", "4", "params: limits.max_current_a must be a number"),
+    ],
+)
+def test_bad_value_names_the_key(section: str, key: str, value: object, message: str) -> None:
+    doc = _doc()
+    doc[section][key]["value"] = value
+    with pytest.raises(ParamsError) as exc:
+        params_from_dict(doc)
+    assert str(exc.value).startswith(message)
+    assert "\n" not in str(exc.value)
+
+
+def test_missing_key_unit_and_unknown_key() -> None:
+    doc = _doc()
+    del doc["inertias"]["beam_kgm2"]
+    with pytest.raises(ParamsError, match=r"^params: missing inertias\.beam_kgm2$"):
+        params_from_dict(doc)
+    doc = _doc()
+    doc["geometry"]["joint_offset_m"]["unit"] = "mm"
+    with pytest.raises(ParamsError, match=r"geometry\.joint_offset_m must be in 'm'"):
+        params_from_dict(doc)
+    doc = _doc()
+    doc["masses"]["beam_mass"] = {"value": 1.0, "unit": "kg", "source": "typo"}
+    with pytest.raises(ParamsError, match=r"unknown key masses\.beam_mass"):
+        params_from_dict(doc)
+    doc = _doc()
+    del doc["limits"]
+    with pytest.raises(ParamsError, match=r"missing section \[limits\]"):
+        params_from_dict(doc)
+
+
+def test_stroke_must_lie_between_the_joints() -> None:
+    doc = _doc()
+    doc["geometry"]["x_max_m"]["value"] = 0.5
+    with pytest.raises(ParamsError, match="between the joints"):
+        params_from_dict(doc)
+
+
+def test_per_axis_override(tmp_path: Path) -> None:
+    text = DEFAULT_PARAMS_PATH.read_text(encoding="utf-8")
+    text += '\n[motor.y2]\nk_phase_n_per_a = { value = 45.0, unit = "N/A", source = "test" }\n'
+    f = tmp_path / "p.toml"
+    f.write_text(text, encoding="utf-8")
+    p = load_params(f)
+    assert p.motor_y2.k_phase_n_per_a == 45.0
+    assert p.motor_y1.k_phase_n_per_a == 49.6
+    assert p.source == str(f)
+
+
+def test_unreadable_and_malformed_files(tmp_path: Path) -> None:
+    with pytest.raises(ParamsError, match="cannot read"):
+        load_params(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[masses\n", encoding="utf-8")
+    with pytest.raises(ParamsError, match="not valid TOML"):
+        load_params(bad)
+
+
+def test_perturbed_is_deterministic_and_bounded() -> None:
+    p = load_params()
+    a, b, c = p.perturbed(0.1, 7), p.perturbed(0.1, 7), p.perturbed(0.1, 8)
+    assert a == b
+    assert a != c
+    pairs = [
+        (p.beam_kg, a.beam_kg),
+        (p.y1_carriage_kg, a.y1_carriage_kg),
+        (p.beam_kgm2, a.beam_kgm2),
+        (p.motor_y1.k_phase_n_per_a, a.motor_y1.k_phase_n_per_a),
+        (p.friction_x.viscous_ns_per_m, a.friction_x.viscous_ns_per_m),
+        (p.joint_y2.k_y_n_per_m, a.joint_y2.k_y_n_per_m),
+    ]
+    for nominal, pert in pairs:
+        assert 0.9 * nominal <= pert <= 1.1 * nominal
+        assert pert != nominal
+    # independent factors: the two Y motors no longer match
+    assert a.motor_y1.k_phase_n_per_a != a.motor_y2.k_phase_n_per_a
+    assert a.joint_offset_m == p.joint_offset_m and a.limits == p.limits
+    assert p.perturbed(0.0, 3) == p
+    with pytest.raises(ParamsError):
+        p.perturbed(1.5, 0)
