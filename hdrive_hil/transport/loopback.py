@@ -344,6 +344,8 @@ class LoopbackMulticastBus(BusABC):
         Valid datagrams of another channel that shares this group and port (hash collision).
     fd_dropped : int
         FD frames dropped because the bus was opened without ``fd=True``.
+    lost : int
+        Frames missing from other senders' sequence numbers (e.g. a full receive buffer).
     """
 
     def __init__(
@@ -364,7 +366,9 @@ class LoopbackMulticastBus(BusABC):
         self.malformed = 0
         self.foreign = 0
         self.fd_dropped = 0
+        self.lost = 0
         self._sequence = 0
+        self._last_seq: dict[int, int] = {}
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self.channel_info = (
             f"hdrive loopback channel '{name}' ({self.address.group}:{self.address.port} on lo)"
@@ -434,6 +438,12 @@ class LoopbackMulticastBus(BusABC):
             if not self.receive_own_messages:
                 return None
             msg.is_rx = False
+        else:
+            last = self._last_seq.get(dgram.sender_id)
+            gap = 0 if last is None else (dgram.sequence - last - 1) & 0xFFFFFFFF
+            if gap < 0x80000000:  # else a late (reordered) or repeated datagram
+                self.lost += gap
+                self._last_seq[dgram.sender_id] = dgram.sequence
         if msg.is_fd and not self.fd:
             self.fd_dropped += 1
             return None
@@ -546,6 +556,11 @@ class LoopbackTransport(Transport):
     def malformed(self) -> int:
         """Datagrams ignored because they were not valid frames."""
         return self._lbus.malformed
+
+    @property
+    def lost(self) -> int:
+        """Frames missing from other senders' sequence numbers."""
+        return self._lbus.lost
 
     def _send(self, msg: Message, timeout_s: float) -> None:
         self._lbus.send(msg, timeout=timeout_s)

@@ -231,3 +231,22 @@ def test_notifier_on_bus(unique_channel: str) -> None:
             assert got == list(range(10))
         finally:
             notifier.stop()
+
+
+def test_lost_frames_counted_from_sequence_numbers(unique_channel: str) -> None:
+    addr = channel_address(unique_channel)
+    msg = can.Message(arbitration_id=0x10, is_extended_id=False, data=b"s")
+    sequences = {
+        1: [7, 8, 12, 11, 13],  # 3 lost (9-11), 11 arrives late and is not counted again
+        2: [2**32 - 2, 2**32 - 1, 0, 2],  # wraps; 1 lost
+    }
+    with LoopbackMulticastBus(unique_channel) as bus, _raw_sender(addr.group) as raw:
+        for sender, seqs in sequences.items():
+            for seq in seqs:
+                datagram = pack_datagram(msg, bus_id=addr.bus_id, sender_id=sender, sequence=seq)
+                raw.sendto(datagram, (addr.group, addr.port))
+        received = 0
+        while bus.recv(0.2) is not None:
+            received += 1
+        assert received == 9
+        assert bus.lost == 4
