@@ -66,9 +66,11 @@ def test_uniform_case_stays_uniform(params: HDriveParams) -> None:
     case = thesis_cases(params)[0]
     plant = FixedStepPlant(params, x0=case.x0)
     plant.advance(0.5, case.currents)
-    # only the cogging (1.5 N at v / tau = 17 Hz) modulates the velocities, by < 1 %
+    # only the cogging (1.5 N at v / tau) modulates the velocities: Y (41 kg, 17 Hz) by
+    # < 1 %, X (9.2 kg, 8 Hz) by ~3 %
     assert plant.v_y1_mps == pytest.approx(0.2, rel=1e-2)
-    assert plant.v_x_mps == pytest.approx(0.1, rel=1e-2)
+    assert plant.v_x_mps == pytest.approx(0.1, rel=5e-2)
+    assert plant.x_m == pytest.approx(0.15, rel=1e-2)
     assert plant.y1_m == pytest.approx(0.1, rel=1e-3)
 
 
