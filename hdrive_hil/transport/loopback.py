@@ -363,6 +363,7 @@ class LoopbackMulticastBus(BusABC):
         self.receive_own_messages = bool(receive_own_messages)
         self.fd = bool(fd)
         self.sender_id = int.from_bytes(os.urandom(4), "big")
+        self._sender_bytes = self.sender_id.to_bytes(4, "big")
         self.malformed = 0
         self.foreign = 0
         self.fd_dropped = 0
@@ -424,6 +425,8 @@ class LoopbackMulticastBus(BusABC):
 
     def _accept(self, raw: bytes) -> Message | None:
         """Decode and vet one datagram; None when it must be dropped."""
+        if raw[8:12] == self._sender_bytes and not self.receive_own_messages:
+            return None  # our own datagram looped back: skip decoding it
         try:
             dgram = unpack_datagram(raw, channel=self.channel)
         except MalformedDatagramError as err:
