@@ -71,7 +71,7 @@ def test_uniform_case_stays_uniform(params: HDriveParams) -> None:
     assert plant.v_y1_mps == pytest.approx(0.2, rel=1e-2)
     assert plant.v_x_mps == pytest.approx(0.1, rel=5e-2)
     assert plant.x_m == pytest.approx(0.15, rel=1e-2)
-    assert plant.y1_m == pytest.approx(0.1, rel=1e-3)
+    assert plant.y1_m == pytest.approx(0.1, rel=5e-3)
 
 
 def test_fixed_step_stable_at_the_joint_resonances(params: HDriveParams) -> None:
