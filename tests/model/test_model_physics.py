@@ -173,7 +173,9 @@ def test_back_emf_convention(params: HDriveParams) -> None:
     np.testing.assert_allclose(power, m.k_f_n_per_a * 2.0 * v, rtol=1e-12)
     # a 5th harmonic shows up at 5x the electrical frequency in the line voltage
     h5 = back_emf(pos, v, m, h5_ratio=0.05).u_ab - emf.u_ab
-    assert np.max(np.abs(h5)) == pytest.approx(0.05 * math.sqrt(3) * m.k_phase_n_per_a * v, rel=1e-4)
+    assert np.max(np.abs(h5)) == pytest.approx(
+        0.05 * math.sqrt(3) * m.k_phase_n_per_a * v, rel=1e-4
+    )
 
 
 def test_motor_force_ripple_and_cogging(params: HDriveParams) -> None:
