@@ -313,7 +313,10 @@ def _as_state(x: Any, n: int) -> FloatArray:
 
 
 def dynamics(
-    t: float, x: Sequence[float] | FloatArray, u: Sequence[float], params: HDriveParams
+    t: float,
+    x: Sequence[float] | FloatArray,
+    u: Sequence[float] | FloatArray,
+    params: HDriveParams,
 ) -> FloatArray:
     """Right-hand side ``dx/dt`` of the plant (python-control's ``updfcn`` signature).
 
@@ -337,7 +340,7 @@ def dynamics(
     return _rates(core, _as_state(x, 15 if core.lugre else 12), u)
 
 
-def _rates(core: _Core, x: Any, u: Sequence[float]) -> FloatArray:
+def _rates(core: _Core, x: Any, u: Sequence[float] | FloatArray) -> FloatArray:
     a = core.accel(x, float(u[0]), float(u[1]), float(u[2]), 0.0)
     n = 15 if core.lugre else 12
     out = np.empty(n)

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
+from typing import Any
 
 import numpy as np
 import pytest
 
 from hdrive_hil.errors import ModelError
 from hdrive_hil.model import dynamics, linearize, load_params, model_frf, rest_state
-from hdrive_hil.model.frf import find_resonances, frequency_grid, mode_participation
+from hdrive_hil.model.frf import FrfReport, find_resonances, frequency_grid, mode_participation
 from hdrive_hil.model.params import HDriveParams
 
 
@@ -19,12 +21,12 @@ def params() -> HDriveParams:
 
 
 @pytest.fixture(scope="module")
-def report(params: HDriveParams):  # type: ignore[no-untyped-def]
+def report(params: HDriveParams) -> FrfReport:
     return model_frf(params)
 
 
 def test_linearization_matches_jacobian_of_nonlinear_dynamics(params: HDriveParams) -> None:
-    def nofric(f):  # type: ignore[no-untyped-def]
+    def nofric(f: Any) -> Any:
         return dataclasses.replace(f, viscous_ns_per_m=0.0, coulomb_n=0.0, static_n=0.0)
 
     p = dataclasses.replace(params, friction_y1=nofric(params.friction_y1),
@@ -54,22 +56,24 @@ def test_linearization_matches_jacobian_of_nonlinear_dynamics(params: HDrivePara
         assert ss.state_names[3] == "phi" and ss.output_names[-1] == "yaw_rad"
 
 
-def test_first_resonances_match_app_b(report) -> None:  # type: ignore[no-untyped-def]
+def test_first_resonances_match_app_b(report: FrfReport) -> None:
     for p in report.points:
         assert p.first_resonance_hz["x"] == pytest.approx(161.0, rel=0.05)
         assert p.first_resonance_hz["y"] == pytest.approx(110.0, rel=0.05)
     # and independent of the X position (the thesis's observation), within 2 %
-    ys = [p.first_resonance_hz["y"] for p in report.points]
-    xs = [p.first_resonance_hz["x"] for p in report.points]
+    ys = [p.resonances_hz["y"][0] for p in report.points]
+    xs = [p.resonances_hz["x"][0] for p in report.points]
     assert max(ys) / min(ys) < 1.02 and max(xs) / min(xs) < 1.001
 
 
-def test_accel_per_amp_matches_app_b(report) -> None:  # type: ignore[no-untyped-def]
+def test_accel_per_amp_matches_app_b(report: FrfReport) -> None:
     assert report.accel_per_amp["x"] == pytest.approx(8.06, rel=0.02)
     assert report.accel_per_amp["y"] == pytest.approx(3.60, rel=0.02)
 
 
-def test_second_peak_absent_at_centre_and_grows_with_x(params: HDriveParams, report) -> None:  # type: ignore[no-untyped-def]
+def test_second_peak_absent_at_centre_and_grows_with_x(
+    params: HDriveParams, report: FrfReport
+) -> None:
     centre, half, end = report.points
     assert len(centre.resonances_hz["y"]) == 1  # yaw mode invisible by symmetry
     assert len(half.resonances_hz["y"]) == 2 and len(end.resonances_hz["y"]) == 2
@@ -83,7 +87,7 @@ def test_second_peak_absent_at_centre_and_grows_with_x(params: HDriveParams, rep
         assert len(second) == 1
         peaks.append(second[0]["peak_accel_per_amp"])
     assert peaks[0] < 1e-9 * peaks[-1]
-    assert all(b > a for a, b in zip(peaks, peaks[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(peaks))
 
 
 def test_positions_outside_the_stroke_are_refused(params: HDriveParams) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -53,7 +54,7 @@ def test_fixed_step_agrees_with_implicit_on_thesis_cases(params: HDriveParams) -
 
 
 def test_fixed_step_agrees_with_implicit_with_lugre(params: HDriveParams) -> None:
-    def lugre(f):  # type: ignore[no-untyped-def]
+    def lugre(f: Any) -> Any:
         return dataclasses.replace(f, model="lugre")
 
     p = dataclasses.replace(params, friction_y1=lugre(params.friction_y1),
@@ -77,7 +78,7 @@ def test_uniform_case_stays_uniform(params: HDriveParams) -> None:
 def test_fixed_step_stable_at_the_joint_resonances(params: HDriveParams) -> None:
     """Undamped, driven at the Y resonance for 1 s: grows linearly (resonance), not explodes."""
 
-    def j(x):  # type: ignore[no-untyped-def]
+    def j(x: Any) -> Any:
         return dataclasses.replace(x, c_y_ns_per_m=0.0, c_x_ns_per_m=0.0, c_r_nms_per_rad=0.0)
 
     p = dataclasses.replace(params, joint_y1=j(params.joint_y1), joint_y2=j(params.joint_y2))

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import itertools
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
-from hdrive_hil.model import _equations as eq
 from hdrive_hil.model import (
     FixedStepPlant,
     back_emf,
@@ -21,6 +22,7 @@ from hdrive_hil.model import (
     rest_state,
     simulate,
 )
+from hdrive_hil.model import _equations as eq
 from hdrive_hil.model.dynamics import _Core, cogging_energy, friction_force
 from hdrive_hil.model.params import HDriveParams
 
@@ -33,10 +35,10 @@ def params() -> HDriveParams:
 def _conservative(p: HDriveParams) -> HDriveParams:
     """Friction and joint damping off (cogging kept: it is conservative)."""
 
-    def j(x):  # type: ignore[no-untyped-def]
+    def j(x: Any) -> Any:
         return dataclasses.replace(x, c_y_ns_per_m=0.0, c_x_ns_per_m=0.0, c_r_nms_per_rad=0.0)
 
-    def f(x):  # type: ignore[no-untyped-def]
+    def f(x: Any) -> Any:
         return dataclasses.replace(x, viscous_ns_per_m=0.0, coulomb_n=0.0, static_n=0.0)
 
     return dataclasses.replace(
@@ -65,9 +67,9 @@ def test_structured_solve_equals_full_mass_matrix_solve(params: HDriveParams) ->
         s[5] = x
         s[3] = rng.normal() * 0.3  # large yaw: the nonlinear terms matter
         i = rng.normal(size=3)
-        a = core.accel(list(s), *i, 0.0)
+        a = core.accel(list(s), i[0], i[1], i[2], 0.0)
         M = np.array(eq.mass_matrix(*s[:6], *mech), dtype=float)
-        Q = np.array(eq.bias_forces(*s, math.sin(s[3]), math.cos(s[3]), *mech))
+        Q = np.array(eq.bias_forces(*[*s, math.sin(s[3]), math.cos(s[3]), *mech]))
         for k, (qi, axis, vi) in enumerate(((0, "y1", 6), (1, "y2", 7), (5, "x", 11))):
             Q[qi] += motor_force(s[qi], i[k], params.motor(axis))
             Q[qi] -= friction_force(s[vi], params.friction(axis))
@@ -113,7 +115,7 @@ def test_energy_falls_with_damping_and_friction(params: HDriveParams) -> None:
     x0[[6, 7, 8, 11]] = [0.3, 0.3, 0.3, -0.2]
     r = simulate(params, 0.2, (0.0, 0.0, 0.0), x0, t_eval=np.linspace(0, 0.2, 21))
     e = [sum(energy(r.states[:, k], params)) for k in range(21)]
-    assert all(b < a for a, b in zip(e, e[1:], strict=False))
+    assert all(b < a for a, b in itertools.pairwise(e))
 
 
 def test_symmetry_x_centre_equal_currents_no_yaw(params: HDriveParams) -> None:
@@ -133,10 +135,11 @@ def test_symmetry_x_centre_equal_currents_no_yaw(params: HDriveParams) -> None:
 
 
 def test_equal_currents_accelerate_gantry_at_kf_sum_over_total_mass(params: HDriveParams) -> None:
-    p = dataclasses.replace(_conservative(params), **{
+    motors: dict[str, Any] = {
         f"motor_{a}": dataclasses.replace(params.motor(a), cogging_n=0.0, ripple_6th=0.0)
         for a in ("y1", "y2", "x")
-    })  # fmt: skip
+    }
+    p = dataclasses.replace(_conservative(params), **motors)
     i1, i2 = 1.5, 1.5
     d = dynamics(0.0, rest_state(p, 0.0, 0.0), (i1, i2, 0.0), p)
     kf = p.motor_y1.k_f_n_per_a
@@ -207,7 +210,7 @@ def test_friction_models(params: HDriveParams) -> None:
 
 
 def test_lugre_sticks_below_breakaway(params: HDriveParams) -> None:
-    def lugre(f):  # type: ignore[no-untyped-def]
+    def lugre(f: Any) -> Any:
         return dataclasses.replace(f, model="lugre")
 
     p = dataclasses.replace(params, friction_y1=lugre(params.friction_y1),
