@@ -233,6 +233,8 @@ class Emulator:
         self._truth_b_values = {"PositionX": 0.0, "Yaw": 0.0, "Sequence": 0}
         self._last_counter: dict[int, int] = {}
         self._delayed: list[tuple[float, int, can.Message]] = []
+        self._messages: dict[int, can.Message] = {}
+        self._resolution_m = tuple(d.config.encoder_resolution_m for d in self.drives)
         self._delay_seq = 0
         self._fd = config.fd
 
@@ -252,6 +254,8 @@ class Emulator:
         self._last_hb_wall = -math.inf
         self._crashed = False
         self._bus_down = False
+        self._silent = False  # crashed or bus down: neither send nor receive
+        self._steps_done = 0
         self._t0_wall = 0.0
         self._pos_enc = [0.0, 0.0, 0.0]
         self._sampled_vel = [0.0, 0.0, 0.0]
@@ -259,44 +263,49 @@ class Emulator:
     # ----------------------------------------------------------------------------------------
     # sending
     # ----------------------------------------------------------------------------------------
+    def _new_message(self, frame_id: int, data: bytes) -> can.Message:
+        return can.Message(
+            arbitration_id=frame_id,
+            data=data,
+            is_extended_id=False,
+            is_fd=self._fd,
+            bitrate_switch=self._fd,
+        )
+
     def _send(self, frame_id: int, data: bytes, is_e2e: bool) -> None:
-        if self._crashed or self._bus_down:
+        if self._silent:
             return
         faults = self.faults
-        if faults.frame_faults:
-            d = faults.tx(self.plant.t_s, is_e2e)
-            if d.drop:
-                return
-            if d.repeat_counter:
-                last = self._last_counter.get(frame_id)
-                if last is not None:
-                    buf = bytearray(data)
-                    buf[1] = (buf[1] & 0xF0) | last
-                    buf[0] = e2e_crc(frame_id, memoryview(buf)[1:])
-                    data = bytes(buf)
-            if d.corrupt_crc:
-                data = bytes([data[0] ^ 0x5A]) + data[1:]
-            if is_e2e:
-                self._last_counter[frame_id] = data[1] & 0x0F
-            msg = can.Message(
-                arbitration_id=frame_id,
-                data=data,
-                is_extended_id=False,
-                is_fd=self._fd,
-                bitrate_switch=self._fd,
-            )
-            if d.delay_s > 0:
-                self._delay_seq += 1
-                heapq.heappush(self._delayed, (self.clock() + d.delay_s, self._delay_seq, msg))
-                return
-        else:
-            msg = can.Message(
-                arbitration_id=frame_id,
-                data=data,
-                is_extended_id=False,
-                is_fd=self._fd,
-                bitrate_switch=self._fd,
-            )
+        if not faults.frame_faults:
+            # hot path: one prepared Message per identifier, refilled (the transports copy or
+            # serialise it before send() returns)
+            msg = self._messages.get(frame_id)
+            if msg is None:
+                msg = self._messages[frame_id] = self._new_message(frame_id, data)
+            else:
+                msg.data = data
+                msg.dlc = len(data)
+            self._transmit(msg)
+            return
+        d = faults.tx(self._t_s(), is_e2e)
+        if d.drop:
+            return
+        if d.repeat_counter:
+            last = self._last_counter.get(frame_id)
+            if last is not None:
+                buf = bytearray(data)
+                buf[1] = (buf[1] & 0xF0) | last
+                buf[0] = e2e_crc(frame_id, memoryview(buf)[1:])
+                data = bytes(buf)
+        if d.corrupt_crc:
+            data = bytes([data[0] ^ 0x5A]) + data[1:]
+        if is_e2e:
+            self._last_counter[frame_id] = data[1] & 0x0F
+        msg = self._new_message(frame_id, data)
+        if d.delay_s > 0:
+            self._delay_seq += 1
+            heapq.heappush(self._delayed, (self.clock() + d.delay_s, self._delay_seq, msg))
+            return
         self._transmit(msg)
 
     def _transmit(self, msg: can.Message) -> None:
@@ -313,7 +322,7 @@ class Emulator:
         delayed = self._delayed
         while delayed and delayed[0][0] <= now:
             _, _, msg = heapq.heappop(delayed)
-            if not (self._crashed or self._bus_down):
+            if not self._silent:
                 self._transmit(msg)
 
     def _send_encoders(self, counter: int) -> None:
@@ -366,12 +375,18 @@ class Emulator:
     # ----------------------------------------------------------------------------------------
     # the plant and the tick
     # ----------------------------------------------------------------------------------------
+    def _t_s(self) -> float:
+        """Plant time (s), from the step count."""
+        return self._steps_done * self.plant.dt_s
+
     def _sample_encoders(self) -> None:
         plant = self.plant
-        res = [d.config.encoder_resolution_m for d in self.drives]
-        pos = (plant.y1_m, plant.y2_m, plant.x_m)
-        for k, drive in enumerate(self.drives):
-            self._pos_enc[k] = drive.encoder_counts(pos[k]) * res[k]
+        d1, d2, dx = self.drives
+        r1, r2, rx = self._resolution_m
+        enc = self._pos_enc
+        enc[0] = d1.encoder_counts(plant.y1_m) * r1
+        enc[1] = d2.encoder_counts(plant.y2_m) * r2
+        enc[2] = dx.encoder_counts(plant.x_m) * rx
 
     def _advance(self, n_steps: int) -> None:
         """Run ``n_steps`` plant steps with the drives' current loops, ticking on the way."""
@@ -392,6 +407,7 @@ class Emulator:
                 cx = rx + (cx - rx) * ax
                 step(c1 + h1, c2 + h2, cx + hx)
             d1.current_a, d2.current_a, dx.current_a = c1, c2, cx
+            self._steps_done += k
             n_steps -= k
             self._steps_to_tick -= k
             if self._steps_to_tick == 0:
@@ -404,7 +420,7 @@ class Emulator:
         stats.cycles += 1
         cycle = stats.cycles
         plant = self.plant
-        t_s = plant.t_s
+        t_s = self._t_s()
         if self.faults.active:
             for event in self.faults.due(t_s + 1e-9):
                 self._fire(event)
@@ -479,7 +495,7 @@ class Emulator:
         reach = self.bemf_config.amplitude_pitches * motor.pole_pitch_m
         center = _clamp(start, lo + reach, hi - reach) if hi - lo > 2 * reach else 0.5 * (lo + hi)
         motion = HandMotion(
-            center, motor.pole_pitch_m, start, plant.t_s, self._rng_hand, self.bemf_config
+            center, motor.pole_pitch_m, start, self._t_s(), self._rng_hand, self.bemf_config
         )
         self._hand = Hand(motion, m.axis_mass_kg(axis), motor.k_f_n_per_a, self.bemf_config)
         self._hand_axis = axis
@@ -492,7 +508,7 @@ class Emulator:
         item = event.item
         self.stats.faults[event.kind] = self.stats.faults.get(event.kind, 0) + 1
         if event.kind == "crash":
-            self._crashed = True
+            self._crashed = self._silent = True
             for drive in self.drives:  # a crashed controller's power stage is off
                 drive.trip(FaultCode.INTERNAL)
         elif event.kind == "encoder-jump":
@@ -523,14 +539,15 @@ class Emulator:
                     file=sys.stderr,
                 )
         self._bus_down = not up
+        self._silent = self._crashed or self._bus_down
 
     # ----------------------------------------------------------------------------------------
     # receiving
     # ----------------------------------------------------------------------------------------
     def _on_frame(self, msg: can.Message, now: float) -> None:
-        if self._crashed or self._bus_down:
+        if self._silent:
             return
-        if self.faults.frame_faults and self.faults.drop_rx(self.plant.t_s):
+        if self.faults.frame_faults and self.faults.drop_rx(self._t_s()):
             return
         frame_id = msg.arbitration_id
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
@@ -580,9 +597,10 @@ class Emulator:
         wd = self.config.watchdog_s
         if wd <= 0 or self._last_setpoint_wall is None or self._crashed:
             return None
-        if not any(d.armed for d in self.drives):
-            return None
-        return self._last_setpoint_wall + wd
+        d1, d2, dx = self.drives
+        if d1.armed or d2.armed or dx.armed:
+            return self._last_setpoint_wall + wd
+        return None
 
     # ----------------------------------------------------------------------------------------
     # the loop
@@ -600,8 +618,7 @@ class Emulator:
     def _catch_up(self, now: float) -> None:
         plant = self.plant
         target = math.floor((now - self._t0_wall) / plant.dt_s + 1e-9)
-        done = round(plant.t_s / plant.dt_s)
-        behind = target - done
+        behind = target - self._steps_done
         if behind <= 0:
             return
         limit = round(self.max_catch_up_s / plant.dt_s)
@@ -639,8 +656,7 @@ class Emulator:
                 break
             if not lockstep:
                 self._catch_up(now)
-                done = round(self.plant.t_s / dt)
-                wake = self._t0_wall + (done + self._steps_to_tick) * dt
+                wake = self._t0_wall + (self._steps_done + self._steps_to_tick) * dt
             else:
                 wake = now + poll_s
                 last = self._last_setpoint_wall
@@ -681,7 +697,7 @@ class Emulator:
         stats.faults.update({k: v for k, v in self.faults.counts.items() if v})
         with contextlib.suppress(TransportError):
             for _, _, msg in sorted(self._delayed):
-                if not (self._crashed or self._bus_down):
+                if not self._silent:
                     self.transport.send(msg, 0.005)
         self._delayed.clear()
 

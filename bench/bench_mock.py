@@ -1,0 +1,183 @@
+"""Benchmark of the mock drives (``python bench/bench_mock.py``).
+
+1. **Real time**: the mock (a separate process, plant at 10 kHz, cycle 1 kHz) serves a host
+   process that sends a grouped setpoint every 1 ms on the loopback bus.  The mock's CPU use
+   is read from ``/proc/<pid>/stat`` (user + system time) over a steady window after start-up
+   and reported as a fraction of one core (target < 0.35); the whole-life figure from
+   ``resource.getrusage(RUSAGE_CHILDREN)`` after it exits is printed too.
+2. **Lockstep throughput**: the same mock with ``--lockstep``; the host keeps ``window``
+   setpoints in flight and counts complete answers (three encoder frames) per second, i.e.
+   emulated cycles per second of wall time, bus round trip included.
+
+Options: ``--seconds S`` (real-time window, default 5), ``--cycles N`` (lockstep, default 5000),
+``--interface``/``--channel`` (default loopback on a fresh name).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import can
+
+from hdrive_hil.protocol import load_protocol
+from hdrive_hil.transport import open_transport
+
+REPO = Path(__file__).resolve().parents[1]
+ENCODER_IDS = (0x011, 0x012, 0x013)
+
+
+def _cpu_times(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of a process, from /proc/<pid>/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick
+
+
+def _cpu_s(pid: int) -> float:
+    return sum(_cpu_times(pid))
+
+
+def _start(interface: str, channel: str, *args: str) -> subprocess.Popen[bytes]:
+    env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    return subprocess.Popen(
+        [sys.executable, "-m", "firmware_mock", "--interface", interface, "--channel", channel,
+         "--quiet", *args],
+        cwd=REPO, env=env,
+    )  # fmt: skip
+
+
+def _wait_bootup(bus, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = bus.recv(0.1)
+        if msg is not None and msg.arbitration_id == 0x704:
+            return
+    raise SystemExit("bench_mock: the mock did not start")
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5.0)
+
+
+def real_time(interface: str, channel: str, seconds: float) -> None:
+    """CPU use of the mock at 1 kHz real time, with a 1 kHz host."""
+    proto = load_protocol()
+    tx = proto.sender("Setpoint")
+    values = {"Control": 0, "Mode": 0, "CurrentY1": 0.0, "CurrentY2": 0.0, "CurrentX": 0.0}
+    with open_transport(interface, channel) as bus:
+        proc = _start(interface, channel, "--watchdog-ms", "100")
+        try:
+            _wait_bootup(bus)
+            period = 1e-3
+            sent = answers = late = 0
+            warmup_s = 0.5
+            t_start = time.monotonic()
+            t_next = t_start
+            cpu0 = wall0 = None
+            while True:
+                now = time.monotonic()
+                if cpu0 is None and now - t_start >= warmup_s:
+                    cpu0, wall0 = _cpu_times(proc.pid), now
+                    sent = answers = 0
+                if now - t_start >= warmup_s + seconds:
+                    break
+                if now >= t_next:
+                    if now - t_next > period:
+                        late += 1
+                    bus.send(can.Message(arbitration_id=0x010, data=tx.pack(values),
+                                         is_extended_id=False), 0.01)  # fmt: skip
+                    sent += 1
+                    t_next += period
+                    continue
+                msg = bus.recv(max(0.0, t_next - now))
+                if msg is not None and msg.arbitration_id in ENCODER_IDS:
+                    answers += 1
+            cpu1, wall1 = _cpu_times(proc.pid), time.monotonic()
+        finally:
+            _stop(proc)
+    life = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = wall1 - wall0
+    user, system = (cpu1[0] - cpu0[0]) / wall, (cpu1[1] - cpu0[1]) / wall
+    fraction = user + system
+    print(
+        f"real time : {sent} setpoints at 1 kHz over {wall1 - wall0:.2f} s, "
+        f"{answers / 3:.0f} answered ({answers / 3 / max(sent, 1):.1%}), host late {late}"
+    )
+    print(
+        f"real time : mock CPU {fraction:.3f} of one core (target < 0.35; plant 10 kHz, "
+        f"cycle 1 kHz; user {user:.3f} + system {system:.3f}); "
+        f"whole life incl. start-up {life.ru_utime + life.ru_stime:.2f} s CPU"
+    )
+
+
+def lockstep(interface: str, channel: str, cycles: int, window: int) -> None:
+    """Cycles per second of wall time in lockstep, ``window`` setpoints in flight."""
+    proto = load_protocol()
+    tx = proto.sender("Setpoint")
+    values = {"Control": 0, "Mode": 0, "CurrentY1": 0.5, "CurrentY2": 0.5, "CurrentX": 0.2}
+
+    def send() -> None:
+        bus.send(can.Message(arbitration_id=0x010, data=tx.pack(values), is_extended_id=False),
+                 0.01)  # fmt: skip
+
+    with open_transport(interface, channel) as bus:
+        proc = _start(interface, channel, "--lockstep", "--watchdog-ms", "0")
+        try:
+            _wait_bootup(bus)
+            t0 = time.monotonic()
+            cpu0 = _cpu_s(proc.pid)
+            in_flight = 0
+            sent = done = frames = 0
+            while done < cycles:
+                while in_flight < window and sent < cycles:
+                    send()
+                    sent += 1
+                    in_flight += 1
+                msg = bus.recv(1.0)
+                if msg is None:
+                    raise SystemExit(f"bench_mock: lockstep stalled after {done} cycles")
+                if msg.arbitration_id in ENCODER_IDS:
+                    frames += 1
+                    if frames % 3 == 0:
+                        done += 1
+                        in_flight -= 1
+            wall = time.monotonic() - t0
+            cpu = _cpu_s(proc.pid) - cpu0
+        finally:
+            _stop(proc)
+    print(
+        f"lockstep  : {cycles} cycles in {wall:.2f} s = {cycles / wall:,.0f} cycles/s "
+        f"({cycles / wall * 1e-3:.1f}x real time), window {window}, "
+        f"mock CPU {cpu / wall:.2f} of one core"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--cycles", type=int, default=5000)
+    parser.add_argument("--interface", default="loopback")
+    parser.add_argument("--channel", default=None)
+    args = parser.parse_args()
+    channel = args.channel or f"bench-mock-{uuid.uuid4().hex[:8]}"
+    real_time(args.interface, channel, args.seconds)
+    for window in (1, 8):
+        lockstep(args.interface, channel, args.cycles, window)
+
+
+if __name__ == "__main__":
+    main()
