@@ -1,0 +1,174 @@
+"""The per-drive firmware in-process: state machine, current loop, limits, encoder."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from firmware_mock.drive import (
+    Control,
+    Drive,
+    DriveConfig,
+    DriveState,
+    FaultCode,
+    check_enums,
+    skew_exceeded,
+)
+from hdrive_hil.errors import DbcError
+
+S = DriveState
+
+
+def make_drive(**overrides: float) -> Drive:
+    values = dict(current_limit_a=4.0, travel_min_m=0.0, travel_max_m=0.6, k_f_n_per_a=74.4)
+    values.update(overrides)
+    drive = Drive(DriveConfig(name="Y1", **values))  # type: ignore[arg-type]
+    assert drive.state is S.NOT_READY_TO_SWITCH_ON
+    drive.boot()
+    return drive
+
+
+def enabled_drive() -> Drive:
+    drive = make_drive()
+    for _ in range(3):
+        drive.command(Control.ENABLE)
+    assert drive.state is S.OPERATION_ENABLED
+    return drive
+
+
+def test_enums_match_the_dbc(proto) -> None:
+    check_enums(proto)
+
+
+def test_enum_mismatch_is_reported(proto, monkeypatch) -> None:
+    sig = proto.codec("Status_Y1").message.get_signal_by_name("FaultCode")
+    monkeypatch.setattr(sig, "choices", {0: "NONE", 1: "TIMEOUT"})
+    with pytest.raises(DbcError, match="FaultCode"):
+        check_enums(proto)
+
+
+def test_enable_walks_one_state_per_setpoint() -> None:
+    drive = make_drive()
+    assert drive.state is S.SWITCH_ON_DISABLED
+    seen = []
+    for _ in range(5):
+        drive.command(Control.ENABLE)
+        seen.append(drive.state)
+    assert seen == [S.READY_TO_SWITCH_ON, S.SWITCHED_ON] + [S.OPERATION_ENABLED] * 3
+    assert drive.enabled and drive.powered and drive.armed
+
+
+@pytest.mark.parametrize(
+    ("start_steps", "control", "expected"),
+    [
+        (0, Control.DISABLE, S.SWITCH_ON_DISABLED),
+        (1, Control.DISABLE, S.SWITCH_ON_DISABLED),
+        (3, Control.DISABLE, S.SWITCH_ON_DISABLED),
+        (1, Control.QUICK_STOP, S.SWITCH_ON_DISABLED),
+        (2, Control.QUICK_STOP, S.SWITCH_ON_DISABLED),
+        (3, Control.QUICK_STOP, S.QUICK_STOP_ACTIVE),
+        (0, Control.QUICK_STOP, S.SWITCH_ON_DISABLED),
+        (3, Control.FAULT_RESET, S.OPERATION_ENABLED),
+        (3, Control.NONE, S.OPERATION_ENABLED),
+        (3, 9, S.OPERATION_ENABLED),  # unknown values act like NONE
+    ],
+)
+def test_transitions(start_steps: int, control: int, expected: DriveState) -> None:
+    drive = make_drive()
+    for _ in range(start_steps):
+        drive.command(Control.ENABLE)
+    drive.command(control)
+    assert drive.state is expected
+
+
+def test_fault_is_latched_until_fault_reset() -> None:
+    drive = enabled_drive()
+    drive.set_setpoint(2.0)
+    drive.current_a = 2.0
+    assert drive.trip(FaultCode.COMM_TIMEOUT)
+    assert drive.state is S.FAULT and drive.faulted and not drive.powered
+    assert drive.current_a == 0.0 and drive.reference_a(0.3, 0.0) == 0.0
+    assert not drive.trip(FaultCode.SKEW)  # the first code stays
+    for control in (Control.ENABLE, Control.DISABLE, Control.QUICK_STOP, Control.NONE):
+        assert not drive.command(control)
+        assert drive.state is S.FAULT and drive.fault_code is FaultCode.COMM_TIMEOUT
+    assert drive.command(Control.FAULT_RESET)
+    assert drive.state is S.SWITCH_ON_DISABLED and drive.fault_code is FaultCode.NONE
+
+
+def test_quick_stop_brakes_then_switches_off() -> None:
+    drive = enabled_drive()
+    drive.command(Control.QUICK_STOP)
+    ref = drive.reference_a(0.3, 0.5)
+    assert ref < 0  # brakes against the motion
+    assert ref == pytest.approx(-min(4.0, 800.0 * 0.5 / 74.4))
+    assert not drive.quick_stop_progress(0.5, 1e-3)
+    assert drive.quick_stop_progress(0.001, 1e-3)
+    assert drive.state is S.SWITCH_ON_DISABLED
+    drive = enabled_drive()
+    drive.command(Control.QUICK_STOP)
+    assert not drive.quick_stop_progress(0.5, 0.4)
+    assert drive.quick_stop_progress(0.5, 0.2)  # timeout 0.5 s
+
+
+def test_current_loop_is_first_order_with_its_bandwidth() -> None:
+    drive = enabled_drive()
+    drive.set_setpoint(1.0)
+    ref = drive.reference_a(0.3, 0.0)
+    dt = drive.config.dt_s
+    tau_s = 1.0 / (2.0 * math.pi * drive.config.bandwidth_hz)
+    current = 0.0
+    for _ in range(3):
+        current = ref + (current - ref) * drive.alpha
+    assert current == pytest.approx(1.0 - math.exp(-3 * dt / tau_s))
+    assert 0.9 < current < 0.96  # 1.5 kHz: 0.3 ms is ~2.8 time constants
+
+
+def test_saturation_at_the_current_limit_sets_the_warning() -> None:
+    drive = enabled_drive()
+    drive.set_setpoint(6.0)
+    assert drive.reference_a(0.3, 0.0) == 4.0 and drive.warning
+    drive.set_setpoint(-7.0)
+    assert drive.reference_a(0.3, 0.0) == -4.0
+    drive.set_setpoint(3.0)
+    assert not drive.warning
+
+
+def test_travel_limit_blocks_outward_current_then_faults() -> None:
+    drive = enabled_drive()
+    assert not drive.supervise(0.601) and drive.limit_active
+    drive.set_setpoint(2.0)
+    assert drive.reference_a(0.601, 0.0) == 0.0  # further out: refused
+    drive.set_setpoint(-2.0)
+    assert drive.reference_a(0.601, 0.0) == -2.0  # back in: allowed
+    assert drive.supervise(0.6051)
+    assert drive.state is S.FAULT and drive.fault_code is FaultCode.TRAVEL_LIMIT
+    assert drive.supervise(0.3) is False and not drive.limit_active
+
+
+def test_travel_limit_does_not_fault_an_unpowered_drive() -> None:
+    drive = make_drive()
+    assert not drive.supervise(-0.1)
+    assert drive.state is S.SWITCH_ON_DISABLED and drive.limit_active
+
+
+def test_bemf_mode_switches_the_power_stage_off() -> None:
+    drive = enabled_drive()
+    drive.bemf = True
+    drive.set_setpoint(2.0)
+    assert drive.armed and not drive.powered
+    assert drive.reference_a(0.3, 0.1) == 0.0
+
+
+def test_encoder_is_quantised_to_one_micrometre_with_offset() -> None:
+    drive = make_drive()
+    assert drive.encoder_counts(0.1234567) == 123456
+    assert drive.encoder_counts(-0.0000001) == -1
+    drive.encoder_offset_m = 500e-6
+    assert drive.encoder_counts(0.1) == 100500
+
+
+def test_skew() -> None:
+    assert skew_exceeded(0.331, 0.3, 0.03)
+    assert not skew_exceeded(0.329, 0.3, 0.03)
