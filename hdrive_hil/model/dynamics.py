@@ -341,14 +341,11 @@ def dynamics(
 
 
 def _rates(core: _Core, x: Any, u: Sequence[float] | FloatArray) -> FloatArray:
-    a = core.accel(x, float(u[0]), float(u[1]), float(u[2]), 0.0)
-    n = 15 if core.lugre else 12
-    out = np.empty(n)
-    out[:6] = x[6:12]
-    out[6:12] = a[:6]
+    xs = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]  # floats, not numpy
+    a = core.accel(xs, float(u[0]), float(u[1]), float(u[2]), 0.0)
     if core.lugre:
-        out[12:15] = a[6:9]
-    return out
+        return np.array(xs[6:12] + list(a))
+    return np.array(xs[6:12] + list(a[:6]))
 
 
 def outputs(x: Sequence[float] | FloatArray) -> FloatArray:

@@ -13,7 +13,7 @@ from hdrive_hil.errors import ModelError
 from hdrive_hil.model import FixedStepPlant, load_params, rest_state, simulate, thesis_cases
 from hdrive_hil.model.params import HDriveParams
 
-#: stated agreement of the 10 kHz fixed-step plant with Radau (rtol 1e-8) over 0.3 s
+#: stated agreement of the 10 kHz fixed-step plant with the implicit one (rtol 1e-8), 0.3 s
 POS_TOL_M = 5e-6
 VEL_TOL_MPS = 5e-4
 YAW_TOL_RAD = 1e-6
@@ -24,11 +24,11 @@ def params() -> HDriveParams:
     return load_params()
 
 
-def _compare(p: HDriveParams, duration_s: float = 0.3) -> dict[str, float]:
+def _compare(p: HDriveParams, duration_s: float = 0.3, method: str = "LSODA") -> dict[str, float]:
     worst: dict[str, float] = {}
     for case in thesis_cases(p, duration_s):
         t = np.arange(0.0, case.duration_s + 1e-12, 1e-3)
-        ref = simulate(p, case.duration_s, case.currents, case.x0, t_eval=t)
+        ref = simulate(p, case.duration_s, case.currents, case.x0, t_eval=t, method=method)
         plant = FixedStepPlant(p, dt_s=1e-4, x0=case.x0)
         got = [plant.outputs()]
         for _ in t[1:]:
@@ -49,8 +49,9 @@ def _check(worst: dict[str, float]) -> None:
         assert err < tol, f"{key}: {err:.3g} > {tol:g}"
 
 
-def test_fixed_step_agrees_with_implicit_on_thesis_cases(params: HDriveParams) -> None:
-    _check(_compare(params))
+@pytest.mark.parametrize("method", ["LSODA", "Radau"])
+def test_fixed_step_agrees_with_implicit_on_thesis_cases(params: HDriveParams, method: str) -> None:
+    _check(_compare(params, method=method))
 
 
 def test_fixed_step_agrees_with_implicit_with_lugre(params: HDriveParams) -> None:
