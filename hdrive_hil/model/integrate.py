@@ -355,8 +355,9 @@ def thesis_cases(params: HDriveParams, duration_s: float = 0.5) -> list[ThesisCa
     * ``uniform``: gantry moving at 0.2 m/s in Y, X carriage at 0.1 m moving at 0.1 m/s; the
       currents cancel the steady friction, so the motion stays (nearly) uniform.
     * ``accelerated``: from rest at x = 0.1 m, 1 A in each Y motor and 0.5 A in X.
-    * ``sinusoid``: from rest at x = 0.05 m, a small sinusoid of X velocity (X current
-      0.5 A sin(2 pi 5 t), velocity amplitude ~ 1.4 mm/s... a few mm/s), Y at 0.3 A each.
+    * ``sinusoid``: from rest at x = 0.05 m, a small sinusoid of X velocity: X current
+      0.2 A sin(2 pi 5 t) (15 N against 5 N Coulomb: velocity amplitude ~ 40 mm/s, with
+      friction-induced distortion), Y at 0.3 A each.
     """
     from hdrive_hil.model.dynamics import friction_force
 
@@ -372,7 +373,7 @@ def thesis_cases(params: HDriveParams, duration_s: float = 0.5) -> list[ThesisCa
     accel = (1.0, 1.0, 0.5)
 
     def sinus(t: float) -> tuple[float, float, float]:
-        return (0.3, 0.3, 0.5 * math.sin(2.0 * math.pi * 5.0 * t))
+        return (0.3, 0.3, 0.2 * math.sin(2.0 * math.pi * 5.0 * t))
 
     return [
         ThesisCase("uniform", s_uni, lambda _t: uniform, duration_s),

@@ -72,6 +72,8 @@ def plot_second_peak(params: HDriveParams, positions_m: Sequence[float], path: s
     for p in rep.points:
         ax1.semilogx(p.freqs_hz, _accel_db(p.freqs_hz, p.responses["y"]), label=f"x = {p.x_m:g} m")
     ax1.set_xlim(20, 500)
+    ax1.set_xticks([20, 50, 100, 200, 500], ["20", "50", "100", "200", "500"])
+    ax1.minorticks_off()
     ax1.set_xlabel("frequency [Hz]")
     ax1.set_ylabel("|w^2 G| [dB re 1 m/s^2/A]")
     ax1.set_title("Y1 encoder / current, both Y motors driven equally")
@@ -129,3 +131,24 @@ def plot_thesis_cases(params: HDriveParams, path: str | Path, duration_s: float 
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def write_doc_figures(directory: str | Path) -> list[Path]:
+    """Regenerate the figures of ``docs/model.md`` into ``directory``."""
+    from hdrive_hil.model.params import load_params
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    p = load_params()
+    return [
+        plot_frf(model_frf(p), d / "model_frf.png"),
+        plot_second_peak(p, [0.0, 0.1, 0.2, 0.285], d / "model_second_peak.png"),
+        plot_thesis_cases(p, d / "model_thesis_cases.png"),
+    ]
+
+
+if __name__ == "__main__":  # python -m hdrive_hil.model.plotting docs/img
+    import sys
+
+    for path in write_doc_figures(sys.argv[1] if len(sys.argv) > 1 else "docs/img"):
+        print(f"wrote {path}")
