@@ -9,6 +9,7 @@ Equations of motion of the H-drive in minimal coordinates q = (y1, y2, yb, phi, 
 # mypy: ignore-errors
 from math import cos, sin
 
+SYMPY_VERSION = '1.14.0'
 MECH_PARAMS = ('m_c1', 'm_c2', 'm_b', 'm_x', 'J_b', 'J_x', 'd', 'k_y1', 'k_y2', 'c_y1', 'c_y2', 'k_x1', 'k_x2', 'c_x1', 'c_x2', 'k_r1', 'k_r2', 'c_r1', 'c_r2')
 COORDS = ('y1', 'y2', 'yb', 'phi', 'ub', 'x')
 

@@ -185,6 +185,7 @@ def generate() -> str:
         "# fmt: off\n"
         "# mypy: ignore-errors\n"
         "from math import cos, sin\n\n"
+        f"SYMPY_VERSION = {sp.__version__!r}\n"
         f"MECH_PARAMS = {MECH_PARAMS!r}\n"
         f"COORDS = {COORDS!r}\n"
     )

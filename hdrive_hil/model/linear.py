@@ -51,6 +51,22 @@ class StateSpace:
         resp = np.einsum("ij,fjk->ikf", self.H, X) + self.J[:, :, None]
         return np.asarray(resp)
 
+    def discretize(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        """Zero-order-hold discretization ``x[k+1] = Phi x[k] + Gamma u[k]`` (for observers).
+
+        Exact for inputs held over the step (the matrix exponential of the augmented system).
+        """
+        from scipy.linalg import expm
+
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise ModelError(f"discretize: dt_s must be positive, got {dt_s}")
+        n, m = self.G.shape
+        aug = np.zeros((n + m, n + m))
+        aug[:n, :n] = self.F * dt_s
+        aug[:n, n:] = self.G * dt_s
+        e = expm(aug)
+        return e[:n, :n], e[:n, n:]
+
     def modes(self) -> list[tuple[float, float]]:
         """(natural frequency in Hz, damping ratio) of each oscillatory mode, ascending."""
         lam = np.linalg.eigvals(self.F)

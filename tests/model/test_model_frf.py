@@ -56,6 +56,33 @@ def test_linearization_matches_jacobian_of_nonlinear_dynamics(params: HDrivePara
         assert ss.state_names[3] == "phi" and ss.output_names[-1] == "yaw_rad"
 
 
+def test_discretization_matches_fixed_step_plant(params: HDriveParams) -> None:
+    """The observer's discrete model and the nonlinear plant agree for small motions."""
+    from hdrive_hil.model import FixedStepPlant
+
+    def lin(f: Any) -> Any:
+        return dataclasses.replace(f, coulomb_n=0.0, static_n=0.0)
+
+    def nocog(m: Any) -> Any:
+        return dataclasses.replace(m, cogging_n=0.0, ripple_6th=0.0)
+
+    p = dataclasses.replace(params, friction_y1=lin(params.friction_y1),
+                            friction_y2=lin(params.friction_y2), friction_x=lin(params.friction_x),
+                            motor_y1=nocog(params.motor_y1), motor_y2=nocog(params.motor_y2),
+                            motor_x=nocog(params.motor_x))  # fmt: skip
+    ss = linearize(p, 0.2)
+    phi, gam = ss.discretize(1e-4)
+    plant = FixedStepPlant(p, x0=rest_state(p, 0.0, 0.2))
+    x = np.zeros(12)
+    u = np.array([0.02, -0.01, 0.01])
+    for _ in range(500):
+        x = phi @ x + gam @ u
+        plant.step(*u)
+    dev = plant.state - rest_state(p, 0.0, 0.2)
+    np.testing.assert_allclose(dev[[0, 1, 5]], x[[0, 1, 5]], rtol=2e-3, atol=1e-9)
+    assert dev[3] == pytest.approx(x[3], rel=2e-3)
+
+
 def test_first_resonances_match_app_b(report: FrfReport) -> None:
     for p in report.points:
         assert p.first_resonance_hz["x"] == pytest.approx(161.0, rel=0.05)

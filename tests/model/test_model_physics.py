@@ -53,9 +53,28 @@ def _conservative(p: HDriveParams) -> HDriveParams:
 
 @pytest.mark.skipif(importlib.util.find_spec("sympy") is None, reason="needs sympy")
 def test_generated_module_is_up_to_date() -> None:
+    import sympy
+
     from hdrive_hil.model import derive
 
-    assert derive.OUTPUT.read_text(encoding="utf-8") == derive.generate()
+    text = derive.generate()
+    if sympy.__version__ == eq.SYMPY_VERSION:
+        assert derive.OUTPUT.read_text(encoding="utf-8") == text
+        return
+    # another sympy may print differently: compare the functions numerically instead
+    fresh: dict[str, Any] = {}
+    exec(compile(text, "<regenerated>", "exec"), fresh)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        s = list(rng.normal(size=12))
+        mech = list(rng.uniform(0.5, 2.0, size=len(eq.MECH_PARAMS)))
+        trig = [math.sin(s[3]), math.cos(s[3])]
+        np.testing.assert_allclose(
+            fresh["bias_forces"](*s, *trig, *mech), eq.bias_forces(*[*s, *trig, *mech])
+        )
+        np.testing.assert_allclose(
+            fresh["mass_matrix"](*s[:6], *mech), eq.mass_matrix(*[*s[:6], *mech])
+        )
 
 
 def test_structured_solve_equals_full_mass_matrix_solve(params: HDriveParams) -> None:
