@@ -14,6 +14,9 @@ Because all of that is counted in plant time, it is exact and repeatable.
   answered at once with the encoder state at that instant (as a drive answering SYNC does),
   and its currents act from the next plant step on.  If the process is starved for more than
   ``max_catch_up_s`` the plant skips the excess (counted as an overrun) instead of racing.
+  While setpoints arrive every cycle the loop does not wake up for ticks: the next setpoint's
+  catch-up runs the tick that fell due (its frames carry the state at the tick's instant and
+  leave up to one cycle late).  A wake-up costs more CPU on a VM than a cycle's work.
 * **Lockstep**: plant time advances only by valid setpoints, exactly one cycle each.  A
   setpoint is answered with the encoder state at its instant, then its currents act for one
   cycle and the tick at the end of that cycle runs.  Frames therefore depend on nothing but the
@@ -234,6 +237,8 @@ class Emulator:
         self._last_counter: dict[int, int] = {}
         self._delayed: list[tuple[float, int, can.Message]] = []
         self._messages: dict[int, can.Message] = {}
+        #: Frames of ticks run while catching up for an incoming frame, sent after its answer.
+        self._held: list[can.Message] | None = None
         self._resolution_m = tuple(d.config.encoder_resolution_m for d in self.drives)
         self._delay_seq = 0
         self._fd = config.fd
@@ -277,6 +282,9 @@ class Emulator:
             return
         faults = self.faults
         if not faults.frame_faults:
+            if self._held is not None:
+                self._held.append(self._new_message(frame_id, data))
+                return
             # hot path: one prepared Message per identifier, refilled (the transports copy or
             # serialise it before send() returns)
             msg = self._messages.get(frame_id)
@@ -309,6 +317,9 @@ class Emulator:
         self._transmit(msg)
 
     def _transmit(self, msg: can.Message) -> None:
+        if self._held is not None:
+            self._held.append(msg)
+            return
         try:
             self.transport.send(msg, 0.005)
         except TransportError as err:
@@ -649,6 +660,7 @@ class Emulator:
         self.start()
         end = math.inf if self.config.duration_s is None else self._t0_wall + self.config.duration_s
         hb_s = self.timing.heartbeat_s
+        cycle_s = self.timing.cycle_s
         while not stop.stopped:
             now = clock()
             if now >= end:
@@ -657,6 +669,11 @@ class Emulator:
             if not lockstep:
                 self._catch_up(now)
                 wake = self._t0_wall + (self._steps_done + self._steps_to_tick) * dt
+                last = self._last_setpoint_wall
+                if last is not None and now - last < 2.0 * cycle_s:
+                    # setpoints are flowing: the next one's catch-up runs the due tick, so
+                    # do not wake for it (a wake-up costs more CPU here than a cycle's work)
+                    wake += cycle_s
             else:
                 wake = now + poll_s
                 last = self._last_setpoint_wall
@@ -680,9 +697,18 @@ class Emulator:
                 msg = None
             now = clock()
             if msg is not None:
-                if not lockstep:
+                if lockstep:
+                    self._on_frame(msg, now)
+                else:
+                    # catch up, but send the ticks' frames after the answer: one burst per
+                    # cycle wakes the host once (a wake-up of a sleeping peer is what costs
+                    # the sender most CPU on a VM), and the answer goes first
+                    self._held = []
                     self._catch_up(now)
-                self._on_frame(msg, now)
+                    held, self._held = self._held, None
+                    self._on_frame(msg, now)
+                    for frame in held:
+                        self._transmit(frame)
             if self._delayed:
                 self._flush_delayed(now)
             self._check_watchdog(now)
