@@ -2,7 +2,7 @@
 
 Fixed step: ``FixedStepPlant.step`` at 10 kHz (dt = 1e-4 s) with varying currents, median of
 several repeats; target < 20 us, so an emulated 10 kHz plant uses under a quarter of a core.
-Implicit: ``simulate`` (Radau, default tolerances and the thesis's accelerated case),
+Implicit: ``simulate`` (Radau and LSODA at two tolerances, the thesis's accelerated case),
 real-time factor = simulated time / wall time (> 1 is faster than real time).
 
 Run: ``python bench/bench_model.py [--steps N] [--repeats R]``
@@ -83,6 +83,7 @@ def main() -> None:
         ("Radau", 1e-6, 1e-9),
         ("Radau", 1e-8, 1e-11),
         ("LSODA", 1e-6, 1e-9),
+        ("LSODA", 1e-8, 1e-11),  # the default of simulate()
     ):
         rtf, nfev = bench_implicit(args.sim_s, method, rtol, atol)
         print(
