@@ -556,9 +556,17 @@ class Emulator:
     # receiving
     # ----------------------------------------------------------------------------------------
     def _on_frame(self, msg: can.Message, now: float) -> None:
-        if self._silent:
+        if self._crashed:
             return
-        if self.faults.frame_faults and self.faults.drop_rx(self._t_s()):
+        if self._bus_down or (self.faults.frame_faults and self.faults.drop_rx(self._t_s())):
+            # lost on the emulated bus.  In lockstep the host's setpoints are the clock: the
+            # world goes on for the cycle although the firmware never saw the frame
+            if (
+                self.config.lockstep
+                and msg.arbitration_id == self._setpoint_id
+                and not msg.is_extended_id
+            ):
+                self._advance(self.steps_per_cycle)
             return
         frame_id = msg.arbitration_id
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:

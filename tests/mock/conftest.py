@@ -181,6 +181,10 @@ class MockHost:
                 out.append(frame)
         return out
 
+    def stop(self) -> int:
+        """Stop the mock now (SIGTERM); return its exit status."""
+        return _stop(self.proc)
+
     def enable(self, steps: int = 3) -> Answer:
         """ENABLE setpoints until every drive reports Enabled."""
         answer = None
@@ -234,7 +238,9 @@ def mock_host(
         host = MockHost(proto, bus, proc)
         started.append((host, err_path))
         seen: set[str] = set()
-        deadline = time.monotonic() + 20.0
+        # generous: inside user-mode-linux `import can` alone can take ~20 s (python-can pulls
+        # in asammdf, pandas and sympy when they are installed)
+        deadline = time.monotonic() + 120.0
         while len(seen) < 3:
             if proc.poll() is not None:
                 raise AssertionError(f"mock exited at start: {err_path.read_text()}")

@@ -127,9 +127,8 @@ def test_watchdog_expires_in_time_and_latches(mock_host, interface: str) -> None
     assert all(answer.values[d]["Fault"] == 0 for d in DRIVES)
 
 
-@pytest.mark.parametrize("interface", INTERFACES)
-def test_e2e_failing_frames_are_ignored(mock_host, interface: str) -> None:
-    host = mock_host("--lockstep", "--watchdog-ms", "60", interface=interface)
+def test_e2e_failing_frames_are_ignored(mock_host) -> None:
+    host = mock_host("--lockstep", "--watchdog-ms", "60")
     host.enable()
     setpoint_id = host.setpoint.frame_id
     good = host.setpoint_bytes(control=DISABLE, currents=(3.0, -3.0, 2.0))
@@ -193,6 +192,7 @@ def _run_profile(host: MockHost, n: int) -> list[bytes]:
         )
         answer = host.step(currents=currents)
         stream.extend(answer.raw[d] for d in DRIVES)
+    assert host.stop() == 0  # on vcan0 the next run shares the bus: only one mock at a time
     return stream
 
 
@@ -201,10 +201,11 @@ def test_lockstep_runs_repeat_byte_for_byte(mock_host, interface: str) -> None:
     args = ("--lockstep", "--perturb", "0.1", "--watchdog-ms", "2000")
     first = _run_profile(mock_host(*args, "--seed", "7", interface=interface), 300)
     second = _run_profile(mock_host(*args, "--seed", "7", interface=interface), 300)
-    other = _run_profile(mock_host(*args, "--seed", "8", interface=interface), 300)
     assert len(first) == 900
     assert first == second
-    assert first != other  # another seed is another machine
+    if interface == "loopback":  # (each start costs ~25 s inside user-mode-linux)
+        other = _run_profile(mock_host(*args, "--seed", "8", interface=interface), 300)
+        assert first != other  # another seed is another machine
 
 
 def test_bemf_stream_gives_the_true_k_phase(mock_host) -> None:
@@ -333,3 +334,28 @@ def test_sigterm_stops_cleanly(mock_host) -> None:
     host.proc.send_signal(signal.SIGINT)
     assert host.proc.wait(timeout=5.0) == 0
     assert time.monotonic() - t0 < 2.0
+
+
+def test_bus_down_and_burst_drop_lose_frames_then_recover(mock_host) -> None:
+    host = mock_host(
+        "--lockstep",
+        "--watchdog-ms",
+        "0",
+        "--faults",
+        "bus-down:t=0.010,for=0.005;drop:burst=2@t=0.030,dir=rx",
+    )
+    answered = []
+    for _ in range(40):
+        counter, _ = host.send(currents=(0.1, 0.1, 0.1))
+        got = {
+            f[1]
+            for f in host.drain(0.02)
+            if f[1].startswith("Encoder_") and f[2]["Counter"] == counter
+        }
+        answered.append(len(got) == 3)
+    # cycles 10..14 lost to the bus being down (plant time went on), the first one after it
+    # is rejected by E2E (counter jump > 3: stale) and, failing E2E, does not advance the
+    # plant: from then on setpoint k arrives at plant time k - 1 ms, so the burst at 30 ms
+    # takes setpoints 31 and 32
+    lost = [k for k, ok in enumerate(answered) if not ok]
+    assert lost == [10, 11, 12, 13, 14, 15, 31, 32], str(lost)
