@@ -291,7 +291,7 @@ class Emulator:
             if msg is None:
                 msg = self._messages[frame_id] = self._new_message(frame_id, data)
             else:
-                msg.data = data
+                msg.data = data  # type: ignore[assignment]  # bytes work where bytearray does
                 msg.dlc = len(data)
             self._transmit(msg)
             return
@@ -792,8 +792,8 @@ def run_mock(config: MockConfig, stop: StopFlag | None = None, *, quiet: bool = 
             gc.freeze()  # the start-up objects never need scanning again
             stats = emulator.run(stop)
     finally:
-        for signum, old in previous.items():
-            signal.signal(signum, old)
+        for number, old in previous.items():
+            signal.signal(number, old)
     if not quiet:
         mode = "lockstep" if config.lockstep else "real time"
         print(

@@ -359,3 +359,21 @@ def test_bus_down_and_burst_drop_lose_frames_then_recover(mock_host) -> None:
     # takes setpoints 31 and 32
     lost = [k for k, ok in enumerate(answered) if not ok]
     assert lost == [10, 11, 12, 13, 14, 15, 31, 32], str(lost)
+
+
+def test_delay_and_repeated_counters(mock_host) -> None:
+    host = mock_host(
+        "--lockstep", "--watchdog-ms", "0", "--faults", "delay:ms=25;repeat-counter:p=1,t=0.003"
+    )
+    latencies, counters = [], []
+    for _ in range(6):
+        counter, t_sent = host.send()
+        frame = host.wait_for(lambda n, v: n == "Encoder_X", 1.0)
+        assert frame is not None
+        latencies.append(frame[0] - t_sent)
+        counters.append((counter, frame[2]["Counter"]))
+        host.drain(0.005)
+    assert min(latencies) >= 0.025
+    # from plant time 3 ms on every answer repeats the previous answer's counter
+    assert all(sent == got for sent, got in counters[:3])
+    assert all(got == counters[2][1] for _, got in counters[3:])
