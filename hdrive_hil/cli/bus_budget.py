@@ -55,7 +55,8 @@ def bus_budget(rate_hz: float, bitrate: int, fd: bool, data_bitrate: int,
         click.echo(f"  + emulator-only truth ({', '.join(result.emulator_only.messages)}): "
                    f"+{result.emulator_only.load_worst_case:.1%}")
         if result.event_messages:
-            click.echo(f"  event-driven, not in the cyclic load: {', '.join(result.event_messages)}")
+            events = ", ".join(result.event_messages)
+            click.echo(f"  event-driven, not in the cyclic load: {events}")
     if result.load_worst_case > 1.0:
         error = UserError(
             f"bus overloaded: worst-case load {result.load_worst_case:.1%} at {rate_hz:g} Hz"
