@@ -12,7 +12,7 @@ import time
 import can
 import numpy as np
 import pytest
-from conftest import DRIVES, INTERFACES, MockHost
+from mockhost import DRIVES, INTERFACES, MockHost
 
 from firmware_mock.drive import Control, DriveState, FaultCode, Mode
 from hdrive_hil.model.params import load_params

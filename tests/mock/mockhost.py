@@ -1,0 +1,192 @@
+"""The host side of the mock-drive tests (imported by ``conftest.py`` and the tests).
+
+:class:`MockHost` is the test acting as host on a real bus: it sends setpoints through
+``hdrive_hil.protocol`` and ``hdrive_hil.transport`` and collects the mock's frames.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hdrive_hil.protocol.protocol import Protocol
+from hdrive_hil.transport.base import Transport
+
+REPO = Path(__file__).resolve().parents[2]
+VCAN0 = Path("/sys/class/net/vcan0")
+
+#: Interfaces the bus tests run on: loopback here, socketcan on vcan0 inside user-mode-linux.
+INTERFACES = [
+    "loopback",
+    pytest.param(
+        "socketcan",
+        marks=[
+            pytest.mark.vcan,
+            pytest.mark.skipif(not VCAN0.exists(), reason="no /sys/class/net/vcan0"),
+        ],
+    ),
+]
+
+DRIVES = ("Y1", "Y2", "X")
+
+
+@dataclass
+class Answer:
+    """The three encoder answers to one setpoint."""
+
+    counter: int
+    values: dict[str, dict[str, Any]]
+    raw: dict[str, bytes]
+    others: list[tuple[str, dict[str, Any], bytes]] = field(default_factory=list)
+
+
+class MockHost:
+    """The test's side of the bus: sends setpoints, collects the mock's frames.
+
+    Parameters
+    ----------
+    proto : Protocol
+    bus : Transport
+        The host's open bus.
+    proc : subprocess.Popen
+        The mock.
+    """
+
+    def __init__(self, proto: Protocol, bus: Transport, proc: subprocess.Popen[bytes]) -> None:
+        self.proto = proto
+        self.bus = bus
+        self.proc = proc
+        self.tx = proto.sender("Setpoint")
+        self.setpoint = proto.codec("Setpoint")
+        self.names = {c.frame_id: c.name for c in proto.codecs.values()}
+        self.enc_ids = {proto.codec(f"Encoder_{d}").frame_id: d for d in DRIVES}
+        self.frames: list[tuple[float, str, dict[str, Any], bytes]] = []
+
+    # -- sending ---------------------------------------------------------------------------
+    def setpoint_bytes(
+        self, control: int = 0, mode: int = 0, currents: tuple[float, float, float] = (0, 0, 0)
+    ) -> bytes:
+        """A valid setpoint with the next counter."""
+        return self.tx.pack(
+            {
+                "Control": control,
+                "Mode": mode,
+                "CurrentY1": currents[0],
+                "CurrentY2": currents[1],
+                "CurrentX": currents[2],
+            }
+        )
+
+    def send_raw(self, frame_id: int, data: bytes) -> float:
+        """Send one frame; return the monotonic time just after it left."""
+        import can
+
+        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False), 0.1)
+        return time.monotonic()
+
+    def send(
+        self, control: int = 0, mode: int = 0, currents: tuple[float, float, float] = (0, 0, 0)
+    ) -> tuple[int, float]:
+        """Send a valid setpoint; return (its counter, send time)."""
+        data = self.setpoint_bytes(control, mode, currents)
+        return data[1] & 0x0F, self.send_raw(self.setpoint.frame_id, data)
+
+    # -- receiving -------------------------------------------------------------------------
+    def recv(self, timeout_s: float) -> tuple[float, str, dict[str, Any], bytes] | None:
+        """One frame from the mock, decoded (no E2E check), also kept in :attr:`frames`."""
+        msg = self.bus.recv(timeout_s)
+        if msg is None:
+            return None
+        data = bytes(msg.data)
+        name = self.names.get(msg.arbitration_id, f"0x{msg.arbitration_id:x}")
+        try:
+            values = self.proto.decode(msg.arbitration_id, data)
+        except Exception:
+            values = {}
+        frame = (time.monotonic(), name, values, data)
+        self.frames.append(frame)
+        return frame
+
+    def wait_for(
+        self, predicate: Callable[[str, dict[str, Any]], bool], timeout_s: float
+    ) -> tuple[float, str, dict[str, Any], bytes] | None:
+        """The first frame satisfying ``predicate(name, values)`` within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            frame = self.recv(remaining)
+            if frame is not None and predicate(frame[1], frame[2]):
+                return frame
+        return None
+
+    def step(
+        self,
+        control: int = 0,
+        mode: int = 0,
+        currents: tuple[float, float, float] = (0, 0, 0),
+        timeout_s: float = 1.0,
+    ) -> Answer:
+        """Send a setpoint and wait for its three encoder answers (lockstep exchange)."""
+        counter, _ = self.send(control, mode, currents)
+        return self.collect(counter, timeout_s)
+
+    def collect(self, counter: int, timeout_s: float = 1.0) -> Answer:
+        """Wait for the three encoder answers carrying ``counter``."""
+        answer = Answer(counter, {}, {})
+        deadline = time.monotonic() + timeout_s
+        while len(answer.raw) < 3:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise AssertionError(
+                    f"no complete encoder answer to counter {counter}: got {sorted(answer.raw)}"
+                )
+            frame = self.recv(remaining)
+            if frame is None:
+                continue
+            _, name, values, data = frame
+            drive = name.removeprefix("Encoder_") if name.startswith("Encoder_") else None
+            if drive in DRIVES and values.get("Counter") == counter:
+                answer.values[drive] = values
+                answer.raw[drive] = data
+            else:
+                answer.others.append((name, values, data))
+        return answer
+
+    def drain(self, duration_s: float) -> list[tuple[float, str, dict[str, Any], bytes]]:
+        """Collect frames for ``duration_s``."""
+        out = []
+        deadline = time.monotonic() + duration_s
+        while (remaining := deadline - time.monotonic()) > 0:
+            frame = self.recv(remaining)
+            if frame is not None:
+                out.append(frame)
+        return out
+
+    def stop(self) -> int:
+        """Stop the mock now (SIGTERM); return its exit status."""
+        return stop_process(self.proc)
+
+    def enable(self, steps: int = 3) -> Answer:
+        """ENABLE setpoints until every drive reports Enabled."""
+        answer = None
+        for _ in range(steps):
+            answer = self.step(control=1)
+        assert answer is not None
+        return answer
+
+
+def stop_process(proc: subprocess.Popen[bytes]) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5.0)
+    return proc.returncode
