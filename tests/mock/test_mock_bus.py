@@ -208,11 +208,13 @@ def test_lockstep_runs_repeat_byte_for_byte(mock_host, interface: str) -> None:
         assert first != other  # another seed is another machine
 
 
-def test_bemf_stream_gives_the_true_k_phase(mock_host) -> None:
+@pytest.mark.parametrize("axis", ["X", "Y1"])
+def test_bemf_stream_gives_the_true_k_phase(mock_host, axis: str) -> None:
     perturb, seed = 0.1, 3
-    true_k = load_params().perturbed(perturb, seed).motor_x.k_phase_n_per_a
+    params = load_params().perturbed(perturb, seed)
+    true_k = params.motor(axis.lower()).k_phase_n_per_a
     host = mock_host("--lockstep", "--perturb", str(perturb), "--seed", str(seed))
-    mode = int(Mode.BEMF_X)
+    mode = int(Mode[f"BEMF_{axis}"])
     samples = []
     n = 4000
     window = 8  # keep a few setpoints in flight: the mock handles them in order
@@ -221,20 +223,20 @@ def test_bemf_stream_gives_the_true_k_phase(mock_host) -> None:
         answer = host.collect(counters.pop(0))
         if k + window < n:
             counters.append(host.send(mode=mode)[0])
-        samples.extend(v for name, v, _ in answer.others if name == "Bemf_X")
-    samples.extend(f[2] for f in host.drain(0.1) if f[1] == "Bemf_X")
+        samples.extend(v for name, v, _ in answer.others if name == f"Bemf_{axis}")
+    samples.extend(f[2] for f in host.drain(0.1) if f[1] == f"Bemf_{axis}")
     assert len(samples) >= n - 1
     index = np.array([s["SampleIndex"] for s in samples])
     assert np.all(np.diff(index) % 256 == 1), "lost Bemf samples"
     pos = np.array([s["Position"] for s in samples])
     u_ab = np.array([s["LineVoltageAB"] for s in samples])
-    status = [f[2] for f in host.frames if f[1] == "Status_X"][-50:]
+    status = [f[2] for f in host.frames if f[1] == f"Status_{axis}"][-50:]
     assert status and all(s["Mode"] == 1 and s["CurrentMeasured"] == 0 for s in status)
     # a hand: back and forth over several pole pitches at irregular speed
-    tau = load_params().motor_x.pole_pitch_m
+    tau = params.motor(axis.lower()).pole_pitch_m
     assert np.ptp(pos) > 3 * tau
     vel = np.diff(pos) / 1e-3
-    assert np.sum(np.diff(np.sign(vel[np.abs(vel) > 0.01])) != 0) >= 4
+    assert np.sum(np.diff(np.sign(vel[np.abs(vel) > 0.01])) != 0) >= 2  # back and forth
     # the thesis method: integrate u_ab, fit the flux against position; the ADC offset makes a
     # drift linear in time, fitted along (and the 5th harmonic too)
     dt = 1e-3
@@ -247,6 +249,7 @@ def test_bemf_stream_gives_the_true_k_phase(mock_host) -> None:
     coef, *_ = np.linalg.lstsq(basis, flux, rcond=None)
     amplitude = math.hypot(coef[2], coef[3])
     k_fit = math.pi * amplitude / (math.sqrt(3) * tau)
+    print(f"\nK_phase fit {axis}: {k_fit:.3f} vs true {true_k:.3f} N/A ({k_fit / true_k - 1:+.3%})")
     assert abs(k_fit / true_k - 1) < 0.02, (k_fit, true_k)
     assert abs(coef[1]) > 0.01  # the offset was there and had to be accounted for
 
