@@ -329,6 +329,13 @@ class Emulator:
             return
         self.stats.frames_sent += 1
 
+    def _release(self, frames: list[can.Message]) -> None:
+        """Stop holding frames and send ``frames`` back to back."""
+        self._held = None
+        transmit = self._transmit
+        for frame in frames:
+            transmit(frame)
+
     def _flush_delayed(self, now: float) -> None:
         delayed = self._delayed
         while delayed and delayed[0][0] <= now:
@@ -675,7 +682,9 @@ class Emulator:
                 stop.set("duration")
                 break
             if not lockstep:
+                self._held = []
                 self._catch_up(now)
+                self._release(self._held)
                 wake = self._t0_wall + (self._steps_done + self._steps_to_tick) * dt
                 last = self._last_setpoint_wall
                 if last is not None and now - last < 2.0 * cycle_s:
@@ -705,18 +714,19 @@ class Emulator:
                 msg = None
             now = clock()
             if msg is not None:
-                if lockstep:
-                    self._on_frame(msg, now)
-                else:
-                    # catch up, but send the ticks' frames after the answer: one burst per
-                    # cycle wakes the host once (a wake-up of a sleeping peer is what costs
-                    # the sender most CPU on a VM), and the answer goes first
-                    self._held = []
+                # Everything a frame causes goes out as one tight burst after the work, the
+                # answer first and the frames of ticks run while catching up after it: a
+                # sleeping peer is then woken once per cycle, which is what costs the sender
+                # most CPU on a VM.
+                ticks: list[can.Message] = []
+                if not lockstep:
+                    self._held = ticks
                     self._catch_up(now)
-                    held, self._held = self._held, None
-                    self._on_frame(msg, now)
-                    for frame in held:
-                        self._transmit(frame)
+                self._held = []
+                self._on_frame(msg, now)
+                answer = self._held
+                self._release(answer)
+                self._release(ticks)
             if self._delayed:
                 self._flush_delayed(now)
             self._check_watchdog(now)
