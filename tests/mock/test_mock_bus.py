@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
-from mockhost import DRIVES, INTERFACES, MockHost
+from mockhost import DRIVES, INTERFACES, VCAN0, MockHost
 
 from firmware_mock.drive import Control, DriveState, FaultCode, Mode
+from hdrive_hil.errors import TransportError
 from hdrive_hil.model.params import load_params
 from hdrive_hil.protocol.e2e import E2EState
 
@@ -380,3 +382,35 @@ def test_delay_and_repeated_counters(mock_host) -> None:
     # from plant time 3 ms on every answer repeats the previous answer's counter
     assert all(sent == got for sent, got in counters[:3])
     assert all(got == counters[2][1] for _, got in counters[3:])
+
+
+@pytest.mark.vcan
+@pytest.mark.skipif(not VCAN0.exists(), reason="no /sys/class/net/vcan0")
+def test_bus_down_takes_vcan0_down_and_up(mock_host) -> None:
+    host = mock_host(
+        "--watchdog-ms", "0", "--faults", "bus-down:t=0.3,for=0.5", interface="socketcan"
+    )
+    flags = Path("/sys/class/net/vcan0/flags")
+    down_at = up_at = last = None
+    gaps = []
+    # plant time runs at most as fast as the wall clock (slower in a loaded one-CPU guest)
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and not (up_at and last and last > up_at):
+        is_up = bool(int(flags.read_text(), 16) & 0x1)
+        if not is_up and down_at is None:
+            down_at = time.monotonic()
+        if is_up and down_at is not None and up_at is None:
+            up_at = time.monotonic()
+        try:
+            frame = host.recv(0.01)
+        except TransportError:  # reading a downed interface may fail
+            time.sleep(0.01)
+            continue
+        if frame is not None and frame[1] == "Truth_Beam":
+            if last is not None:
+                gaps.append(frame[0] - last)
+            last = frame[0]
+    assert down_at is not None, "vcan0 never went down"
+    assert up_at is not None, "vcan0 never came up again"
+    assert last is not None and last > up_at, "no frames after the bus came back"
+    assert max(gaps) >= 0.5  # silent while down (for=0.5 s of plant time)
