@@ -101,11 +101,22 @@ class BusBudget:
 
     def as_json(self) -> dict[str, Any]:
         """A JSON-ready dict; bit counts for CAN FD are in nominal bit times."""
-        out = asdict(self)
+        out = _rounded(asdict(self))
         out["messages"] = [
-            {**asdict(m), "frame_id": f"{m.frame_id:#05x}"} for m in self.messages
+            {**_rounded(asdict(m)), "frame_id": f"{m.frame_id:#05x}"} for m in self.messages
         ]
         return out
+
+
+def _rounded(value: Any) -> Any:
+    """Floats to 9 significant digits (sums of frame times leave 1e-15 noise)."""
+    if isinstance(value, float):
+        return float(f"{value:.9g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    return value
 
 
 def _frame_time_s(
