@@ -41,5 +41,5 @@ class ModelError(HdriveError):
     """The physical model was asked for something it cannot do (e.g. a failed integration)."""
 
 
-class DriveFault(HdriveError):
+class DriveFaultError(HdriveError):
     """A drive reported a fault, or a safety limit was hit."""

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import json
 import time
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from hdrive_hil.cli._common import bus_options, user_errors
+
+if TYPE_CHECKING:
+    from hdrive_hil.protocol import MessageCodec, Protocol
 
 
 @click.command("dump")
@@ -64,7 +68,8 @@ def dump(interface: str, channel: str | None, fd: bool, count: int | None,
                    f"{stats.malformed} malformed; E2E rejected: {rejected}")
 
 
-def _print_frame(proto, timestamp, frame_id, data, result, as_json):  # type: ignore[no-untyped-def]
+def _print_frame(proto: Protocol, timestamp: float, frame_id: int, data: bytes,
+                 result: tuple[MessageCodec, dict[str, Any]] | None, as_json: bool) -> None:
     codec = proto.by_id.get(frame_id)
     name = codec.name if codec is not None else "?"
     if result is None:

@@ -18,7 +18,6 @@ import re
 import shutil
 import subprocess
 import time
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -27,12 +26,9 @@ can = pytest.importorskip("can")
 
 CHANNEL = "vcan0"
 
+# tests/conftest.py skips every test marked vcan when vcan0 is not up.
 pytestmark = [
     pytest.mark.vcan,
-    pytest.mark.skipif(
-        not Path(f"/sys/class/net/{CHANNEL}").exists(),
-        reason=f"no {CHANNEL} here (run inside user-mode-linux: tools/uml-vcan -- ...)",
-    ),
     pytest.mark.skipif(
         shutil.which("cansend") is None or shutil.which("candump") is None,
         reason="can-utils (cansend, candump) not installed",

@@ -19,7 +19,6 @@ import select
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -28,13 +27,8 @@ can = pytest.importorskip("can")
 
 CHANNEL = "vcan0"
 
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not Path(f"/sys/class/net/{CHANNEL}").exists(),
-        reason=f"no {CHANNEL} here (run inside user-mode-linux: tools/uml-vcan -- ...)",
-    ),
-]
+# tests/conftest.py skips every test marked vcan when vcan0 is not up.
+pytestmark = [pytest.mark.vcan]
 
 #: Frames per message: its minimum, its maximum, zero/mid and random in-range value sets.
 RANDOM_SETS = 5

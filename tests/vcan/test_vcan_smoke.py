@@ -16,13 +16,8 @@ can = pytest.importorskip("can")
 
 CHANNEL = "vcan0"
 
-pytestmark = [
-    pytest.mark.vcan,
-    pytest.mark.skipif(
-        not Path(f"/sys/class/net/{CHANNEL}").exists(),
-        reason=f"no {CHANNEL} here (run inside user-mode-linux: tools/uml-vcan -- ...)",
-    ),
-]
+# tests/conftest.py skips every test marked vcan when vcan0 is not up.
+pytestmark = [pytest.mark.vcan]
 
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 
