@@ -235,10 +235,15 @@ class Emulator:
         self._truth_c_values = {"PositionY1": 0.0, "PositionY2": 0.0, "Sequence": 0}
         self._truth_b_values = {"PositionX": 0.0, "Yaw": 0.0, "Sequence": 0}
         self._last_counter: dict[int, int] = {}
+        #: (drive, its value dict, pack function, frame id) per encoder frame, in bus order.
+        self._enc_plan = tuple(
+            (drive, values, tx.pack_with_counter, tx.codec.frame_id)
+            for drive, values, tx in zip(self.drives, self._enc_values, self._enc_tx, strict=True)
+        )
         self._delayed: list[tuple[float, int, can.Message]] = []
         self._messages: dict[int, can.Message] = {}
         #: Frames of ticks run while catching up for an incoming frame, sent after its answer.
-        self._held: list[can.Message] | None = None
+        self._held: list[can.Message | tuple[int, bytes]] | None = None
         self._resolution_m = tuple(d.config.encoder_resolution_m for d in self.drives)
         self._delay_seq = 0
         self._fd = config.fd
@@ -282,18 +287,11 @@ class Emulator:
             return
         faults = self.faults
         if not faults.frame_faults:
-            if self._held is not None:
-                self._held.append(self._new_message(frame_id, data))
-                return
-            # hot path: one prepared Message per identifier, refilled (the transports copy or
-            # serialise it before send() returns)
-            msg = self._messages.get(frame_id)
-            if msg is None:
-                msg = self._messages[frame_id] = self._new_message(frame_id, data)
+            held = self._held
+            if held is not None:
+                held.append((frame_id, data))
             else:
-                msg.data = data  # type: ignore[assignment]  # bytes work where bytearray does
-                msg.dlc = len(data)
-            self._transmit(msg)
+                self._transmit(self._prepared(frame_id, data))
             return
         d = faults.tx(self._t_s(), is_e2e)
         if d.drop:
@@ -316,6 +314,17 @@ class Emulator:
             return
         self._transmit(msg)
 
+    def _prepared(self, frame_id: int, data: bytes) -> can.Message:
+        """The hot path's Message: one per identifier, refilled (every transport has copied or
+        serialised it when ``send()`` returns, so it can be reused at once)."""
+        msg = self._messages.get(frame_id)
+        if msg is None:
+            msg = self._messages[frame_id] = self._new_message(frame_id, data)
+        else:
+            msg.data = data  # type: ignore[assignment]  # bytes work where bytearray does
+            msg.dlc = len(data)
+        return msg
+
     def _transmit(self, msg: can.Message) -> None:
         if self._held is not None:
             self._held.append(msg)
@@ -329,12 +338,13 @@ class Emulator:
             return
         self.stats.frames_sent += 1
 
-    def _release(self, frames: list[can.Message]) -> None:
+    def _release(self, frames: list[can.Message | tuple[int, bytes]]) -> None:
         """Stop holding frames and send ``frames`` back to back."""
         self._held = None
         transmit = self._transmit
+        prepared = self._prepared
         for frame in frames:
-            transmit(frame)
+            transmit(prepared(*frame) if type(frame) is tuple else frame)  # type: ignore[arg-type]
 
     def _flush_delayed(self, now: float) -> None:
         delayed = self._delayed
@@ -346,16 +356,23 @@ class Emulator:
     def _send_encoders(self, counter: int) -> None:
         plant = self.plant
         vel = (plant.v_y1_mps, plant.v_y2_mps, plant.v_x_mps)
-        for k, drive in enumerate(self.drives):
-            values = self._enc_values[k]
-            values["Enabled"] = 1 if drive.state is DriveState.OPERATION_ENABLED else 0
-            values["Fault"] = 1 if drive.faulted else 0
+        pos = self._pos_enc
+        send = self._send
+        for k, (drive, values, pack, frame_id) in enumerate(self._enc_plan):
+            state = drive.state
+            values["Enabled"] = 1 if state is DriveState.OPERATION_ENABLED else 0
+            values["Fault"] = 1 if state is DriveState.FAULT else 0
             values["LimitActive"] = 1 if drive.limit_active else 0
-            values["Warning"] = 1 if drive.warning else 0
-            values["Position"] = _clamp(self._pos_enc[k], _POS_MIN_M, _POS_MAX_M)
-            values["Velocity"] = _clamp(vel[k], _POS_MIN_M, _POS_MAX_M)
-            tx = self._enc_tx[k]
-            self._send(tx.codec.frame_id, tx.pack_with_counter(values, counter), True)
+            values["Warning"] = 1 if drive.saturated or drive.skew_warning else 0
+            p = pos[k]
+            values["Position"] = (
+                _POS_MAX_M if p > _POS_MAX_M else _POS_MIN_M if p < _POS_MIN_M else p
+            )
+            v = vel[k]
+            values["Velocity"] = (
+                _POS_MAX_M if v > _POS_MAX_M else _POS_MIN_M if v < _POS_MIN_M else v
+            )
+            send(frame_id, pack(values, counter), True)
 
     def _send_status(self, k: int) -> None:
         drive = self.drives[k]
@@ -594,16 +611,17 @@ class Emulator:
         self.stats.setpoints += 1
         self._set_mode(int(values["Mode"]))
         control = int(values["Control"])
-        changed = [drive.command(control) for drive in self.drives]
+        changed = [drive.command(control) for drive in self.drives] if control else None
         d1, d2, dx = self.drives
         d1.set_setpoint(float(values["CurrentY1"]))
         d2.set_setpoint(float(values["CurrentY2"]))
         dx.set_setpoint(float(values["CurrentX"]))
         self._sample_encoders()
         self._send_encoders(int(values["Counter"]))
-        for k in range(3):
-            if changed[k]:
-                self._send_status(k)
+        if changed is not None:
+            for k in range(3):
+                if changed[k]:
+                    self._send_status(k)
         if self.config.lockstep:
             self._advance(self.steps_per_cycle)
 
@@ -718,7 +736,7 @@ class Emulator:
                 # answer first and the frames of ticks run while catching up after it: a
                 # sleeping peer is then woken once per cycle, which is what costs the sender
                 # most CPU on a VM.
-                ticks: list[can.Message] = []
+                ticks: list[can.Message | tuple[int, bytes]] = []
                 if not lockstep:
                     self._held = ticks
                     self._catch_up(now)
