@@ -8,6 +8,9 @@
 2. **Lockstep throughput**: the same mock with ``--lockstep``; the host keeps ``window``
    setpoints in flight and counts complete answers (three encoder frames) per second, i.e.
    emulated cycles per second of wall time, bus round trip included.
+3. **Cycle cost in-process**: the emulator's work per lockstep cycle (decode the setpoint,
+   state machines, 10 plant steps, tick, encode and send 5 frames) on python-can's in-process
+   ``virtual`` bus with no peer, i.e. without the bus's and the scheduler's share.
 
 Options: ``--seconds S`` (real-time window, default 5), ``--cycles N`` (lockstep, default 5000),
 ``--interface``/``--channel`` (default loopback on a fresh name).
@@ -166,6 +169,33 @@ def lockstep(interface: str, channel: str, cycles: int, window: int) -> None:
     )
 
 
+def in_process(cycles: int) -> None:
+    """Per-cycle cost of the emulator itself, on an in-process bus without a peer."""
+    from firmware_mock.config import MockConfig
+    from firmware_mock.emulator import Emulator
+
+    proto = load_protocol()
+    tx = proto.sender("Setpoint")
+    values = {"Control": 0, "Mode": 0, "CurrentY1": 0.5, "CurrentY2": 0.5, "CurrentX": 0.2}
+    msgs = [
+        can.Message(arbitration_id=0x010, data=tx.pack(values), is_extended_id=False)
+        for _ in range(cycles)
+    ]
+    channel = f"bench-inproc-{uuid.uuid4().hex[:8]}"
+    config = MockConfig(interface="virtual", channel=channel, lockstep=True, watchdog_s=0.0)
+    with open_transport("virtual", channel) as bus:
+        emulator = Emulator(config, proto, bus)
+        emulator.start()
+        t0 = time.perf_counter()
+        for msg in msgs:
+            emulator._on_frame(msg, 0.0)
+        elapsed = time.perf_counter() - t0
+    print(
+        f"in-process: {elapsed / cycles * 1e6:.0f} us per lockstep cycle "
+        f"({cycles / elapsed:,.0f} cycles/s of pure emulator work, no peer on the bus)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=5.0)
@@ -177,6 +207,7 @@ def main() -> None:
     real_time(args.interface, channel, args.seconds)
     for window in (1, 8):
         lockstep(args.interface, channel, args.cycles, window)
+    in_process(args.cycles)
 
 
 if __name__ == "__main__":
