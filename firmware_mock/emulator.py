@@ -70,7 +70,7 @@ from firmware_mock.drive import (
 )
 from firmware_mock.faults import FaultInjector, TimedEvent, parse_faults
 from firmware_mock.plant import Machine, build_machine
-from hdrive_hil.errors import TransportError
+from hdrive_hil.errors import DbcError, TransportError
 from hdrive_hil.protocol.e2e import e2e_crc
 
 if TYPE_CHECKING:
@@ -188,7 +188,10 @@ class Emulator:
         dt = self.plant.dt_s
         self.steps_per_cycle = round(timing.cycle_s / dt)
         if self.steps_per_cycle < 1 or abs(self.steps_per_cycle * dt - timing.cycle_s) > 1e-9:
-            raise ValueError(f"cycle {timing.cycle_s} s is not a whole number of plant steps {dt}")
+            raise DbcError(
+                f"Setpoint cycle time {timing.cycle_s} s is not a whole number of plant steps "
+                f"of {dt} s"
+            )
         self.status_every = timing.every(timing.status_s)
         self.heartbeat_every = timing.every(timing.heartbeat_s)
 
