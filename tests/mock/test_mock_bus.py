@@ -95,11 +95,19 @@ def test_enable_sequence_and_currents_move_the_plant(mock_host, interface: str) 
     wait_states(host, {d: (int(DriveState.SWITCH_ON_DISABLED), 0) for d in DRIVES})
 
 
-@pytest.mark.parametrize("interface", INTERFACES)
-def test_watchdog_expires_in_time_and_latches(mock_host, interface: str) -> None:
+@pytest.mark.parametrize(
+    ("interface", "timing"),
+    [
+        ("loopback", "--lockstep"),
+        ("loopback", "real-time"),
+        pytest.param(*INTERFACES[1].values, "--lockstep", marks=INTERFACES[1].marks),
+    ],
+)
+def test_watchdog_expires_in_time_and_latches(mock_host, interface: str, timing: str) -> None:
     watchdog_ms = 5.0
     slack_ms = 10.0 if interface == "loopback" else 30.0  # loaded VM / one-CPU UML guest
-    host = mock_host("--lockstep", "--watchdog-ms", str(watchdog_ms), interface=interface)
+    mode = () if timing == "real-time" else (timing,)
+    host = mock_host(*mode, "--watchdog-ms", str(watchdog_ms), interface=interface)
     for _attempt in range(3):  # the host itself may stall > 5 ms on a loaded machine: retry
         host.step(control=RESET)
         answer = host.enable()
@@ -116,6 +124,10 @@ def test_watchdog_expires_in_time_and_latches(mock_host, interface: str) -> None
     assert frame is not None, "watchdog never tripped"
     elapsed_ms = (frame[0] - t_last) * 1e3
     cycle_ms = 1.0
+    print(
+        f"\nwatchdog {watchdog_ms} ms ({interface}, {timing}): FAULT seen {elapsed_ms:.2f} ms "
+        "after the last valid setpoint"
+    )
     assert watchdog_ms <= elapsed_ms <= watchdog_ms + cycle_ms + slack_ms, elapsed_ms
     wait_states(host, {d: (FAULT, int(FaultCode.COMM_TIMEOUT)) for d in DRIVES})
     # latched: ENABLE does nothing, the answers keep the Fault bit
