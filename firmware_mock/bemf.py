@@ -55,9 +55,6 @@ class BemfConfig:
         Largest ADC offset (drawn per channel in [0.3, 1] of it, random sign).
     noise_v : float
         Standard deviation of the ADC noise.
-    h5_ratio : float
-        5th-harmonic amplitude relative to the fundamental, used when the motor parameters
-        say none (``emf_h5_ratio`` = 0); the motor's own value wins otherwise.
     """
 
     amplitude_pitches: float = 3.0
@@ -72,7 +69,6 @@ class BemfConfig:
     hand_max_force_n: float = 250.0
     adc_offset_max_v: float = 0.25
     noise_v: float = 0.02
-    h5_ratio: float = 0.03
 
 
 class HandMotion:
@@ -208,7 +204,7 @@ class BemfSampler:
         self.motor = motor
         self._rng = rng
         self._noise = config.noise_v
-        self.h5_ratio = motor.emf_h5_ratio if motor.emf_h5_ratio > 0 else config.h5_ratio
+        self.h5_ratio = motor.emf_h5_ratio  # the plant's own, from the parameter file
 
         def offset() -> float:
             magnitude = rng.uniform(0.3, 1.0) * config.adc_offset_max_v

@@ -179,7 +179,7 @@ def test_back_emf_convention(params: HDriveParams) -> None:
     tau = m.pole_pitch_m
     v = 0.3
     pos = np.linspace(0.0, 4 * tau, 4001)
-    emf = back_emf(pos, v, m)
+    emf = back_emf(pos, v, m, h5_ratio=0.0)  # the fundamental alone
     # line voltage amplitude sqrt(3) K_phase |v|
     assert np.max(np.abs(emf.u_ab)) == pytest.approx(math.sqrt(3) * m.k_phase_n_per_a * v, rel=1e-5)
     # its time integral, the line flux, has amplitude sqrt(3) Lambda with K_phase = pi Lambda / tau
