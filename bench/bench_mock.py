@@ -34,7 +34,10 @@ from hdrive_hil.protocol import load_protocol
 from hdrive_hil.transport import open_transport
 
 REPO = Path(__file__).resolve().parents[1]
-ENCODER_IDS = (0x011, 0x012, 0x013)
+_PROTO = load_protocol()
+ENCODER_IDS = tuple(_PROTO.codec(f"Encoder_{d}").frame_id for d in ("Y1", "Y2", "X"))
+SETPOINT_ID = _PROTO.codec("Setpoint").frame_id
+HEARTBEAT_X_ID = _PROTO.codec("Heartbeat_X").frame_id
 
 
 def _cpu_times(pid: int) -> tuple[float, float]:
@@ -61,7 +64,7 @@ def _wait_bootup(bus, timeout_s: float = 20.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         msg = bus.recv(0.1)
-        if msg is not None and msg.arbitration_id == 0x704:
+        if msg is not None and msg.arbitration_id == HEARTBEAT_X_ID:
             return
     raise SystemExit("bench_mock: the mock did not start")
 
@@ -101,7 +104,7 @@ def real_time(interface: str, channel: str, seconds: float) -> None:
                 if now >= t_next:
                     if now - t_next > period:
                         late += 1
-                    bus.send(can.Message(arbitration_id=0x010, data=tx.pack(values),
+                    bus.send(can.Message(arbitration_id=SETPOINT_ID, data=tx.pack(values),
                                          is_extended_id=False), 0.01)  # fmt: skip
                     sent += 1
                     t_next += period
@@ -134,8 +137,8 @@ def lockstep(interface: str, channel: str, cycles: int, window: int) -> None:
     values = {"Control": 0, "Mode": 0, "CurrentY1": 0.5, "CurrentY2": 0.5, "CurrentX": 0.2}
 
     def send() -> None:
-        bus.send(can.Message(arbitration_id=0x010, data=tx.pack(values), is_extended_id=False),
-                 0.01)  # fmt: skip
+        msg = can.Message(arbitration_id=SETPOINT_ID, data=tx.pack(values), is_extended_id=False)
+        bus.send(msg, 0.01)
 
     with open_transport(interface, channel) as bus:
         proc = _start(interface, channel, "--lockstep", "--watchdog-ms", "0")
@@ -178,7 +181,7 @@ def in_process(cycles: int) -> None:
     tx = proto.sender("Setpoint")
     values = {"Control": 0, "Mode": 0, "CurrentY1": 0.5, "CurrentY2": 0.5, "CurrentX": 0.2}
     msgs = [
-        can.Message(arbitration_id=0x010, data=tx.pack(values), is_extended_id=False)
+        can.Message(arbitration_id=SETPOINT_ID, data=tx.pack(values), is_extended_id=False)
         for _ in range(cycles)
     ]
     channel = f"bench-inproc-{uuid.uuid4().hex[:8]}"
