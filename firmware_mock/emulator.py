@@ -342,12 +342,33 @@ class Emulator:
         self.stats.frames_sent += 1
 
     def _release(self, frames: list[can.Message | tuple[int, bytes]]) -> None:
-        """Stop holding frames and send ``frames`` back to back."""
+        """Stop holding frames and send ``frames`` as one burst (``Transport.send_many``: one
+        datagram on the loopback bus, so a sleeping peer is woken once, not per frame)."""
         self._held = None
-        transmit = self._transmit
+        if not frames:
+            return
         prepared = self._prepared
+        seen: set[int] = set()
+        msgs: list[can.Message] = []
         for frame in frames:
-            transmit(prepared(*frame) if type(frame) is tuple else frame)  # type: ignore[arg-type]
+            if type(frame) is tuple:
+                frame_id, data = frame
+                # a prepared Message is reused per identifier: a second frame with the same
+                # identifier in one burst needs its own
+                msg = self._new_message(frame_id, data) if frame_id in seen else prepared(
+                    frame_id, data)
+                seen.add(frame_id)
+            else:
+                msg = frame  # type: ignore[assignment]
+            msgs.append(msg)
+        try:
+            self.transport.send_many(msgs, 0.005)
+        except TransportError as err:
+            self.stats.send_errors += 1
+            if self.stats.send_errors == 1:
+                print(f"firmware_mock: send failed: {err}", file=sys.stderr)
+            return
+        self.stats.frames_sent += len(msgs)
 
     def _flush_delayed(self, now: float) -> None:
         delayed = self._delayed

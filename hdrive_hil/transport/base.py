@@ -22,11 +22,11 @@ import os
 import threading
 import time
 import weakref
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import can
 
@@ -228,11 +228,43 @@ class Transport(abc.ABC):
         ValueError
             ``timeout_s`` is negative or not finite.
         """
+        self._send_checked(self._send, msg, timeout_s)
+        self.stats.sent += 1
+        if self._writer is not None:
+            self._log(msg, rx=False)
+
+    def send_many(self, msgs: Iterable[can.Message], timeout_s: float = 0.05) -> int:
+        """Send frames in order as one burst, e.g. everything one control cycle emits.
+
+        Backends that can (the loopback bus) carry the burst in as few datagrams as possible,
+        which costs one system call and one wake-up of each peer instead of one per frame; the
+        others send frame by frame.  The frames are serialised before this returns, so the
+        caller may reuse the Message objects.  Errors and timeouts as for :meth:`send`; the
+        timeout applies to the burst.
+
+        Returns
+        -------
+        int
+            The number of frames sent.
+        """
+        batch = list(msgs)
+        if not batch:
+            return 0
+        self._send_checked(self._send_batch, batch, timeout_s)
+        self.stats.sent += len(batch)
+        if self._writer is not None:
+            for msg in batch:
+                self._log(msg, rx=False)
+        return len(batch)
+
+    def _send_checked(self, hook: Callable[[Any, float], None], what: Any,
+                      timeout_s: float) -> None:
+        """Run a send hook with the timeout check and python-can errors mapped to ours."""
         timeout = _check_timeout(timeout_s, "send")
         if self._closed:
             raise TransportError(f"send on {self.interface}:{self.channel} after shutdown")
         try:
-            self._send(msg, timeout)
+            hook(what, timeout)
         except can.CanTimeoutError as err:
             self.stats.send_errors += 1
             self.stats.send_timeouts += 1
@@ -249,23 +281,6 @@ class Transport(abc.ABC):
         except (can.CanError, OSError) as err:
             self.stats.send_errors += 1
             raise TransportError(f"send on {self.interface}:{self.channel} failed: {err}") from err
-        self.stats.sent += 1
-        if self._writer is not None:
-            self._log(msg, rx=False)
-
-    def send_many(self, msgs: Iterable[can.Message], timeout_s: float = 0.05) -> int:
-        """Send frames in order, each with ``timeout_s``; stops at the first error.
-
-        Returns
-        -------
-        int
-            The number of frames sent.
-        """
-        count = 0
-        for msg in msgs:
-            self.send(msg, timeout_s)
-            count += 1
-        return count
 
     def recv(self, timeout_s: float) -> can.Message | None:
         """Receive one frame, waiting at most ``timeout_s`` seconds.
@@ -362,6 +377,11 @@ class Transport(abc.ABC):
     @abc.abstractmethod
     def _send(self, msg: can.Message, timeout_s: float) -> None:
         """Hand one frame to the bus, waiting at most ``timeout_s`` (python-can errors ok)."""
+
+    def _send_batch(self, msgs: list[can.Message], timeout_s: float) -> None:
+        """Hand a burst to the bus (default: frame by frame; override to batch)."""
+        for msg in msgs:
+            self._send(msg, timeout_s)
 
     @abc.abstractmethod
     def _recv(self, timeout_s: float) -> can.Message | None:

@@ -19,7 +19,10 @@ The bus is registered as the python-can interface ``hdrive_loopback`` (entry poi
 
 Datagram format
 ---------------
-One CAN frame per UDP datagram, big-endian, a fixed 29-byte header followed by the data::
+A datagram carries one frame record, or several back to back when a burst is sent with
+:meth:`LoopbackMulticastBus.send_batch` (one system call and one wake-up of each peer for
+everything a control cycle emits).  A record is big-endian, a fixed 29-byte header followed by
+the data::
 
     offset size  field
     0      2     magic 0x4844 ("HD")
@@ -37,12 +40,14 @@ One CAN frame per UDP datagram, big-endian, a fixed 29-byte header followed by t
     29     n     data, n == dlc except for remote frames (n == 0)
 
 A datagram that does not follow this layout (short, wrong magic or version, reserved flag bits,
-a length that does not match, an id out of range, an FD length that does not exist, ...) is
-ignored and counted in :attr:`LoopbackMulticastBus.malformed`.
+a length that does not match, an id out of range, an FD length that does not exist, trailing
+bytes that are not a whole record, ...) is ignored as a whole and counted in
+:attr:`LoopbackMulticastBus.malformed`.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import errno
 import logging
@@ -76,6 +81,7 @@ __all__ = [
     "VirtualTransport",
     "channel_address",
     "pack_datagram",
+    "split_records",
     "unpack_datagram",
 ]
 
@@ -288,6 +294,34 @@ def unpack_datagram(datagram: bytes, *, channel: str | None = None) -> Datagram:
     return Datagram(message=message, bus_id=bus_id, sender_id=sender_id, sequence=sequence)
 
 
+def split_records(datagram: bytes) -> list[bytes]:
+    """Cut a datagram into its frame records (see the module docstring).
+
+    Raises
+    ------
+    MalformedDatagramError
+        If the bytes do not divide into whole records.
+    """
+    records = []
+    offset = 0
+    size = HEADER.size
+    end = len(datagram)
+    while offset < end:
+        if end - offset < size:
+            raise MalformedDatagramError(f"{end - offset} trailing bytes, shorter than a header")
+        flags = datagram[offset + 3]
+        length = size + (0 if flags & FLAG_REMOTE else datagram[offset + size - 1])
+        if offset + length > end:
+            raise MalformedDatagramError(f"record of {length} bytes at {offset} overruns the end")
+        records.append(datagram[offset : offset + length])
+        offset += length
+    return records
+
+
+#: Largest datagram :meth:`LoopbackMulticastBus.send_batch` builds (a burst may take several).
+MAX_BATCH_BYTES = 1400
+
+
 def _open_socket(addr: ChannelAddress, rcvbuf: int) -> socket.socket:
     """Create the UDP socket of one bus endpoint, confined to loopback (see module docstring)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
@@ -370,6 +404,7 @@ class LoopbackMulticastBus(BusABC):
         self.lost = 0
         self._sequence = 0
         self._last_seq: dict[int, int] = {}
+        self._pending: collections.deque[Message] = collections.deque()
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self.channel_info = (
             f"hdrive loopback channel '{name}' ({self.address.group}:{self.address.port} on lo)"
@@ -400,10 +435,12 @@ class LoopbackMulticastBus(BusABC):
         return self._socket.fileno()
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        if self._pending:  # the rest of a batched datagram
+            return self._pending.popleft(), False
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         while True:
             try:
-                raw = self._socket.recv(HEADER.size + MAX_DATA + 1)
+                raw = self._socket.recv(MAX_BATCH_BYTES + 1)  # +1: an oversized one is malformed
             except BlockingIOError:
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0:
@@ -419,9 +456,31 @@ class LoopbackMulticastBus(BusABC):
                 raise can.CanOperationError(
                     f"receive failed: {err.strerror or err}", err.errno
                 ) from err
-            msg = self._accept(raw)
+            header_len = HEADER.size
+            if len(raw) >= header_len and len(raw) != header_len + (
+                0 if raw[3] & FLAG_REMOTE else raw[header_len - 1]
+            ):
+                msg = self._accept_batch(raw)
+            else:
+                msg = self._accept(raw)
             if msg is not None:
                 return msg, False
+
+    def _accept_batch(self, raw: bytes) -> Message | None:
+        """Vet a datagram of several records; queue all but the first accepted frame."""
+        if raw[8:12] == self._sender_bytes and not self.receive_own_messages:
+            return None
+        try:
+            records = split_records(raw)
+        except MalformedDatagramError as err:
+            self.malformed += 1
+            LOG.debug("%s: ignored malformed datagram: %s", self.channel, err)
+            return None
+        accepted = [m for m in map(self._accept, records) if m is not None]
+        if not accepted:
+            return None
+        self._pending.extend(accepted[1:])
+        return accepted[0]
 
     def _accept(self, raw: bytes) -> Message | None:
         """Decode and vet one datagram; None when it must be dropped."""
@@ -482,6 +541,43 @@ class LoopbackMulticastBus(BusABC):
             )
         except ValueError as err:
             raise can.CanOperationError(f"invalid frame: {err}", errno.EINVAL) from err
+        self._sendto(data, timeout)
+        self._sequence = (self._sequence + 1) & 0xFFFFFFFF
+
+    def send_batch(self, msgs: Sequence[Message], timeout: float | None = None) -> None:
+        """Send a burst of frames, packed into as few datagrams as :data:`MAX_BATCH_BYTES` allows.
+
+        Each frame keeps its own record and sequence number, so receivers see exactly the
+        frames, in order, that :meth:`send` would have delivered one by one.
+
+        Raises
+        ------
+        can.CanOperationError, can.CanTimeoutError
+            As for :meth:`send`.
+        """
+        chunks: list[bytes] = []
+        size = 0
+        for msg in msgs:
+            if msg.is_fd and not self.fd:
+                raise can.CanOperationError(
+                    f"CAN FD frame on {self.channel}, which was opened without fd=True",
+                    errno.EINVAL,
+                )
+            try:
+                record = pack_datagram(msg, bus_id=self.address.bus_id,
+                                       sender_id=self.sender_id, sequence=self._sequence)
+            except ValueError as err:
+                raise can.CanOperationError(f"invalid frame: {err}", errno.EINVAL) from err
+            if size + len(record) > MAX_BATCH_BYTES and chunks:
+                self._sendto(b"".join(chunks), timeout)
+                chunks, size = [], 0
+            chunks.append(record)
+            size += len(record)
+            self._sequence = (self._sequence + 1) & 0xFFFFFFFF
+        if chunks:
+            self._sendto(b"".join(chunks), timeout)
+
+    def _sendto(self, data: bytes, timeout: float | None) -> None:
         target = (self.address.group, self.address.port)
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         while True:
@@ -499,7 +595,6 @@ class LoopbackMulticastBus(BusABC):
                 raise can.CanOperationError(
                     f"send failed on {self.channel}: {err.strerror or err}", err.errno
                 ) from err
-            self._sequence = (self._sequence + 1) & 0xFFFFFFFF
             return
 
     def shutdown(self) -> None:
@@ -567,6 +662,9 @@ class LoopbackTransport(Transport):
 
     def _send(self, msg: Message, timeout_s: float) -> None:
         self._lbus.send(msg, timeout=timeout_s)
+
+    def _send_batch(self, msgs: list[Message], timeout_s: float) -> None:
+        self._lbus.send_batch(msgs, timeout=timeout_s)
 
     def _recv(self, timeout_s: float) -> Message | None:
         return self._lbus.recv(timeout=timeout_s)
