@@ -12,17 +12,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hdrive_hil.errors import DbcError, HdriveError
-from hdrive_hil.protocol.dbc import message_attribute
+from hdrive_hil.protocol.dbc import DRIVES, message_attribute
 
 if TYPE_CHECKING:
     from hdrive_hil.protocol import Protocol
 
-__all__ = ["DRIVE_NAMES", "NODE_IDS", "BusTiming", "MockConfig", "bus_timing"]
+__all__ = ["DRIVE_NAMES", "BusTiming", "MockConfig", "bus_timing"]
 
-#: The three drives in bus order.
-DRIVE_NAMES: tuple[str, ...] = ("Y1", "Y2", "X")
-#: Node ids (DBC database comment; heartbeat id = 0x700 + node id).
-NODE_IDS: dict[str, int] = {"HOST": 1, "Y1": 2, "Y2": 3, "X": 4}
+#: The three drives in bus order (the protocol's own list).
+DRIVE_NAMES: tuple[str, ...] = DRIVES
 
 
 class MockConfigError(HdriveError):

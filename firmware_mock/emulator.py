@@ -335,11 +335,15 @@ class Emulator:
         try:
             self.transport.send(msg, 0.005)
         except TransportError as err:
-            self.stats.send_errors += 1
-            if self.stats.send_errors == 1:
-                print(f"firmware_mock: send failed: {err}", file=sys.stderr)
+            self._send_failed(err)
             return
         self.stats.frames_sent += 1
+
+    def _send_failed(self, err: TransportError) -> None:
+        """Count a failed send; say so on stderr the first time only."""
+        self.stats.send_errors += 1
+        if self.stats.send_errors == 1:
+            print(f"firmware_mock: send failed: {err}", file=sys.stderr)
 
     def _release(self, frames: list[can.Message | tuple[int, bytes]]) -> None:
         """Stop holding frames and send ``frames`` as one burst (``Transport.send_many``: one
@@ -364,9 +368,7 @@ class Emulator:
         try:
             self.transport.send_many(msgs, 0.005)
         except TransportError as err:
-            self.stats.send_errors += 1
-            if self.stats.send_errors == 1:
-                print(f"firmware_mock: send failed: {err}", file=sys.stderr)
+            self._send_failed(err)
             return
         self.stats.frames_sent += len(msgs)
 

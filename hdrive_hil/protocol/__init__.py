@@ -18,7 +18,6 @@ from hdrive_hil.protocol.protocol import (
     Protocol,
     ReceiverStats,
     load_protocol,
-    values_with_defaults,
 )
 
 __all__ = [
@@ -37,5 +36,4 @@ __all__ = [
     "e2e_crc",
     "load_dbc",
     "load_protocol",
-    "values_with_defaults",
 ]

@@ -6,7 +6,7 @@ there is no module-level global database.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -203,8 +203,3 @@ def load_protocol(dbc_path: str | Path | None = None, compiled: bool = True) -> 
     """
     db = load_dbc(dbc_path)
     return Protocol(db, Path(dbc_path) if dbc_path is not None else None, compiled)
-
-
-def values_with_defaults(codec: MessageCodec, values: Mapping[str, float]) -> dict[str, float]:
-    """``values`` with every missing signal set to 0 (for tools, not for the loop)."""
-    return {name: values.get(name, 0) for name in codec.signal_names}

@@ -530,19 +530,7 @@ class LoopbackMulticastBus(BusABC):
         can.CanTimeoutError
             No room in the send buffer within ``timeout``.
         """
-        if msg.is_fd and not self.fd:
-            raise can.CanOperationError(
-                f"CAN FD frame on {self.channel}, which was opened without fd=True",
-                errno.EINVAL,
-            )
-        try:
-            data = pack_datagram(
-                msg, bus_id=self.address.bus_id, sender_id=self.sender_id, sequence=self._sequence
-            )
-        except ValueError as err:
-            raise can.CanOperationError(f"invalid frame: {err}", errno.EINVAL) from err
-        self._sendto(data, timeout)
-        self._sequence = (self._sequence + 1) & 0xFFFFFFFF
+        self.send_batch((msg,), timeout)
 
     def send_batch(self, msgs: Sequence[Message], timeout: float | None = None) -> None:
         """Send a burst of frames, packed into as few datagrams as :data:`MAX_BATCH_BYTES` allows.
@@ -563,19 +551,23 @@ class LoopbackMulticastBus(BusABC):
                     f"CAN FD frame on {self.channel}, which was opened without fd=True",
                     errno.EINVAL,
                 )
+            if chunks and size + HEADER.size + MAX_DATA > MAX_BATCH_BYTES:
+                self._send_chunks(chunks, timeout)
+                chunks, size = [], 0
             try:
-                record = pack_datagram(msg, bus_id=self.address.bus_id,
-                                       sender_id=self.sender_id, sequence=self._sequence)
+                record = pack_datagram(msg, bus_id=self.address.bus_id, sender_id=self.sender_id,
+                                       sequence=self._sequence + len(chunks))
             except ValueError as err:
                 raise can.CanOperationError(f"invalid frame: {err}", errno.EINVAL) from err
-            if size + len(record) > MAX_BATCH_BYTES and chunks:
-                self._sendto(b"".join(chunks), timeout)
-                chunks, size = [], 0
             chunks.append(record)
             size += len(record)
-            self._sequence = (self._sequence + 1) & 0xFFFFFFFF
         if chunks:
-            self._sendto(b"".join(chunks), timeout)
+            self._send_chunks(chunks, timeout)
+
+    def _send_chunks(self, records: list[bytes], timeout: float | None) -> None:
+        """One datagram of records; their sequence numbers count only once it went out."""
+        self._sendto(b"".join(records), timeout)
+        self._sequence = (self._sequence + len(records)) & 0xFFFFFFFF
 
     def _sendto(self, data: bytes, timeout: float | None) -> None:
         target = (self.address.group, self.address.port)

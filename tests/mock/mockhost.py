@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+from hdrive_hil.protocol.dbc import DRIVES as PROTOCOL_DRIVES
 from hdrive_hil.protocol.protocol import Protocol
 from hdrive_hil.transport.base import Transport
 
@@ -34,7 +35,7 @@ INTERFACES = [
     ),
 ]
 
-DRIVES = ("Y1", "Y2", "X")
+DRIVES = PROTOCOL_DRIVES  # re-exported for the tests
 
 
 @dataclass
