@@ -6,11 +6,12 @@ moves lives in :mod:`hdrive_hil.model`; the bus handling in :mod:`firmware_mock.
 
 State machine
 -------------
-States and fault codes are the DBC's ``State`` and ``FaultCode`` tables (checked against the
-loaded DBC by :func:`check_enums`).  The ``Setpoint.Control`` field is acted on in every valid
-setpoint; ENABLE walks the CiA 402 sequence **one transition per valid setpoint** (as a master
-writing controlword 0x06, 0x07, 0x0F in successive cycles would), so the host sees every state
-and three ENABLE setpoints take a drive from SWITCH_ON_DISABLED to OPERATION_ENABLED:
+States, fault codes and commands are the protocol's enums (:mod:`hdrive_hil.protocol.enums`,
+checked against the DBC's value tables when the protocol loads).  The ``Setpoint.Control``
+field is acted on in every valid setpoint; ENABLE walks the CiA 402 sequence **one
+transition per valid setpoint** (as a master writing controlword 0x06, 0x07, 0x0F in
+successive cycles would), so the host sees every state and three ENABLE setpoints take a
+drive from SWITCH_ON_DISABLED to OPERATION_ENABLED:
 
 =====================  ===================  ===========  ===========  ===================
 state \\ control        ENABLE               DISABLE      FAULT_RESET  QUICK_STOP
@@ -43,10 +44,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import TYPE_CHECKING
 
-from hdrive_hil.errors import DbcError
+from hdrive_hil.protocol.enums import Control, DriveState, FaultCode, Mode
+from hdrive_hil.protocol.enums import check_enums as _check_enums
 
 if TYPE_CHECKING:
     from hdrive_hil.protocol import Protocol
@@ -63,81 +64,10 @@ __all__ = [
 ]
 
 
-class DriveState(IntEnum):
-    """CiA 402-like power state (DBC ``Status_*.State``)."""
-
-    NOT_READY_TO_SWITCH_ON = 0
-    SWITCH_ON_DISABLED = 1
-    READY_TO_SWITCH_ON = 2
-    SWITCHED_ON = 3
-    OPERATION_ENABLED = 4
-    QUICK_STOP_ACTIVE = 5
-    FAULT_REACTION_ACTIVE = 6
-    FAULT = 7
-
-
-class FaultCode(IntEnum):
-    """Latched fault code (DBC ``Status_*.FaultCode``)."""
-
-    NONE = 0
-    COMM_TIMEOUT = 1
-    SKEW = 2
-    TRAVEL_LIMIT = 3
-    OVERCURRENT = 4
-    OVERTEMPERATURE = 5
-    ENCODER = 6
-    DC_BUS = 7
-    E_STOP = 8
-    INTERNAL = 9
-
-
-class Control(IntEnum):
-    """State-machine command (DBC ``Setpoint.Control``)."""
-
-    NONE = 0
-    ENABLE = 1
-    DISABLE = 2
-    FAULT_RESET = 3
-    QUICK_STOP = 4
-
-
-class Mode(IntEnum):
-    """Operating mode (DBC ``Setpoint.Mode``)."""
-
-    CURRENT = 0
-    BEMF_Y1 = 1
-    BEMF_Y2 = 2
-    BEMF_X = 3
-
-
-#: (message, signal, enum) triples that must match the DBC's value tables.
-_ENUM_SIGNALS: tuple[tuple[str, str, type[IntEnum]], ...] = (
-    ("Status_Y1", "State", DriveState),
-    ("Status_Y1", "FaultCode", FaultCode),
-    ("Setpoint", "Control", Control),
-    ("Setpoint", "Mode", Mode),
-)
-
-
 def check_enums(proto: Protocol) -> None:
-    """Check that the enums here equal the DBC's ``VAL_`` tables.
-
-    The DBC is the protocol; this makes a DBC edit that renumbers a state or a fault code fail
-    at start-up instead of making the mock speak a different protocol.
-
-    Raises
-    ------
-    DbcError
-        If a table differs.
-    """
-    for message, signal, enum in _ENUM_SIGNALS:
-        sig = proto.codec(message).message.get_signal_by_name(signal)
-        choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
-        expected = {int(m.value): m.name for m in enum}
-        if choices != expected:
-            raise DbcError(
-                f"DBC {message}.{signal} value table {choices} differs from the mock's {expected}"
-            )
+    """Check the protocol's enums against the loaded DBC (see
+    :func:`hdrive_hil.protocol.enums.check_enums`; ``load_protocol`` already does this)."""
+    _check_enums(proto.db)
 
 
 @dataclass(frozen=True)

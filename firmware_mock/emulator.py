@@ -359,8 +359,11 @@ class Emulator:
                 frame_id, data = frame
                 # a prepared Message is reused per identifier: a second frame with the same
                 # identifier in one burst needs its own
-                msg = self._new_message(frame_id, data) if frame_id in seen else prepared(
-                    frame_id, data)
+                msg = (
+                    self._new_message(frame_id, data)
+                    if frame_id in seen
+                    else prepared(frame_id, data)
+                )
                 seen.add(frame_id)
             else:
                 msg = frame  # type: ignore[assignment]

@@ -12,6 +12,19 @@ Typical use::
 from hdrive_hil.protocol.codec import MessageCodec, SignalLayout
 from hdrive_hil.protocol.dbc import DRIVES, EMULATOR_ID_RANGE, default_dbc_path, load_dbc
 from hdrive_hil.protocol.e2e import E2ECounters, E2EState, crc8_sae_j1850, e2e_crc
+from hdrive_hil.protocol.enums import (
+    AXES,
+    AXIS_INDEX,
+    Control,
+    DriveState,
+    EStopReason,
+    EStopSource,
+    FaultCode,
+    Mode,
+    NodeState,
+    StatusMode,
+    check_enums,
+)
 from hdrive_hil.protocol.protocol import (
     E2ESender,
     FrameReceiver,
@@ -21,16 +34,27 @@ from hdrive_hil.protocol.protocol import (
 )
 
 __all__ = [
+    "AXES",
+    "AXIS_INDEX",
     "DRIVES",
     "EMULATOR_ID_RANGE",
+    "Control",
+    "DriveState",
     "E2ECounters",
     "E2ESender",
     "E2EState",
+    "EStopReason",
+    "EStopSource",
+    "FaultCode",
     "FrameReceiver",
     "MessageCodec",
+    "Mode",
+    "NodeState",
     "Protocol",
     "ReceiverStats",
     "SignalLayout",
+    "StatusMode",
+    "check_enums",
     "crc8_sae_j1850",
     "default_dbc_path",
     "e2e_crc",

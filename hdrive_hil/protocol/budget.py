@@ -168,8 +168,9 @@ def bus_budget(
             continue
         worst, plain = _frame_time_s(message, bitrate, fd, data_bitrate)
         loads.append(
-            MessageLoad(message.name, message.frame_id, traffic_class(db, message), frames,
-                        worst, plain)
+            MessageLoad(
+                message.name, message.frame_id, traffic_class(db, message), frames, worst, plain
+            )
         )
     operational = [m for m in loads if m.traffic == "Operational"]
     time_worst = sum(m.frames_per_cycle * m.time_worst_s for m in operational)

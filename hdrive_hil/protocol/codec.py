@@ -139,12 +139,15 @@ def _bounds(s: SignalLayout) -> tuple[float, float]:
     return lo, hi
 
 
-def _python_source(length: int, layouts: tuple[SignalLayout, ...], payload: list[int],
-                   frame_id: int, e2e: bool) -> str:
+def _python_source(
+    length: int, layouts: tuple[SignalLayout, ...], payload: list[int], frame_id: int, e2e: bool
+) -> str:
     """Source of the pure-Python backend: same contract as the C ``Layout``."""
-    out = ["def decode_fields(data):",
-           f"    if len(data) != {length}:",
-           f"        raise ValueError(f'expected {length} bytes, got {{len(data)}}')"]
+    out = [
+        "def decode_fields(data):",
+        f"    if len(data) != {length}:",
+        f"        raise ValueError(f'expected {length} bytes, got {{len(data)}}')",
+    ]
     has_le = any(not s.big_endian for s in layouts)
     has_be = any(s.big_endian for s in layouts)
     if has_le:
@@ -154,10 +157,13 @@ def _python_source(length: int, layouts: tuple[SignalLayout, ...], payload: list
     for i, s in enumerate(layouts):
         out.append(f"    r{i} = ({'be' if s.big_endian else 'le'} >> {s.shift}) & {s.mask:#x}")
         if s.is_signed:
-            out += [f"    if r{i} & {1 << (s.length - 1):#x}:",
-                    f"        r{i} -= {1 << s.length:#x}"]
-    out.append("    return (" + "".join(f"{_value_expr(i, s)}, " for i, s in enumerate(layouts))
-               + ")")
+            out += [
+                f"    if r{i} & {1 << (s.length - 1):#x}:",
+                f"        r{i} -= {1 << s.length:#x}",
+            ]
+    out.append(
+        "    return (" + "".join(f"{_value_expr(i, s)}, " for i, s in enumerate(layouts)) + ")"
+    )
 
     def packer(name: str, indices: list[int], args: str, counter: bool) -> list[str]:
         body = [f"def {name}({args}):"]
@@ -170,9 +176,11 @@ def _python_source(length: int, layouts: tuple[SignalLayout, ...], payload: list
         for i in indices:
             s = layouts[i]
             lo, hi = _bounds(s)
-            body += [f"    if not {lo!r} <= v{i} <= {hi!r}:",
-                     f"        raise ValueError({i}, v{i})",
-                     f"    r{i} = {_raw_expr(i, s)}"]
+            body += [
+                f"    if not {lo!r} <= v{i} <= {hi!r}:",
+                f"        raise ValueError({i}, v{i})",
+                f"    r{i} = {_raw_expr(i, s)}",
+            ]
             term = f"((r{i} & {s.mask:#x}) << {s.shift})"
             (be_terms if s.big_endian else le_terms).append(term)
         le = " | ".join(le_terms) or "0"
@@ -184,9 +192,11 @@ def _python_source(length: int, layouts: tuple[SignalLayout, ...], payload: list
             body.append(f"    acc = _from_bytes(({le}).to_bytes({length}, 'little'), 'big')")
             image = f"acc.to_bytes({length}, 'big')"
         if counter:
-            body += [f"    data = bytearray({image})",
-                     f"    data[0] = _crc({frame_id}, memoryview(data)[1:])",
-                     "    return bytes(data)"]
+            body += [
+                f"    data = bytearray({image})",
+                f"    data[0] = _crc({frame_id}, memoryview(data)[1:])",
+                "    return bytes(data)",
+            ]
         else:
             body.append(f"    return {image}")
         return body
@@ -194,17 +204,20 @@ def _python_source(length: int, layouts: tuple[SignalLayout, ...], payload: list
     out += packer("encode_fields", list(range(len(layouts))), "values", counter=False)
     if e2e:
         out += packer("pack_e2e", payload, "values, counter", counter=True)
-        out += ["def check_decode(data, last_counter, max_delta):",
-                f"    code = _check({frame_id}, {length}, data, last_counter, max_delta)",
-                "    return code if code else decode_fields(data)"]
+        out += [
+            "def check_decode(data, last_counter, max_delta):",
+            f"    code = _check({frame_id}, {length}, data, last_counter, max_delta)",
+            "    return code if code else decode_fields(data)",
+        ]
     return "\n".join(out) + "\n"
 
 
 class _PythonLayout:
     """Pure-Python backend with the C ``Layout``'s methods (used when it is not built)."""
 
-    def __init__(self, message: Message, layouts: tuple[SignalLayout, ...], payload: list[int],
-                 e2e: bool) -> None:
+    def __init__(
+        self, message: Message, layouts: tuple[SignalLayout, ...], payload: list[int], e2e: bool
+    ) -> None:
         env = {"_from_bytes": int.from_bytes, "_crc": e2e_crc, "_check": e2e_check_code}
         fns = _compile(_python_source(message.length, layouts, payload, message.frame_id, e2e), env)
         self.decode_fields: Callable[[bytes], tuple[Any, ...]] = fns["decode_fields"]
@@ -217,8 +230,13 @@ def _not_e2e(*_args: Any) -> Any:
     raise TypeError("message is not E2E protected")
 
 
-def _compiled_layout(message: Message, layouts: tuple[SignalLayout, ...], e2e: bool,
-                     crc_index: int, counter_index: int) -> Any | None:
+def _compiled_layout(
+    message: Message,
+    layouts: tuple[SignalLayout, ...],
+    e2e: bool,
+    crc_index: int,
+    counter_index: int,
+) -> Any | None:
     """The C ``Layout`` for this message, or None if the extension is not built or cannot."""
     if message.length > 8:
         return None
@@ -230,10 +248,21 @@ def _compiled_layout(message: Message, layouts: tuple[SignalLayout, ...], e2e: b
     for s in layouts:
         lo, hi = _bounds(s)
         int_result = isinstance(s.scale, int) and isinstance(s.offset, int)
-        specs.append((s.shift, s.length, int(s.is_signed), int(s.big_endian), int(s.is_identity),
-                      int(int_result), float(s.scale), float(s.offset), lo, hi))
-    return _fastcodec.Layout(message.length, specs, e2e, message.frame_id, crc_index,
-                             counter_index)
+        specs.append(
+            (
+                s.shift,
+                s.length,
+                int(s.is_signed),
+                int(s.big_endian),
+                int(s.is_identity),
+                int(int_result),
+                float(s.scale),
+                float(s.offset),
+                lo,
+                hi,
+            )
+        )
+    return _fastcodec.Layout(message.length, specs, e2e, message.frame_id, crc_index, counter_index)
 
 
 def compiled_available() -> bool:
@@ -284,8 +313,11 @@ class MessageCodec:
         self.is_e2e = _has_e2e_layout(message)
         self.crc_index = self.signal_names.index("CRC") if self.is_e2e else -1
         self.counter_index = self.signal_names.index("Counter") if self.is_e2e else -1
-        payload = [i for i in range(len(self.signal_names))
-                   if i not in (self.crc_index, self.counter_index)]
+        payload = [
+            i
+            for i in range(len(self.signal_names))
+            if i not in (self.crc_index, self.counter_index)
+        ]
         self.payload_names: tuple[str, ...] = tuple(self.signal_names[i] for i in payload)
         try:
             self.layouts: tuple[SignalLayout, ...] = signal_layouts(message)
@@ -296,11 +328,13 @@ class MessageCodec:
             return
         impl = None
         if compiled:
-            impl = _compiled_layout(message, self.layouts, self.is_e2e, self.crc_index,
-                                    self.counter_index)
+            impl = _compiled_layout(
+                message, self.layouts, self.is_e2e, self.crc_index, self.counter_index
+            )
         self.backend = "c" if impl is not None else "python"
-        self._impl = impl if impl is not None else _PythonLayout(
-            message, self.layouts, payload, self.is_e2e)
+        self._impl = (
+            impl if impl is not None else _PythonLayout(message, self.layouts, payload, self.is_e2e)
+        )
         # Hot-path entry points: the backend's own callables, no wrapper frame.
         self.raw_decode_fields: Callable[[bytes], tuple[Any, ...]] = self._impl.decode_fields
         self.raw_check_decode: Callable[[bytes, int, int], Any] = self._impl.check_decode
@@ -322,8 +356,10 @@ class MessageCodec:
         if isinstance(err, ValueError) and len(err.args) == 2 and isinstance(err.args[0], int):
             index, value = err.args  # both backends raise ValueError(index, value)
             layout = self.layouts[index]
-            return CodecError(f"{self.name}: signal {layout.name} = {value} is outside its range "
-                              f"[{layout.minimum}, {layout.maximum}]")
+            return CodecError(
+                f"{self.name}: signal {layout.name} = {value} is outside its range "
+                f"[{layout.minimum}, {layout.maximum}]"
+            )
         if isinstance(err, ValueError):
             return CodecError(f"{self.name}: {err}")
         return CodecError(f"{self.name}: bad signal values ({err})")

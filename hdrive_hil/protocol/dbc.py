@@ -15,6 +15,7 @@ import cantools.database
 from cantools.database.can import Database, Message
 
 from hdrive_hil.errors import DbcError
+from hdrive_hil.protocol.enums import AXES
 
 #: Messages the protocol cannot work without (name -> why).
 REQUIRED_MESSAGES: tuple[str, ...] = (
@@ -31,8 +32,8 @@ REQUIRED_MESSAGES: tuple[str, ...] = (
 #: Debug identifier range of the emulator-only truth frames (inclusive).
 EMULATOR_ID_RANGE: tuple[int, int] = (0x7E0, 0x7EF)
 
-#: The three drives in bus order, with the thesis body each one moves.
-DRIVES: tuple[str, ...] = ("Y1", "Y2", "X")
+#: The three drives in bus order (the one list is :data:`hdrive_hil.protocol.enums.AXES`).
+DRIVES: tuple[str, ...] = AXES
 
 
 def default_dbc_path() -> Path:

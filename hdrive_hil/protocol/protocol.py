@@ -16,6 +16,7 @@ from hdrive_hil.errors import CodecError, DbcError
 from hdrive_hil.protocol.codec import Decoded, MessageCodec, Values
 from hdrive_hil.protocol.dbc import load_dbc, traffic_class
 from hdrive_hil.protocol.e2e import E2EState
+from hdrive_hil.protocol.enums import check_enums
 
 
 class E2ESender:
@@ -199,7 +200,14 @@ class Protocol:
 def load_protocol(dbc_path: str | Path | None = None, compiled: bool = True) -> Protocol:
     """Load the DBC and build every codec (once; do this at start-up).
 
-    ``compiled=False`` forces the pure-Python backend even where the C core is built.
+    ``compiled=False`` forces the pure-Python backend even where the C core is built.  The
+    DBC's value tables are checked against :mod:`hdrive_hil.protocol.enums` here.
+
+    Raises
+    ------
+    DbcError
+        If the DBC cannot be loaded or a value table differs from the enums.
     """
     db = load_dbc(dbc_path)
+    check_enums(db)
     return Protocol(db, Path(dbc_path) if dbc_path is not None else None, compiled)
