@@ -11,8 +11,8 @@ does not import python-can.
     (:class:`~hdrive_hil.transport.loopback.LoopbackTransport`); the channel is a bus name,
     default ``"hdrive"``.
 ``virtual``
-    python-can's in-process virtual bus, for unit tests
-    (:class:`~hdrive_hil.transport.loopback.VirtualTransport`).
+    python-can's in-process virtual bus, for unit tests and offline simulation in one process
+    (:class:`~hdrive_hil.transport.virtual.VirtualTransport`).
 ``auto``
     socketcan on ``vcan0`` when it exists and is up, else loopback (see :func:`resolve_interface`).
 """
@@ -46,7 +46,7 @@ __all__ = [
 BACKENDS: dict[str, str] = {
     "socketcan": "hdrive_hil.transport.socketcan:SocketCanTransport",
     "loopback": "hdrive_hil.transport.loopback:LoopbackTransport",
-    "virtual": "hdrive_hil.transport.loopback:VirtualTransport",
+    "virtual": "hdrive_hil.transport.virtual:VirtualTransport",
 }
 
 #: The SocketCAN interface ``auto`` looks for.

@@ -5,8 +5,8 @@ project's machines its datagrams left through ``eth0``.  :class:`LoopbackMultica
 python-can bus of its own that cannot do that:
 
 * the group is administratively scoped (``239.255.a.b``, RFC 2365) and, together with the UDP
-  port, derived from the channel name (:func:`channel_address`), so every channel name is a
-  separate bus and tests isolate themselves with unique names;
+  port, derived from the channel name (:func:`~hdrive_hil.transport._wire.channel_address`), so
+  every channel name is a separate bus and tests isolate themselves with unique names;
 * ``IP_MULTICAST_IF`` is 127.0.0.1, the membership is added on 127.0.0.1, ``IP_MULTICAST_TTL``
   is 0 (the kernel never hands a TTL-0 multicast datagram to a network device, only to its
   local loop-back path) and ``IP_MULTICAST_LOOP`` is 1;
@@ -17,32 +17,7 @@ The bus is registered as the python-can interface ``hdrive_loopback`` (entry poi
 ``pyproject.toml``), so python-can's tools work on it, e.g.
 ``python -m can.logger -i hdrive_loopback -c hdrive``.
 
-Datagram format
----------------
-A datagram carries one frame record, or several back to back when a burst is sent with
-:meth:`LoopbackMulticastBus.send_batch` (one system call and one wake-up of each peer for
-everything a control cycle emits).  A record is big-endian, a fixed 29-byte header followed by
-the data::
-
-    offset size  field
-    0      2     magic 0x4844 ("HD")
-    2      1     format version (1)
-    3      1     flags: bit0 extended id, bit1 remote, bit2 error frame, bit3 CAN FD,
-                 bit4 bit-rate switch, bit5 error state indicator (bits 6-7 zero)
-    4      4     bus id: CRC-32 of the UTF-8 channel name (rejects a hash collision of
-                 two channel names on the same group and port)
-    8      4     sender id: random per bus instance (drops own datagrams)
-    12     4     sequence number per sender, wrapping at 2**32
-    16     8     sender timestamp, float64 seconds since the epoch
-    24     4     arbitration id (11 or 29 bits)
-    28     1     dlc: data length in bytes (0-8 classic, FD lengths up to 64); for a remote
-                 frame the requested length, with no data bytes following
-    29     n     data, n == dlc except for remote frames (n == 0)
-
-A datagram that does not follow this layout (short, wrong magic or version, reserved flag bits,
-a length that does not match, an id out of range, an FD length that does not exist, trailing
-bytes that are not a whole record, ...) is ignored as a whole and counted in
-:attr:`LoopbackMulticastBus.malformed`.
+The datagram format and the channel addressing are in :mod:`hdrive_hil.transport._wire`.
 """
 
 from __future__ import annotations
@@ -56,10 +31,7 @@ import select
 import socket
 import struct
 import time
-import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass
-from hashlib import blake2s
 from typing import Any
 
 import can
@@ -67,18 +39,34 @@ from can import BusABC, CanProtocol, Message
 from can.typechecking import AutoDetectedConfig
 
 from hdrive_hil.errors import TransportError
+from hdrive_hil.transport import DEFAULT_LOOPBACK_CHANNEL
+from hdrive_hil.transport._wire import (
+    FLAG_FD,
+    FLAG_REMOTE,
+    HEADER,
+    MAX_BATCH_BYTES,
+    MAX_DATA,
+    ChannelAddress,
+    Datagram,
+    MalformedDatagramError,
+    channel_address,
+    pack_datagram,
+    split_records,
+    unpack_datagram,
+)
 from hdrive_hil.transport.base import Transport
 
-__all__ = [
+__all__ = [  # the wire names too: tools and tests import them from here
     "DEFAULT_CHANNEL",
+    "FLAG_FD",
     "HEADER",
     "LOOPBACK_ADDR",
+    "MAX_BATCH_BYTES",
     "ChannelAddress",
     "Datagram",
     "LoopbackMulticastBus",
     "LoopbackTransport",
     "MalformedDatagramError",
-    "VirtualTransport",
     "channel_address",
     "pack_datagram",
     "split_records",
@@ -88,238 +76,14 @@ __all__ = [
 LOG = logging.getLogger(__name__)
 
 #: Channel used when none is given.
-DEFAULT_CHANNEL = "hdrive"
+DEFAULT_CHANNEL = DEFAULT_LOOPBACK_CHANNEL
 #: The only interface address this bus ever sends from or listens on.
 LOOPBACK_ADDR = "127.0.0.1"
-
-MAGIC = 0x4844
-VERSION = 1
-#: Header layout, see the module docstring.
-HEADER = struct.Struct(">HBBIIIdIB")
-MAX_DATA = 64
-FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
-
-FLAG_EXTENDED = 0x01
-FLAG_REMOTE = 0x02
-FLAG_ERROR = 0x04
-FLAG_FD = 0x08
-FLAG_BRS = 0x10
-FLAG_ESI = 0x20
-_FLAGS_KNOWN = 0x3F
-
-#: Port range of the derived ports: below Linux's ephemeral range (32768-60999).
-PORT_BASE = 20000
-PORT_SPAN = 12000
 #: Requested receive buffer (the kernel may grant less unless SO_RCVBUFFORCE is allowed).
 DEFAULT_RCVBUF = 4 * 1024 * 1024
 
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 _IP_MULTICAST_ALL = getattr(socket, "IP_MULTICAST_ALL", 49)
-
-
-class MalformedDatagramError(ValueError):
-    """A datagram that is not a frame in this module's format."""
-
-
-@dataclass(frozen=True)
-class ChannelAddress:
-    """Where a channel lives: multicast group, UDP port and the bus id in every datagram."""
-
-    group: str
-    port: int
-    bus_id: int
-
-
-def channel_address(channel: str) -> ChannelAddress:
-    """Derive the multicast group, port and bus id of a channel name.
-
-    Parameters
-    ----------
-    channel : str
-        Any non-empty name; equal names give equal addresses.
-
-    Returns
-    -------
-    ChannelAddress
-        Group ``239.255.a.b`` with ``a, b`` in 1..254, a port in 20000..31999 and the CRC-32
-        of the name.
-    """
-    if not channel:
-        raise ValueError("the loopback channel name must not be empty")
-    raw = channel.encode("utf-8")
-    digest = blake2s(raw, digest_size=8).digest()
-    group = f"239.255.{1 + digest[0] % 254}.{1 + digest[1] % 254}"
-    port = PORT_BASE + int.from_bytes(digest[2:4], "big") % PORT_SPAN
-    return ChannelAddress(group=group, port=port, bus_id=zlib.crc32(raw))
-
-
-@dataclass(frozen=True)
-class Datagram:
-    """A decoded datagram: the frame plus the header fields that are not part of it."""
-
-    message: Message
-    bus_id: int
-    sender_id: int
-    sequence: int
-
-
-def pack_datagram(msg: Message, *, bus_id: int, sender_id: int, sequence: int) -> bytes:
-    """Encode one CAN frame as a datagram (format in the module docstring).
-
-    Parameters
-    ----------
-    msg : can.Message
-        The frame. Its ``timestamp`` is sent as is (0 becomes the current time).
-    bus_id, sender_id, sequence : int
-        Header fields, each 0 .. 2**32 - 1 (``sequence`` is taken modulo 2**32).
-
-    Returns
-    -------
-    bytes
-        The datagram.
-
-    Raises
-    ------
-    ValueError
-        If the frame cannot exist on a CAN bus (id or length out of range).
-    """
-    data = bytes(msg.data) if msg.data is not None else b""
-    flags = 0
-    if msg.is_extended_id:
-        flags |= FLAG_EXTENDED
-    if msg.is_remote_frame:
-        flags |= FLAG_REMOTE
-    if msg.is_error_frame:
-        flags |= FLAG_ERROR
-    if msg.is_fd:
-        flags |= FLAG_FD
-        if msg.bitrate_switch:
-            flags |= FLAG_BRS
-        if msg.error_state_indicator:
-            flags |= FLAG_ESI
-    id_limit = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
-    if not 0 <= msg.arbitration_id <= id_limit:
-        raise ValueError(f"arbitration id 0x{msg.arbitration_id:X} out of range")
-    if msg.is_remote_frame:
-        if msg.is_fd:
-            raise ValueError("CAN FD has no remote frames")
-        dlc = msg.dlc
-        if not 0 <= dlc <= 8:
-            raise ValueError(f"remote frame dlc {dlc} out of range 0..8")
-        data = b""
-    else:
-        dlc = len(data)
-        limit = MAX_DATA if msg.is_fd else 8
-        if dlc > limit or (msg.is_fd and dlc not in FD_LENGTHS):
-            kind = "CAN FD" if msg.is_fd else "classic CAN"
-            raise ValueError(f"{dlc} data bytes is not a valid {kind} length")
-    stamp = msg.timestamp or time.time()
-    header = HEADER.pack(
-        MAGIC,
-        VERSION,
-        flags,
-        bus_id & 0xFFFFFFFF,
-        sender_id & 0xFFFFFFFF,
-        sequence & 0xFFFFFFFF,
-        stamp,
-        msg.arbitration_id,
-        dlc,
-    )
-    return header + data
-
-
-def unpack_datagram(datagram: bytes, *, channel: str | None = None) -> Datagram:
-    """Decode a datagram made by :func:`pack_datagram`.
-
-    Parameters
-    ----------
-    datagram : bytes
-        The received bytes.
-    channel : str, optional
-        Set as the message's ``channel``.
-
-    Returns
-    -------
-    Datagram
-        The frame (its ``timestamp`` is the sender's) and the header fields.
-
-    Raises
-    ------
-    MalformedDatagramError
-        If the bytes are not a frame in this format.
-    """
-    if len(datagram) < HEADER.size:
-        raise MalformedDatagramError(f"datagram of {len(datagram)} bytes, shorter than the header")
-    magic, version, flags, bus_id, sender_id, sequence, stamp, arb_id, dlc = HEADER.unpack_from(
-        datagram
-    )
-    if magic != MAGIC:
-        raise MalformedDatagramError(f"bad magic 0x{magic:04X}")
-    if version != VERSION:
-        raise MalformedDatagramError(f"unsupported format version {version}")
-    if flags & ~_FLAGS_KNOWN:
-        raise MalformedDatagramError(f"reserved flag bits set (0x{flags:02X})")
-    data = datagram[HEADER.size :]
-    extended = bool(flags & FLAG_EXTENDED)
-    remote = bool(flags & FLAG_REMOTE)
-    fd = bool(flags & FLAG_FD)
-    if arb_id > (0x1FFFFFFF if extended else 0x7FF):
-        raise MalformedDatagramError(f"arbitration id 0x{arb_id:X} out of range")
-    if not fd and flags & (FLAG_BRS | FLAG_ESI):
-        raise MalformedDatagramError("BRS/ESI flag on a classic frame")
-    if remote:
-        if fd or data or dlc > 8:
-            raise MalformedDatagramError("invalid remote frame")
-    else:
-        if len(data) != dlc:
-            raise MalformedDatagramError(f"dlc {dlc} but {len(data)} data bytes")
-        if dlc > (MAX_DATA if fd else 8) or (fd and dlc not in FD_LENGTHS):
-            raise MalformedDatagramError(f"invalid data length {dlc}")
-    if stamp != stamp:  # NaN
-        raise MalformedDatagramError("timestamp is NaN")
-    message = Message(
-        timestamp=stamp,
-        arbitration_id=arb_id,
-        is_extended_id=extended,
-        is_remote_frame=remote,
-        is_error_frame=bool(flags & FLAG_ERROR),
-        is_fd=fd,
-        bitrate_switch=bool(flags & FLAG_BRS),
-        error_state_indicator=bool(flags & FLAG_ESI),
-        dlc=dlc,
-        data=data,
-        channel=channel,
-        check=False,
-    )
-    return Datagram(message=message, bus_id=bus_id, sender_id=sender_id, sequence=sequence)
-
-
-def split_records(datagram: bytes) -> list[bytes]:
-    """Cut a datagram into its frame records (see the module docstring).
-
-    Raises
-    ------
-    MalformedDatagramError
-        If the bytes do not divide into whole records.
-    """
-    records = []
-    offset = 0
-    size = HEADER.size
-    end = len(datagram)
-    while offset < end:
-        if end - offset < size:
-            raise MalformedDatagramError(f"{end - offset} trailing bytes, shorter than a header")
-        flags = datagram[offset + 3]
-        length = size + (0 if flags & FLAG_REMOTE else datagram[offset + size - 1])
-        if offset + length > end:
-            raise MalformedDatagramError(f"record of {length} bytes at {offset} overruns the end")
-        records.append(datagram[offset : offset + length])
-        offset += length
-    return records
-
-
-#: Largest datagram :meth:`LoopbackMulticastBus.send_batch` builds (a burst may take several).
-MAX_BATCH_BYTES = 1400
 
 
 def _open_socket(addr: ChannelAddress, rcvbuf: int) -> socket.socket:
@@ -555,8 +319,12 @@ class LoopbackMulticastBus(BusABC):
                 self._send_chunks(chunks, timeout)
                 chunks, size = [], 0
             try:
-                record = pack_datagram(msg, bus_id=self.address.bus_id, sender_id=self.sender_id,
-                                       sequence=self._sequence + len(chunks))
+                record = pack_datagram(
+                    msg,
+                    bus_id=self.address.bus_id,
+                    sender_id=self.sender_id,
+                    sequence=self._sequence + len(chunks),
+                )
             except ValueError as err:
                 raise can.CanOperationError(f"invalid frame: {err}", errno.EINVAL) from err
             chunks.append(record)
@@ -566,10 +334,7 @@ class LoopbackMulticastBus(BusABC):
 
     def _send_chunks(self, records: list[bytes], timeout: float | None) -> None:
         """One datagram of records; their sequence numbers count only once it went out."""
-        self._sendto(b"".join(records), timeout)
-        self._sequence = (self._sequence + len(records)) & 0xFFFFFFFF
-
-    def _sendto(self, data: bytes, timeout: float | None) -> None:
+        data = b"".join(records)
         target = (self.address.group, self.address.port)
         deadline = None if timeout is None else time.monotonic() + max(timeout, 0.0)
         while True:
@@ -587,6 +352,7 @@ class LoopbackMulticastBus(BusABC):
                 raise can.CanOperationError(
                     f"send failed on {self.channel}: {err.strerror or err}", err.errno
                 ) from err
+            self._sequence = (self._sequence + len(records)) & 0xFFFFFFFF
             return
 
     def shutdown(self) -> None:
@@ -642,16 +408,6 @@ class LoopbackTransport(Transport):
             bus, channel=name, fd=fd, receive_own_messages=receive_own_messages, log_path=log_path
         )
 
-    @property
-    def malformed(self) -> int:
-        """Datagrams ignored because they were not valid frames."""
-        return self._lbus.malformed
-
-    @property
-    def lost(self) -> int:
-        """Frames missing from other senders' sequence numbers."""
-        return self._lbus.lost
-
     def _send(self, msg: Message, timeout_s: float) -> None:
         self._lbus.send(msg, timeout=timeout_s)
 
@@ -663,56 +419,3 @@ class LoopbackTransport(Transport):
 
     def _shutdown(self) -> None:
         self._lbus.shutdown()
-
-
-class VirtualTransport(Transport):
-    """:class:`~hdrive_hil.transport.base.Transport` over python-can's in-process ``virtual`` bus.
-
-    For unit tests: endpoints in the same process with the same channel name see each other;
-    nothing crosses a process boundary or touches a socket.
-
-    Parameters
-    ----------
-    channel : str, optional
-        Bus name (default ``"hdrive"``).
-    fd : bool
-        Allow CAN FD frames (the virtual bus itself accepts any frame).
-    receive_own_messages : bool
-        Also receive the frames this endpoint sends.
-    log_path : str or os.PathLike, optional
-        Record every frame sent and received (see :class:`Transport`).
-    """
-
-    interface = "virtual"
-
-    def __init__(
-        self,
-        channel: str | None = None,
-        *,
-        fd: bool = False,
-        receive_own_messages: bool = False,
-        log_path: str | os.PathLike[str] | None = None,
-        **kwargs: Any,
-    ) -> None:
-        name = channel or DEFAULT_CHANNEL
-        bus = can.Bus(
-            interface="virtual",
-            channel=name,
-            receive_own_messages=receive_own_messages,
-            fd=fd,
-            **kwargs,
-        )
-        super().__init__(
-            bus, channel=name, fd=fd, receive_own_messages=receive_own_messages, log_path=log_path
-        )
-
-    def _send(self, msg: Message, timeout_s: float) -> None:
-        if msg.is_fd and not self.fd:
-            raise TransportError(f"CAN FD frame on virtual:{self.channel}, opened without fd=True")
-        self.bus.send(msg, timeout=timeout_s)
-
-    def _recv(self, timeout_s: float) -> Message | None:
-        return self.bus.recv(timeout=timeout_s)
-
-    def _shutdown(self) -> None:
-        self.bus.shutdown()

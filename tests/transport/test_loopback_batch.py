@@ -16,8 +16,11 @@ from hdrive_hil.transport.loopback import (
 
 def _frames(n: int) -> list[can.Message]:
     return [
-        can.Message(arbitration_id=0x100 + i % 8, is_extended_id=False,
-                    data=i.to_bytes(2, "big") * (1 + i % 4))
+        can.Message(
+            arbitration_id=0x100 + i % 8,
+            is_extended_id=False,
+            data=i.to_bytes(2, "big") * (1 + i % 4),
+        )
         for i in range(n)
     ]
 
@@ -26,8 +29,10 @@ def test_send_many_uses_few_datagrams_and_delivers_every_frame_in_order(
     unique_channel: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     frames = _frames(120)
-    with open_transport("loopback", unique_channel) as rx, \
-            open_transport("loopback", unique_channel) as tx:
+    with (
+        open_transport("loopback", unique_channel) as rx,
+        open_transport("loopback", unique_channel) as tx,
+    ):
         datagrams: list[int] = []
         sock = tx.bus._socket  # type: ignore[attr-defined]
         real_sendto = sock.sendto
@@ -64,10 +69,17 @@ def test_split_records_rejects_a_partial_record() -> None:
 
 
 def test_a_malformed_batch_is_dropped_whole_and_counted(unique_channel: str) -> None:
-    with open_transport("loopback", unique_channel) as rx, \
-            open_transport("loopback", unique_channel) as tx:
-        good = pack_datagram(_frames(1)[0], bus_id=rx.bus.address.bus_id,  # type: ignore[attr-defined]
-                             sender_id=99, sequence=0)
-        tx.bus._sendto(good + good[:-3], 1.0)  # type: ignore[attr-defined]
+    with (
+        open_transport("loopback", unique_channel) as rx,
+        open_transport("loopback", unique_channel) as tx,
+    ):
+        good = pack_datagram(
+            _frames(1)[0],
+            bus_id=rx.bus.address.bus_id,  # type: ignore[attr-defined]
+            sender_id=99,
+            sequence=0,
+        )
+        addr = rx.bus.address  # type: ignore[attr-defined]
+        tx.bus._socket.sendto(good + good[:-3], (addr.group, addr.port))  # type: ignore[attr-defined]
         assert rx.recv(timeout_s=0.3) is None
         assert rx.bus.malformed == 1  # type: ignore[attr-defined]
