@@ -20,7 +20,7 @@ Two backends share one contract: a small C core (``_fastcodec.c``, built at
 install time when a compiler is present) that takes the same layout numbers, and
 pure-Python generated functions used when it is not built.  Messages neither
 handles (multiplexed or IEEE-float signals) fall back to cantools' own codec
-behind the same interface.
+behind the same contract, E2E packing and checking included (:class:`_CantoolsLayout`).
 """
 
 from __future__ import annotations
@@ -132,11 +132,16 @@ def _raw_expr(i: int, s: SignalLayout) -> str:
     return f"round((v{i} - {s.offset!r}) / {s.scale!r})"
 
 
-def _bounds(s: SignalLayout) -> tuple[float, float]:
-    tolerance = abs(s.scale) * 1e-6  # the same tolerance cantools' strict check allows
-    lo = s.minimum - tolerance if s.minimum is not None else -math.inf
-    hi = s.maximum + tolerance if s.maximum is not None else math.inf
+def _range(minimum: float | None, maximum: float | None, scale: float) -> tuple[float, float]:
+    """Accepted physical values ``[lo, hi]``: the DBC limits widened by cantools' tolerance."""
+    tolerance = abs(scale) * 1e-6  # the same tolerance cantools' strict check allows
+    lo = minimum - tolerance if minimum is not None else -math.inf
+    hi = maximum + tolerance if maximum is not None else math.inf
     return lo, hi
+
+
+def _bounds(s: SignalLayout) -> tuple[float, float]:
+    return _range(s.minimum, s.maximum, s.scale)
 
 
 def _python_source(
@@ -230,6 +235,77 @@ def _not_e2e(*_args: Any) -> Any:
     raise TypeError("message is not E2E protected")
 
 
+class _CantoolsLayout:
+    """The backend contract on cantools' own codec, for multiplexed and float messages.
+
+    Same methods, arguments and errors as the C ``Layout`` and :class:`_PythonLayout`:
+    ``ValueError(index, value)`` for a value outside its DBC range (NaN included, which cantools
+    itself would encode), ``ValueError(text)`` for a frame or value set cantools refuses, and
+    ``pack_e2e``/``check_decode`` built on :func:`e2e_crc`/:func:`e2e_check_code`.  Signals in a
+    multiplexed group the frame does not select are ``None``: pass ``None`` for them when
+    encoding, and expect ``None`` for them when decoding.
+    """
+
+    def __init__(self, message: Message, payload: list[int], e2e: bool) -> None:
+        self._message = message
+        self._names = tuple(sig.name for sig in message.signals)
+        self._ranges = tuple(
+            _range(sig.minimum, sig.maximum, sig.conversion.scale) for sig in message.signals
+        )
+        self._payload = payload
+        self._frame_id = message.frame_id
+        self._length = message.length
+        if not e2e:
+            self.pack_e2e: Callable[[Sequence[float | None], int], bytes] = _not_e2e
+            self.check_decode: Callable[[bytes, int, int], Any] = _not_e2e
+        else:
+            self.pack_e2e = self._pack_e2e
+            self.check_decode = self._check_decode
+            self._crc_index = self._names.index("CRC")
+            self._counter_index = self._names.index("Counter")
+
+    def decode_fields(self, data: bytes) -> tuple[Any, ...]:
+        if len(data) != self._length:
+            raise ValueError(f"expected {self._length} bytes, got {len(data)}")
+        try:
+            decoded = self._message.decode(bytes(data), decode_choices=False)
+        except Exception as err:  # cantools' DecodeError, or a bitstruct error
+            raise ValueError(str(err)) from None
+        return tuple(decoded.get(name) for name in self._names)  # type: ignore[union-attr]
+
+    def encode_fields(self, values: Sequence[float | None]) -> bytes:
+        if len(values) != len(self._names):
+            raise TypeError(f"expected {len(self._names)} values, got {len(values)}")
+        given: dict[str, float] = {}
+        for i, value in enumerate(values):
+            if value is None:
+                continue
+            lo, hi = self._ranges[i]
+            if not lo <= value <= hi:
+                raise ValueError(i, value)
+            given[self._names[i]] = value
+        try:
+            return bytes(self._message.encode(given, strict=True))
+        except Exception as err:  # cantools' EncodeError (e.g. a signal the group needs)
+            raise ValueError(str(err)) from None
+
+    def _pack_e2e(self, values: Sequence[float | None], counter: int) -> bytes:
+        if len(values) != len(self._payload):
+            raise TypeError(f"expected {len(self._payload)} values, got {len(values)}")
+        full: list[float | None] = [None] * len(self._names)
+        for i, value in zip(self._payload, values, strict=True):
+            full[i] = value
+        full[self._crc_index] = 0
+        full[self._counter_index] = counter & 0x0F
+        data = bytearray(self.encode_fields(full))
+        data[0] = e2e_crc(self._frame_id, memoryview(data)[1:])
+        return bytes(data)
+
+    def _check_decode(self, data: bytes, last_counter: int, max_delta: int) -> Any:
+        code = e2e_check_code(self._frame_id, self._length, data, last_counter, max_delta)
+        return code if code else self.decode_fields(data)
+
+
 def _compiled_layout(
     message: Message,
     layouts: tuple[SignalLayout, ...],
@@ -319,22 +395,25 @@ class MessageCodec:
             if i not in (self.crc_index, self.counter_index)
         ]
         self.payload_names: tuple[str, ...] = tuple(self.signal_names[i] for i in payload)
+        self._impl: Any
         try:
             self.layouts: tuple[SignalLayout, ...] = signal_layouts(message)
         except CodecError:
             self.layouts = ()
             self.backend = "cantools"
-            self._impl: Any = None
-            return
-        impl = None
-        if compiled:
-            impl = _compiled_layout(
-                message, self.layouts, self.is_e2e, self.crc_index, self.counter_index
+            self._impl = _CantoolsLayout(message, payload, self.is_e2e)
+        else:
+            impl = None
+            if compiled:
+                impl = _compiled_layout(
+                    message, self.layouts, self.is_e2e, self.crc_index, self.counter_index
+                )
+            self.backend = "c" if impl is not None else "python"
+            self._impl = (
+                impl
+                if impl is not None
+                else _PythonLayout(message, self.layouts, payload, self.is_e2e)
             )
-        self.backend = "c" if impl is not None else "python"
-        self._impl = (
-            impl if impl is not None else _PythonLayout(message, self.layouts, payload, self.is_e2e)
-        )
         # Hot-path entry points: the backend's own callables, no wrapper frame.
         self.raw_decode_fields: Callable[[bytes], tuple[Any, ...]] = self._impl.decode_fields
         self.raw_check_decode: Callable[[bytes, int, int], Any] = self._impl.check_decode
@@ -354,11 +433,11 @@ class MessageCodec:
 
     def _error(self, err: Exception) -> CodecError:
         if isinstance(err, ValueError) and len(err.args) == 2 and isinstance(err.args[0], int):
-            index, value = err.args  # both backends raise ValueError(index, value)
-            layout = self.layouts[index]
+            index, value = err.args  # every backend raises ValueError(index, value)
+            sig = self.message.signals[index]
             return CodecError(
-                f"{self.name}: signal {layout.name} = {value} is outside its range "
-                f"[{layout.minimum}, {layout.maximum}]"
+                f"{self.name}: signal {sig.name} = {value} is outside its range "
+                f"[{sig.minimum}, {sig.maximum}]"
             )
         if isinstance(err, ValueError):
             return CodecError(f"{self.name}: {err}")
@@ -366,8 +445,6 @@ class MessageCodec:
 
     def encode_fields(self, values: Sequence[float]) -> bytes:
         """Encode values given in DBC signal order (strict range check)."""
-        if self._impl is None:
-            return self.encode(dict(zip(self.signal_names, values, strict=True)))
         try:
             data: bytes = self._impl.encode_fields(values)
         except (ValueError, TypeError, OverflowError) as err:
@@ -376,9 +453,6 @@ class MessageCodec:
 
     def decode_fields(self, data: bytes) -> tuple[Any, ...]:
         """Decode into a tuple in DBC signal order."""
-        if self._impl is None:
-            decoded = self.decode(data)
-            return tuple(decoded[n] for n in self.signal_names)
         try:
             values: tuple[Any, ...] = self._impl.decode_fields(data)
         except (ValueError, TypeError) as err:
@@ -386,12 +460,12 @@ class MessageCodec:
         return values
 
     def encode(self, values: Values) -> bytes:
-        """Encode a mapping of every signal's physical value (strict, like cantools)."""
-        if self._impl is None:
-            try:
-                return bytes(self.message.encode(dict(values), strict=True))
-            except Exception as err:
-                raise CodecError(f"{self.name}: {err}") from err
+        """Encode a mapping of every signal's physical value (strict, like cantools).
+
+        A multiplexed message needs only the signals of the group its multiplexer selects.
+        """
+        if self.message.is_multiplexed():
+            return self.encode_fields([values.get(n) for n in self.signal_names])  # type: ignore[misc]
         try:
             ordered = [values[n] for n in self.signal_names]
         except KeyError as err:
@@ -399,14 +473,12 @@ class MessageCodec:
         return self.encode_fields(ordered)
 
     def decode(self, data: bytes) -> Decoded:
-        """Decode into a dict of physical values (numbers, not choice names)."""
-        if self._impl is None:
-            try:
-                decoded = self.message.decode(bytes(data), decode_choices=False)
-            except Exception as err:
-                raise CodecError(f"{self.name}: {err}") from err
-            return dict(decoded)  # type: ignore[arg-type]
-        return dict(zip(self.signal_names, self.decode_fields(data), strict=True))
+        """Decode into a dict of physical values (numbers, not choice names).
+
+        Of a multiplexed message, only the signals present in this frame.
+        """
+        fields = self.decode_fields(data)
+        return {n: v for n, v in zip(self.signal_names, fields, strict=True) if v is not None}
 
     def choice_name(self, signal: str, value: int) -> str:
         """Text of an enumerated value (``VAL_``), or the number as text."""

@@ -117,7 +117,11 @@ class FrameReceiver:
                 self.stats.malformed += 1
                 return None
         else:
-            result = codec.raw_check_decode(data, state.last_counter, state.max_delta)
+            try:
+                result = codec.raw_check_decode(data, state.last_counter, state.max_delta)
+            except ValueError:  # cantools fallback only: e.g. a multiplexer value not in the DBC
+                self.stats.malformed += 1
+                return None
             if result.__class__ is not tuple:
                 self.stats.e2e_rejected[state.rejected(result)] += 1
                 return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
 from cantools.database.can import Message
@@ -14,6 +15,7 @@ from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.codec import compiled_available
 
 PROTO = load_protocol()
+#: The pure-Python backend everywhere; the C core where it compiled.
 BACKENDS = {"python": load_protocol(compiled=False)}
 if compiled_available():
     BACKENDS["c"] = load_protocol(compiled=True)
@@ -47,16 +49,32 @@ def physical_values(message: Message) -> st.SearchStrategy[dict[str, float]]:
                 st.integers(lo, hi),
                 st.floats(-0.49, 0.49),
             ).filter(
-                lambda v, s=sig: s.minimum - abs(s.scale) * 1e-6 <= v <= s.maximum
-                + abs(s.scale) * 1e-6
+                lambda v, s=sig: (
+                    s.minimum - abs(s.scale) * 1e-6 <= v <= s.maximum + abs(s.scale) * 1e-6
+                )
             )
     return st.fixed_dictionaries(fields)
 
 
+#: Set (e.g. in CI, which installs with a compiler) to make a missing C core a failure.
+REQUIRE_C = os.environ.get("HDRIVE_HIL_REQUIRE_C_CODEC", "") not in ("", "0")
+needs_c = pytest.mark.skipif(
+    not compiled_available() and not REQUIRE_C,
+    reason="C codec core not built in this install (no compiler at install time): the "
+    "pure-Python codec is used and tested instead",
+)
+
+
+@needs_c
 def test_the_c_core_is_built_in_this_install() -> None:
-    """CI installs with a compiler; a silent fall-back to Python would lose the 10x."""
+    """Where it compiled, the codecs use it; a silent fall-back to Python would lose the 10x."""
     assert compiled_available()
     assert PROTO.codec("Setpoint").backend == "c"
+
+
+def test_without_the_c_core_every_message_uses_the_python_backend() -> None:
+    """What an install without a compiler gets (README: the package works without it)."""
+    assert {c.backend for c in BACKENDS["python"].codecs.values()} == {"python"}
 
 
 @pytest.mark.parametrize("name", MESSAGES)
@@ -68,8 +86,9 @@ def test_every_message_uses_the_fast_path(name: str) -> None:
 @pytest.mark.parametrize("name", MESSAGES)
 @settings(max_examples=120, deadline=None)
 @given(data=st.data())
-def test_encode_matches_cantools_byte_for_byte(backend: str, name: str,
-                                               data: st.DataObject) -> None:
+def test_encode_matches_cantools_byte_for_byte(
+    backend: str, name: str, data: st.DataObject
+) -> None:
     codec = BACKENDS[backend].codec(name)
     values = data.draw(physical_values(codec.message))
     ours = codec.encode(values)
@@ -81,8 +100,9 @@ def test_encode_matches_cantools_byte_for_byte(backend: str, name: str,
 @pytest.mark.parametrize("name", MESSAGES)
 @settings(max_examples=120, deadline=None)
 @given(data=st.data())
-def test_decode_matches_cantools_for_random_payloads(backend: str, name: str,
-                                                     data: st.DataObject) -> None:
+def test_decode_matches_cantools_for_random_payloads(
+    backend: str, name: str, data: st.DataObject
+) -> None:
     codec = BACKENDS[backend].codec(name)
     payload = data.draw(st.binary(min_size=codec.length, max_size=codec.length))
     ours = codec.decode(payload)
@@ -91,12 +111,11 @@ def test_decode_matches_cantools_for_random_payloads(backend: str, name: str,
     assert {k: type(v) for k, v in ours.items()} == {k: type(v) for k, v in theirs.items()}
 
 
+@needs_c
 @pytest.mark.parametrize("name", sorted(n for n, c in PROTO.codecs.items() if c.is_e2e))
 @settings(max_examples=100, deadline=None)
 @given(data=st.data())
 def test_c_and_python_e2e_paths_agree(name: str, data: st.DataObject) -> None:
-    if len(BACKENDS) < 2:
-        pytest.skip("C core not built")
     c, py = BACKENDS["c"].codec(name), BACKENDS["python"].codec(name)
     values = data.draw(physical_values(c.message))
     counter = data.draw(st.integers(0, 15))
@@ -118,8 +137,15 @@ def test_decode_rejects_wrong_length(backend: str) -> None:
 @backend_param
 def test_encode_is_strict_about_range_and_missing_signals(backend: str) -> None:
     codec = BACKENDS[backend].codec("Setpoint")
-    good = {"CRC": 0, "Counter": 0, "Control": 0, "Mode": 0,
-            "CurrentY1": 0.0, "CurrentY2": 0.0, "CurrentX": 0.0}
+    good = {
+        "CRC": 0,
+        "Counter": 0,
+        "Control": 0,
+        "Mode": 0,
+        "CurrentY1": 0.0,
+        "CurrentY2": 0.0,
+        "CurrentX": 0.0,
+    }
     codec.encode(good)
     with pytest.raises(CodecError, match=r"CurrentX = 9\.0 is outside"):
         codec.encode({**good, "CurrentX": 9.0})
@@ -146,8 +172,15 @@ def test_setpoint_resolution_and_range_meet_the_protocol_requirements() -> None:
 
 def test_round_trip_of_one_micrometre_steps() -> None:
     codec = PROTO.codec("Encoder_Y1")
-    base = {"CRC": 0, "Counter": 3, "Enabled": 1, "Fault": 0, "LimitActive": 0, "Warning": 0,
-            "Velocity": -0.25}
+    base = {
+        "CRC": 0,
+        "Counter": 3,
+        "Enabled": 1,
+        "Fault": 0,
+        "LimitActive": 0,
+        "Warning": 0,
+        "Velocity": -0.25,
+    }
     for pos_um in (-2_000_000, -1, 0, 1, 1_234_567, 2_000_000):
         out = codec.decode(codec.encode({**base, "Position": pos_um * 1e-6}))
         assert round(out["Position"] * 1e6) == pos_um
