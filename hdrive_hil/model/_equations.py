@@ -10,89 +10,99 @@ Equations of motion of the H-drive in minimal coordinates q = (y1, y2, yb, phi, 
 from math import cos, sin
 
 SYMPY_VERSION = '1.14.0'
-MECH_PARAMS = ('m_c1', 'm_c2', 'm_b', 'm_x', 'J_b', 'J_x', 'd', 'k_y1', 'k_y2', 'c_y1', 'c_y2', 'k_x1', 'k_x2', 'c_x1', 'c_x2', 'k_r1', 'k_r2', 'c_r1', 'c_r2')
+MECH_PARAMS = ('m_c1', 'm_c2', 'm_b', 'm_x', 'J_b', 'J_x', 'd', 'k_y1', 'k_y2', 'c_y1', 'c_y2', 'k_x1', 'k_x2', 'c_x1', 'c_x2', 'k_r1', 'k_r2', 'c_r1', 'c_r2', 'e_x')
 COORDS = ('y1', 'y2', 'yb', 'phi', 'ub', 'x')
 
 
-def bias_forces(y1, y2, yb, phi, ub, x, y1d, y2d, ybd, phid, ubd, xd, sphi, cphi, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2):
+def bias_forces(y1, y2, yb, phi, ub, x, y1d, y2d, ybd, phid, ubd, xd, sphi, cphi, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2, e_x):
     """Q(q, q'): minus velocity-product, spring and damper generalized forces."""
     _t0 = d*sphi
-    _t1 = _t0 + y1 - yb
-    _t2 = cphi*d
-    _t3 = _t2*phid
-    _t4 = _t3 + y1d - ybd
-    _t5 = _t1*k_y1 + _t4*c_y1
-    _t6 = c_y2*(_t3 - y2d + ybd) + k_y2*(_t0 - y2 + yb)
+    _t1 = cphi*d
+    _t2 = _t1*phid
+    _t3 = c_y1*(_t2 + y1d - ybd) + k_y1*(_t0 + y1 - yb)
+    _t4 = k_y2*(_t0 - y2 + yb)
+    _t5 = c_y2*(_t2 - y2d + ybd)
+    _t6 = _t4 + _t5
     _t7 = 2*xd
-    _t8 = phid*x
-    _t9 = _t0*phid
-    _t10 = c_x1*(_t9 + ubd) + k_x1*(-_t2 + d + ub)
-    _t11 = c_x2*(_t9 - ubd)
-    _t12 = k_x2*(_t2 - d + ub)
+    _t8 = cphi*phid
+    _t9 = phid*sphi
+    _t10 = m_x*phid
+    _t11 = _t0*phid
+    _t12 = c_x1*(_t11 + ubd) + k_x1*(-_t1 + d + ub)
+    _t13 = c_x2*(_t11 - ubd)
+    _t14 = k_x2*(_t1 - d + ub)
     return (
-        -_t5,
+        -_t3,
         _t6,
-        _t1*k_y1 + _t4*c_y1 - _t6 - m_x*phid*(_t7*cphi - _t8*sphi),
-        -_t0*_t10 - _t2*_t5 - _t2*_t6 - _t7*_t8*m_x + d*sphi*(-_t11 + _t12) - phi*(k_r1 + k_r2) - phid*(c_r1 + c_r2),
-        -_t10 + _t11 - _t12 + m_x*phid*(_t7*sphi + _t8*cphi),
+        _t10*(-_t7*cphi + _t8*e_x + _t9*x) + _t3 - _t4 - _t5,
+        -_t0*_t12 - _t1*_t3 - _t1*_t6 - _t10*_t7*x + d*sphi*(-_t13 + _t14) - phi*(k_r1 + k_r2) - phid*(c_r1 + c_r2),
+        -_t12 + _t13 - _t14 + m_x*phid*(_t7*sphi + _t8*x - _t9*e_x),
         m_x*phid**2*x,
     )
 
 
-def mass_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2):
+def mass_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2, e_x):
     """M(q), 6x6 (for tests and linearization; the fast path solves its block form)."""
     _t0 = m_b + m_x
-    _t1 = m_x*cos(phi)
-    _t2 = _t1*x
-    _t3 = m_x*sin(phi)
-    _t4 = -_t3*x
+    _t1 = sin(phi)
+    _t2 = cos(phi)
+    _t3 = m_x*(-_t1*e_x + _t2*x)
+    _t4 = _t1*m_x
+    _t5 = -m_x*(_t1*x + _t2*e_x)
+    _t6 = -e_x*m_x
+    _t7 = _t2*m_x
     return [
         [m_c1, 0, 0, 0, 0, 0],
         [0, m_c2, 0, 0, 0, 0],
-        [0, 0, _t0, _t2, 0, _t3],
-        [0, 0, _t2, J_b + J_x + m_x*x**2, _t4, 0],
-        [0, 0, 0, _t4, _t0, _t1],
-        [0, 0, _t3, 0, _t1, m_x],
+        [0, 0, _t0, _t3, 0, _t4],
+        [0, 0, _t3, J_b + J_x + e_x**2*m_x + m_x*x**2, _t5, _t6],
+        [0, 0, 0, _t5, _t0, _t7],
+        [0, 0, _t4, _t6, _t7, m_x],
     ]
 
 
-def energies(y1, y2, yb, phi, ub, x, y1d, y2d, ybd, phid, ubd, xd, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2):
+def energies(y1, y2, yb, phi, ub, x, y1d, y2d, ybd, phid, ubd, xd, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2, e_x):
     """(kinetic, potential) energy in J, without the motors' cogging potential."""
     _t0 = (1/2)*phid**2
     _t1 = ubd**2
     _t2 = (1/2)*m_b
     _t3 = ybd**2
     _t4 = (1/2)*m_x
-    _t5 = cos(phi)
-    _t6 = m_x*xd
-    _t7 = sin(phi)
-    _t8 = m_x*phid*x
-    _t9 = d*ub
-    _t10 = _t9*k_x1
-    _t11 = _t9*k_x2
-    _t12 = k_y1*y1
-    _t13 = k_y2*yb
-    _t14 = d**2
-    _t15 = (1/2)*k_x1
-    _t16 = _t14*_t15
-    _t17 = (1/2)*k_x2
-    _t18 = _t14*_t17
-    _t19 = (1/2)*phi**2
-    _t20 = ub**2
-    _t21 = (1/2)*k_y1
-    _t22 = yb**2
-    _t23 = (1/2)*k_y2
-    _t24 = _t7*d
-    _t25 = _t14*_t5
-    _t26 = _t5**2
-    _t27 = _t14*_t7**2
+    _t5 = m_x*xd
+    _t6 = e_x*phid
+    _t7 = cos(phi)
+    _t8 = _t7*ubd
+    _t9 = sin(phi)
+    _t10 = _t9*ybd
+    _t11 = m_x*phid*x
+    _t12 = _t6*m_x
+    _t13 = _t0*m_x
+    _t14 = d*ub
+    _t15 = _t14*k_x1
+    _t16 = _t14*k_x2
+    _t17 = k_y1*y1
+    _t18 = k_y2*yb
+    _t19 = d**2
+    _t20 = (1/2)*k_x1
+    _t21 = _t19*_t20
+    _t22 = (1/2)*k_x2
+    _t23 = _t19*_t22
+    _t24 = (1/2)*phi**2
+    _t25 = ub**2
+    _t26 = (1/2)*k_y1
+    _t27 = yb**2
+    _t28 = (1/2)*k_y2
+    _t29 = _t9*d
+    _t30 = _t19*_t7
+    _t31 = _t7**2
+    _t32 = _t19*_t9**2
     return (
-        J_b*_t0 + J_x*_t0 + _t0*m_x*x**2 + _t1*_t2 + _t1*_t4 + _t2*_t3 + _t3*_t4 + _t4*xd**2 + _t5*_t6*ubd + _t5*_t8*ybd + _t6*_t7*ybd - _t7*_t8*ubd + (1/2)*m_c1*y1d**2 + (1/2)*m_c2*y2d**2,
-        -_t10*_t5 + _t10 + _t11*_t5 - _t11 + _t12*_t24 - _t12*yb + _t13*_t24 - _t13*y2 + _t15*_t20 + _t16*_t26 + _t16 + _t17*_t20 + _t18*_t26 + _t18 + _t19*k_r1 + _t19*k_r2 + _t21*_t22 + _t21*_t27 + _t21*y1**2 + _t22*_t23 + _t23*_t27 + _t23*y2**2 - _t24*k_y1*yb - _t24*k_y2*y2 - _t25*k_x1 - _t25*k_x2,
+        J_b*_t0 + J_x*_t0 + _t1*_t2 + _t1*_t4 - _t10*_t12 + _t10*_t5 + _t11*_t7*ybd - _t11*_t9*ubd - _t12*_t8 + _t13*e_x**2 + _t13*x**2 + _t2*_t3 + _t3*_t4 + _t4*xd**2 - _t5*_t6 + _t5*_t8 + (1/2)*m_c1*y1d**2 + (1/2)*m_c2*y2d**2,
+        -_t15*_t7 + _t15 + _t16*_t7 - _t16 + _t17*_t29 - _t17*yb + _t18*_t29 - _t18*y2 + _t20*_t25 + _t21*_t31 + _t21 + _t22*_t25 + _t23*_t31 + _t23 + _t24*k_r1 + _t24*k_r2 + _t26*_t27 + _t26*_t32 + _t26*y1**2 + _t27*_t28 + _t28*_t32 + _t28*y2**2 - _t29*k_y1*yb - _t29*k_y2*y2 - _t30*k_x1 - _t30*k_x2,
     )
 
 
-def stiffness_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2):
+def stiffness_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2, e_x):
     """Hessian of the joint potential, 6x6 (N/m, N/rad, N m/rad)."""
     _t0 = -k_y1
     _t1 = cos(phi)
@@ -124,7 +134,7 @@ def stiffness_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, 
     ]
 
 
-def damping_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2):
+def damping_matrix(y1, y2, yb, phi, ub, x, m_c1, m_c2, m_b, m_x, J_b, J_x, d, k_y1, k_y2, c_y1, c_y2, k_x1, k_x2, c_x1, c_x2, k_r1, k_r2, c_r1, c_r2, e_x):
     """Hessian of the joint dissipation function with respect to q', 6x6."""
     _t0 = -c_y1
     _t1 = cos(phi)

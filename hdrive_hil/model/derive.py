@@ -1,8 +1,9 @@
 """Derive the H-drive equations of motion with sympy and generate :mod:`._equations`.
 
 Run ``python -m hdrive_hil.model.derive`` (needs the ``model`` extra, i.e. sympy) to regenerate
-``_equations.py``; the runtime never imports sympy.  A test regenerates the text and compares it
-with the committed module, so the two cannot drift apart.
+``_equations.py`` and its C twin ``_equations.h`` (the bias forces, for the compiled fixed-step
+plant ``_fastplant.c``); the runtime never imports sympy.  A test regenerates both texts and
+compares them with the committed files, so they cannot drift apart.
 
 Model (see ``docs/model.md``): six generalized coordinates, all minimal, no algebraic constraint
 
@@ -17,9 +18,11 @@ Model (see ``docs/model.md``): six generalized coordinates, all minimal, no alge
 
 The beam is joined to carriage ``i`` at beam-local ``(-d, 0)`` / ``(+d, 0)`` by a leaf-spring joint:
 a translational spring/damper along Y, one along X and a rotational one (the carriages do not
-rotate).  The X carriage rides on the beam (rigid across the beam) and yaws with it.  Kinetic
-energy comes from :mod:`sympy.physics.mechanics` bodies, the joint forces from a potential and a
-Rayleigh dissipation function; Lagrange's equations then give ``M(q) q'' = Q(q, q') + Q_applied``.
+rotate).  The X carriage rides on the beam (rigid across the beam) and yaws with it; its centre
+of mass lies ``e_x`` across the beam axis, so an X acceleration yaws the beam (``m_x a_x e_x``).
+Kinetic energy comes from :mod:`sympy.physics.mechanics` bodies, the joint forces from a potential
+and a Rayleigh dissipation function; Lagrange's equations then give
+``M(q) q'' = Q(q, q') + Q_applied``.
 Motor, cogging and friction forces act on ``y1``, ``y2`` and ``x`` only and are added at runtime.
 """
 
@@ -33,11 +36,12 @@ from typing import Any
 MECH_PARAMS: tuple[str, ...] = (
     "m_c1", "m_c2", "m_b", "m_x", "J_b", "J_x", "d",
     "k_y1", "k_y2", "c_y1", "c_y2", "k_x1", "k_x2", "c_x1", "c_x2",
-    "k_r1", "k_r2", "c_r1", "c_r2",
+    "k_r1", "k_r2", "c_r1", "c_r2", "e_x",
 )  # fmt: skip
 COORDS: tuple[str, ...] = ("y1", "y2", "yb", "phi", "ub", "x")
 
 OUTPUT = Path(__file__).with_name("_equations.py")
+OUTPUT_C = Path(__file__).with_name("_equations.h")
 
 
 def derive() -> dict[str, Any]:
@@ -68,7 +72,8 @@ def derive() -> dict[str, Any]:
     p1 = origin.locatenew("P1", -P["d"] * N.x + y1 * N.y)
     p2 = origin.locatenew("P2", P["d"] * N.x + y2 * N.y)
     pb = origin.locatenew("PB", ub * N.x + yb * N.y)  # beam reference point = beam centre of mass
-    px = pb.locatenew("PX", x * B.x)  # X carriage on the beam axis
+    # X carriage: its centre of mass sits e_x across the beam axis (towards +Y in the beam frame)
+    px = pb.locatenew("PX", x * B.x + P["e_x"] * B.y)
     for pt in (p1, p2, pb, px):
         pt.set_vel(N, pt.pos_from(origin).dt(N))
     inertia_b = me.inertia(B, 0, 0, P["J_b"])
@@ -80,6 +85,7 @@ def derive() -> dict[str, Any]:
         me.RigidBody("XCar", px, B, P["m_x"], (inertia_x, px)),
     ]
     T = sp.expand(sp.trigsimp(sum(b.kinetic_energy(N) for b in bodies)))
+    _check_x_thrust_pair(N, B, pb, qf, qdf, x, t)
 
     # joint deflections: beam joint point minus carriage attachment point
     j1 = pb.locatenew("J1", -P["d"] * B.x).pos_from(p1)
@@ -128,9 +134,37 @@ def derive() -> dict[str, Any]:
     }  # fmt: skip
 
 
+def _check_x_thrust_pair(N: Any, B: Any, pb: Any, qf: Any, qdf: Any, x: Any, t: Any) -> None:
+    """Check that the X thrust line's offset across the beam drops out of the equations.
+
+    The X motor pushes the carriage with ``F B.x`` along a line ``e_f`` across the beam axis and
+    the beam with ``-F B.x`` along the same line.  Its generalized force (partial velocities of
+    the carriage point minus those of the coincident beam point) must be ``F`` on ``x`` alone:
+    the carriage yaws with the beam, so the guide carries the moment ``F (e_x - e_f)`` and the
+    beam feels ``F e_x`` whatever ``e_f`` is (docs/model.md, section 3).
+    """
+    import sympy as sp
+
+    e_f, force = sp.symbols("e_f F")
+    on_car = pb.locatenew("FX", x * B.x + e_f * B.y)
+    on_beam = pb.locatenew("FB", x * B.x + e_f * B.y)
+    v_car = pb.vel(N) + sp.diff(x, t) * B.x + B.ang_vel_in(N).cross(on_car.pos_from(pb))
+    v_beam = pb.vel(N) + B.ang_vel_in(N).cross(on_beam.pos_from(pb))
+    q_thrust = [sp.simplify(force * B.x.dot(v_car.diff(qd, N) - v_beam.diff(qd, N))) for qd in qdf]
+    expected = [0] * (len(qf) - 1) + [force]
+    if [sp.simplify(a - b) for a, b in zip(q_thrust, expected, strict=True)] != [0] * len(qf):
+        raise RuntimeError(f"derive: X thrust pair is not F on x alone: {q_thrust}")
+
+
+def _cse(exprs: list[Any]) -> tuple[list[Any], list[Any]]:
+    """Common subexpressions of ``exprs``: the one elimination both printers print."""
+    import sympy as sp
+
+    return sp.cse(exprs, symbols=sp.numbered_symbols("_t"), optimizations="basic")
+
+
 def _emit(name: str, args: str, doc: str, exprs: list[Any], ret: str) -> str:
     """Python source of one function returning ``exprs`` (common subexpressions shared)."""
-    import sympy as sp
     from sympy.printing.pycode import PythonCodePrinter
 
     class _Printer(PythonCodePrinter):  # sin/cos from the module namespace, not math.sin
@@ -141,7 +175,7 @@ def _emit(name: str, args: str, doc: str, exprs: list[Any], ret: str) -> str:
         _print_cos = _print_Function
 
     printer = _Printer({"standard": "python3"})
-    repl, red = sp.cse(exprs, symbols=sp.numbered_symbols("_t"), optimizations="basic")
+    repl, red = _cse(exprs)
     lines = [f"def {name}({args}):", f'    """{doc}"""']
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
@@ -159,8 +193,39 @@ def _emit(name: str, args: str, doc: str, exprs: list[Any], ret: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def generate() -> str:
-    """Return the full text of ``_equations.py`` (deterministic for a given sympy version)."""
+def _emit_c(name: str, doc: str, args: list[tuple[str, list[str]]], exprs: list[Any]) -> str:
+    """C99 source of ``static void name(...)`` writing ``exprs`` to ``out``.
+
+    ``args`` are (array name, element names): each element the expressions use becomes a
+    ``const double`` local.  The common subexpressions are those of :func:`_emit`, printed in
+    the same order, so that the C function performs the same floating-point operations as the
+    Python one.
+    """
+    from sympy.printing.c import C99CodePrinter
+
+    printer = C99CodePrinter()
+    repl, red = _cse(exprs)
+    used = {str(v) for e in [*(e for _, e in repl), *red] for v in e.free_symbols}
+    params = ", ".join([*(f"const double *{a}" for a, _ in args), "double *out"])
+    lines = [f"/* {doc} */", f"static void {name}({params}) {{"]
+    for arr, names in args:
+        lines.extend(
+            f"    const double {v} = {arr}[{i}];" for i, v in enumerate(names) if v in used
+        )
+    for s, e in repl:
+        lines.append(f"    const double {s} = {printer.doprint(e)};")
+    lines.extend(f"    out[{i}] = {printer.doprint(e)};" for i, e in enumerate(red))
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def generate_files() -> dict[Path, str]:
+    """Texts of ``_equations.py`` and of its C twin ``_equations.h`` from one derivation.
+
+    Deterministic for a given sympy version.  The C header holds the bias forces only (the
+    fixed-step plant in ``_fastplant.c`` needs nothing else); the Python module is both the
+    fallback without a compiler and the reference the tests compare the C plant against.
+    """
     import sympy as sp
 
     r = derive()
@@ -189,70 +254,62 @@ def generate() -> str:
         f"MECH_PARAMS = {MECH_PARAMS!r}\n"
         f"COORDS = {COORDS!r}\n"
     )
-    parts = [header]
-    parts.append(
-        "\n\n"
-        + _emit(
-            "bias_forces",
-            f"{qargs}, {qdargs}, sphi, cphi, {pargs}",
-            "Q(q, q'): minus velocity-product, spring and damper generalized forces.",
-            [trig(e) for e in r["Q"]],
-            "tuple",
-        )
+    bias = [trig(e) for e in r["Q"]]
+    funcs = [
+        ("bias_forces", f"{qargs}, {qdargs}, sphi, cphi, {pargs}",
+         "Q(q, q'): minus velocity-product, spring and damper generalized forces.", bias, "tuple"),
+        ("mass_matrix", f"{qargs}, {pargs}",
+         "M(q), 6x6 (for tests and linearization; the fast path solves its block form).",
+         list(r["M"]), "matrix"),
+        ("energies", f"{qargs}, {qdargs}, {pargs}",
+         "(kinetic, potential) energy in J, without the motors' cogging potential.",
+         [r["T"], r["V"]], "tuple"),
+        ("stiffness_matrix", f"{qargs}, {pargs}",
+         "Hessian of the joint potential, 6x6 (N/m, N/rad, N m/rad).", list(r["K"]), "matrix"),
+        ("damping_matrix", f"{qargs}, {pargs}",
+         "Hessian of the joint dissipation function with respect to q', 6x6.",
+         list(r["C"]), "matrix"),
+    ]  # fmt: skip
+    py = header + "".join("\n\n" + _emit(*f) for f in funcs)
+    c_header = (
+        "/* Generated by `python -m hdrive_hil.model.derive`: do not edit.\n"
+        " *\n"
+        " * Bias forces Q(q, q') of the H-drive (see hdrive_hil/model/derive.py), the same\n"
+        " * common subexpressions and operation order as bias_forces() in _equations.py.\n"
+        f" * sympy {sp.__version__}; included by _fastplant.c.\n"
+        " */\n"
+        "#include <math.h>\n\n"
+        f"#define HD_N_MECH {len(MECH_PARAMS)}\n\n"
     )
-    parts.append(
-        "\n\n"
-        + _emit(
-            "mass_matrix",
-            f"{qargs}, {pargs}",
-            "M(q), 6x6 (for tests and linearization; the fast path solves its block form).",
-            list(r["M"]),
-            "matrix",
-        )
-    )
-    parts.append(
-        "\n\n"
-        + _emit(
-            "energies",
-            f"{qargs}, {qdargs}, {pargs}",
-            "(kinetic, potential) energy in J, without the motors' cogging potential.",
-            [r["T"], r["V"]],
-            "tuple",
-        )
-    )
-    parts.append(
-        "\n\n"
-        + _emit(
-            "stiffness_matrix",
-            f"{qargs}, {pargs}",
-            "Hessian of the joint potential, 6x6 (N/m, N/rad, N m/rad).",
-            list(r["K"]),
-            "matrix",
-        )
-    )
-    parts.append(
-        "\n\n"
-        + _emit(
-            "damping_matrix",
-            f"{qargs}, {pargs}",
-            "Hessian of the joint dissipation function with respect to q', 6x6.",
-            list(r["C"]),
-            "matrix",
-        )
-    )
-    return "".join(parts)
+    c = c_header + _emit_c(
+        "hd_bias_forces",
+        "Q(q, q'): minus velocity-product, spring and damper generalized forces.",
+        [("s", [str(v) for v in (*q, *qd)]), ("trig", ["sphi", "cphi"]),
+         ("p", list(MECH_PARAMS))],
+        bias,
+    )  # fmt: skip
+    return {OUTPUT: py, OUTPUT_C: c}
+
+
+def generate() -> str:
+    """Return the full text of ``_equations.py`` (see :func:`generate_files`)."""
+    return generate_files()[OUTPUT]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Write (or with ``--check`` compare) the generated module; return a process exit code."""
+    """Write (or with ``--check`` compare) the generated files; return a process exit code."""
     args = sys.argv[1:] if argv is None else argv
-    text = generate()
+    files = generate_files()
     if "--check" in args:
-        same = OUTPUT.exists() and OUTPUT.read_text(encoding="utf-8") == text
-        print("up to date" if same else f"{OUTPUT} is stale: regenerate it")
-        return 0 if same else 1
-    OUTPUT.write_text(text, encoding="utf-8")
-    print(f"wrote {OUTPUT}")
+        stale = [p for p, t in files.items() if not p.exists() or p.read_text("utf-8") != t]
+        for p in stale:
+            print(f"{p} is stale: regenerate it")
+        if not stale:
+            print("up to date")
+        return 1 if stale else 0
+    for p, t in files.items():
+        p.write_text(t, encoding="utf-8")
+        print(f"wrote {p}")
     return 0
 
 

@@ -62,17 +62,18 @@ def state_names(params: HDriveParams) -> tuple[str, ...]:
 
 
 def motor_force(pos_m: Any, current_a: Any, motor: MotorParams) -> Any:
-    """Thrust of a LiMMS in N: ``K_f i (1 + r6 cos 6 theta_e) + A_cog sin(2 pi pos / tau)``.
+    """Thrust of a LiMMS in N: ``K_f i (1 + r6 cos 6 theta_e) + A_cog sin(2 pi pos / tau + p_c)``.
 
     ``pos_m`` is the translator position over its magnet track (its encoder), ``current_a`` the
     peak phase current with aligned commutation.  The ripple is the 6th electrical harmonic
-    that a three-phase machine shows; cogging is periodic in the pole pitch ``tau``.
+    that a three-phase machine shows; cogging is periodic in the pole pitch ``tau``, with the
+    motor's own phase ``p_c`` (``cogging_phase_rad``: where its magnet track sits).
     """
     tau = motor.pole_pitch_m
     theta = math.pi * np.asarray(pos_m) / tau + motor.phase_offset_rad
     ripple = 1.0 + motor.ripple_6th * np.cos(6.0 * theta)
     f = motor.k_f_n_per_a * np.asarray(current_a) * ripple + motor.cogging_n * np.sin(
-        _TWO_PI * np.asarray(pos_m) / tau
+        _TWO_PI * np.asarray(pos_m) / tau + motor.cogging_phase_rad
     )
     return float(f) if np.ndim(f) == 0 else f
 
@@ -80,7 +81,8 @@ def motor_force(pos_m: Any, current_a: Any, motor: MotorParams) -> Any:
 def cogging_energy(pos_m: float, motor: MotorParams) -> float:
     """Potential of the cogging force in J (its negative gradient is the cogging force)."""
     tau = motor.pole_pitch_m
-    return motor.cogging_n * tau / _TWO_PI * math.cos(_TWO_PI * pos_m / tau)
+    phase = _TWO_PI * pos_m / tau + motor.cogging_phase_rad
+    return motor.cogging_n * tau / _TWO_PI * math.cos(phase)
 
 
 @dataclass(frozen=True)
@@ -223,24 +225,37 @@ FRICTION_KIND = {"coulomb_viscous": 0, "stribeck": 1, "lugre": 2}
 class _Core:
     """Everything the equations need, as plain floats, and the structured acceleration solve.
 
-    The carriages have scalar masses; the remaining block of the mass matrix (yb, phi, ub, x),
-    expressed in beam-frame velocities (along / across the beam), splits into two 2x2 blocks
-    with determinants ``m_b m_x`` and ``(m_b + m_x)(J_b + J_x) + m_b m_x x^2``: both positive for
-    every ``x``, so the solve never divides by the X position or by anything that can vanish.
+    The carriages have scalar masses.  The remaining block of the mass matrix (yb, phi, ub, x),
+    expressed in beam-frame velocities (along / across the beam), is solved by eliminating the
+    two beam velocities (pivot ``m_b + m_x`` each) and a 2x2 Cramer solve of the Schur
+    complement on (phi, x).  The block is symmetric positive definite for every ``x`` and
+    ``e_x``, so every pivot and the 2x2 determinant are positive: the solve never divides by
+    the X position or by anything that can vanish.  ``_fastplant.c`` performs the same
+    operations in the same order.
     """
 
     def __init__(self, params: HDriveParams) -> None:
         self.params = params
         self.mech = params.mech_tuple()
         self.m1, self.m2, self.mb, self.mx, jb, jx = self.mech[:6]
+        ex = params.x_carriage_com_offset_m
         self.mtot = self.mb + self.mx
-        self.jt = jb + jx
+        mt, mx = self.mtot, self.mx
+        self.mxe = mx * ex
+        self.kpar = self.mxe / mt
+        self.fb = self.mb / mt
+        self.fx = mx / mt
+        # constant parts of the Schur complement on (phi, x)
+        self.jt0 = jb + jx + self.mxe * ex - self.mxe * self.kpar
+        self.apx = -self.mxe * self.fb
+        self.axx0 = -mx * self.fx
         self.motors = [params.motor(a) for a in ("y1", "y2", "x")]
         self.kf = [m.k_f_n_per_a for m in self.motors]
         self.wr = [math.pi / m.pole_pitch_m for m in self.motors]  # electrical rad per m
         self.ph = [m.phase_offset_rad for m in self.motors]
         self.r6 = [m.ripple_6th for m in self.motors]
         self.cog = [m.cogging_n for m in self.motors]
+        self.cph = [m.cogging_phase_rad for m in self.motors]
         self.fr = [_Fric(params.friction(a)) for a in ("y1", "y2", "x")]
         self.lugre = uses_lugre(params)
 
@@ -249,7 +264,7 @@ class _Core:
         th = self.wr[k] * pos
         return self.kf[k] * i * (1.0 + self.r6[k] * math.cos(6.0 * (th + self.ph[k]))) + self.cog[
             k
-        ] * math.sin(2.0 * th)
+        ] * math.sin(2.0 * th + self.cph[k])
 
     def accel(
         self,
@@ -292,14 +307,18 @@ class _Core:
         qpar = cp * q5 + sp * q3
         qperp = cp * q3 - sp * q5
         mxx = mx + (hx if hx > mx else theta * hx)
-        det1 = mt * mxx - mx * mx
-        zpar = (mxx * qpar - mx * q6) / det1
-        ax = (mt * q6 - mx * qpar) / det1
+        # eliminate u_par and u_perp; Schur complement [[app, apx], [apx, axx]] on (phi, x)
         mxo = mx * x
-        jphi = self.jt + mxo * x
-        det2 = mt * jphi - mxo * mxo
-        zperp = (jphi * qperp - mxo * q4) / det2
-        aphi = (mt * q4 - mxo * qperp) / det2
+        app = self.jt0 + mxo * x * self.fb
+        apx = self.apx
+        axx = mxx + self.axx0
+        rp = q4 + self.kpar * qpar - mxo / mt * qperp
+        rx = q6 - self.fx * qpar
+        det = app * axx - apx * apx
+        aphi = (axx * rp - apx * rx) / det
+        ax = (app * rx - apx * rp) / det
+        zperp = (qperp - mxo * aphi) / mt
+        zpar = (qpar + self.mxe * aphi - mx * ax) / mt
         ayb = sp * zpar + cp * zperp
         aub = cp * zpar - sp * zperp
         return (a1, a2, ayb, aphi, aub, ax, n1, n2, nx)

@@ -40,6 +40,9 @@ DEFAULT_JOG_MPS = 0.05
 DEFAULT_F_MIN_HZ = 10.0
 DEFAULT_F_MAX_HZ = 2000.0
 MASS_LINE_HZ = 5.0
+#: a resonance stands this many dB above the lowest point within PROMINENCE_WINDOW of it
+PROMINENCE_DB = 1.0
+PROMINENCE_WINDOW = 1.25
 
 
 def default_positions(params: HDriveParams) -> list[float]:
@@ -66,48 +69,36 @@ def find_resonances(
     response: Any,
     f_min_hz: float = DEFAULT_F_MIN_HZ,
     f_max_hz: float = DEFAULT_F_MAX_HZ,
-    prominence_db: float = 1.0,
+    prominence_db: float = PROMINENCE_DB,
+    window_ratio: float = PROMINENCE_WINDOW,
 ) -> list[float]:
-    """Frequencies (Hz) of the peaks of the accelerance ``|w^2 G|`` inside the band.
+    """Frequencies (Hz) of the resonance peaks of the accelerance ``|w^2 G|`` inside the band.
 
-    A peak must stand ``prominence_db`` above its surroundings; its frequency is refined by a
-    parabola through the three grid points around it (in log frequency).
+    Peaks are :func:`scipy.signal.find_peaks` maxima of the accelerance in dB with a
+    prominence of at least ``prominence_db``, the prominence measured within a window of
+    ``f / window_ratio .. f * window_ratio`` around each peak (``wlen``).  A resonance of
+    modal damping ratio zeta stands about ``20 log10(1 / (2 zeta))`` dB (28 dB at 0.02) above
+    its surroundings inside that window; a broad hump between a low-frequency pole and a zero
+    (the ~1 dB rise between 4 and 68 Hz that the Y1 encoder shows with the X carriage near
+    Y1) is flat inside it and is not reported.  The frequency is refined by a parabola through
+    the three grid points around the peak (in log frequency).  The grid must be log-spaced.
     """
+    from scipy.signal import find_peaks
+
     f = np.asarray(freqs_hz, dtype=float)
     acc_db = 20.0 * np.log10(np.abs((2.0 * np.pi * f) ** 2 * np.asarray(response)) + 1e-300)
-    idx = _peaks(acc_db, prominence_db)
-    out = []
     lf = np.log(f)
+    per_sample = (lf[-1] - lf[0]) / max(len(f) - 1, 1)
+    wlen = 2 * max(1, round(math.log(window_ratio) / per_sample)) + 1
+    idx, _ = find_peaks(acc_db, prominence=prominence_db, wlen=wlen)
+    out = []
     for i in idx:
-        if 0 < i < len(f) - 1:
-            y0, y1, y2 = acc_db[i - 1 : i + 2]
-            den = y0 - 2.0 * y1 + y2
-            shift = 0.5 * (y0 - y2) / den if den != 0 else 0.0
-            fi = float(np.exp(lf[i] + shift * (lf[i + 1] - lf[i])))
-        else:
-            fi = float(f[i])
+        y0, y1, y2 = acc_db[i - 1 : i + 2]  # find_peaks never returns the end points
+        den = y0 - 2.0 * y1 + y2
+        shift = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+        fi = float(np.exp(lf[i] + shift * (lf[i + 1] - lf[i])))
         if f_min_hz <= fi <= f_max_hz:
             out.append(fi)
-    return out
-
-
-def _peaks(y: FloatArray, prominence: float) -> list[int]:
-    """Indices of local maxima of ``y`` with at least ``prominence`` (as scipy.signal defines
-    it: height above the higher of the two minima down to the next higher point each side)."""
-    n = len(y)
-    out = []
-    for i in range(1, n - 1):
-        if not (y[i] > y[i - 1] and y[i] >= y[i + 1]):
-            continue
-        lo = i
-        while lo > 0 and y[lo - 1] <= y[i]:
-            lo -= 1
-        hi = i
-        while hi < n - 1 and y[hi + 1] <= y[i]:
-            hi += 1
-        base = max(float(np.min(y[lo : i + 1])), float(np.min(y[i : hi + 1])))
-        if y[i] - base >= prominence:
-            out.append(i)
     return out
 
 

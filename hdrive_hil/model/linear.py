@@ -151,8 +151,14 @@ def linearize(
         if cogging:
             th = math.pi * pos / m.pole_pitch_m
             kf *= 1.0 + m.ripple_6th * math.cos(6.0 * (th + m.phase_offset_rad))
-            # cogging A sin(2 pi pos / tau) acts as a (possibly negative) spring
-            K[qi, qi] -= m.cogging_n * 2.0 * math.pi / m.pole_pitch_m * math.cos(2.0 * th)
+            # cogging A sin(2 pi pos / tau + p_c) acts as a (possibly negative) spring
+            K[qi, qi] -= (
+                m.cogging_n
+                * 2.0
+                * math.pi
+                / m.pole_pitch_m
+                * math.cos(2.0 * th + m.cogging_phase_rad)
+            )
         B[qi, k] = kf
         if friction:
             v = v_x_mps if axis == "x" else v_y_mps

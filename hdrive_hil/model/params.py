@@ -35,6 +35,7 @@ class MotorParams:
     cogging_n: float
     ripple_6th: float
     emf_h5_ratio: float
+    cogging_phase_rad: float = 0.0
 
     @property
     def k_f_n_per_a(self) -> float:
@@ -106,6 +107,8 @@ class HDriveParams:
     friction_y2: FrictionParams
     friction_x: FrictionParams
     limits: Limits
+    x_carriage_com_offset_m: float = 0.0
+    x_thrust_offset_m: float = 0.0
     source: str = field(default="", compare=False)
 
     @property
@@ -130,6 +133,7 @@ class HDriveParams:
             j1.k_y_n_per_m, j2.k_y_n_per_m, j1.c_y_ns_per_m, j2.c_y_ns_per_m,
             j1.k_x_n_per_m, j2.k_x_n_per_m, j1.c_x_ns_per_m, j2.c_x_ns_per_m,
             j1.k_r_nm_per_rad, j2.k_r_nm_per_rad, j1.c_r_nms_per_rad, j2.c_r_nms_per_rad,
+            self.x_carriage_com_offset_m,
         )  # fmt: skip
 
     def perturbed(self, fraction: float, seed: int) -> HDriveParams:
@@ -137,8 +141,11 @@ class HDriveParams:
         scaled by an independent factor drawn uniformly from ``[1 - fraction, 1 + fraction]``.
 
         Used to emulate a real machine that differs from the nominal model (mock drives,
-        observer robustness).  Geometry, limits, damping and the motor ripple/cogging shape are
-        kept.  The draw order is fixed, so the same ``seed`` always gives the same parameters.
+        observer robustness).  Geometry, limits, damping and the motor ripple/cogging amplitudes
+        are kept.  With ``fraction > 0`` each motor's cogging phase is drawn independently and
+        uniformly in ``[0, 2 pi)`` (separately mounted magnet tracks: the Y1 and Y2 cogging no
+        longer cancel in the yaw, a differential disturbance at constant speed).  The draw order
+        is fixed (phases last), so the same ``seed`` always gives the same parameters.
         """
         if not (0.0 <= fraction < 1.0) or not math.isfinite(fraction):
             raise ParamsError(f"params: perturbation fraction must be in [0, 1), got {fraction}")
@@ -163,7 +170,7 @@ class HDriveParams:
                 f, viscous_ns_per_m=s(f.viscous_ns_per_m), coulomb_n=s(f.coulomb_n)
             )
 
-        return dataclasses.replace(
+        out = dataclasses.replace(
             self,
             y1_carriage_kg=s(self.y1_carriage_kg),
             y2_carriage_kg=s(self.y2_carriage_kg),
@@ -181,6 +188,15 @@ class HDriveParams:
             friction_x=fric(self.friction_x),
             source=f"{self.source} perturbed({fraction}, seed={seed})",
         )
+        if fraction == 0.0:
+            return out
+        phases = {
+            f"motor_{a}": dataclasses.replace(
+                out.motor(a), cogging_phase_rad=float(rng.uniform(0.0, 2.0 * math.pi))
+            )
+            for a in AXES
+        }
+        return dataclasses.replace(out, **phases)  # type: ignore[arg-type]
 
 
 # --- loading and validation ------------------------------------------------------------------
@@ -196,6 +212,8 @@ _SPEC: dict[str, dict[str, tuple[str, str]]] = {
     "inertias": {"beam_kgm2": ("kg m^2", "pos"), "x_carriage_kgm2": ("kg m^2", "pos")},
     "geometry": {
         "joint_offset_m": ("m", "pos"),
+        "x_carriage_com_offset_m": ("m", "any"),
+        "x_thrust_offset_m": ("m", "any"),
         "x_min_m": ("m", "any"),
         "x_max_m": ("m", "any"),
         "y_min_m": ("m", "any"),
@@ -214,6 +232,7 @@ _SPEC: dict[str, dict[str, tuple[str, str]]] = {
         "pole_pitch_m": ("m", "pos"),
         "phase_offset_rad": ("rad", "any"),
         "cogging_n": ("N", "nonneg"),
+        "cogging_phase_rad": ("rad", "any"),
         "ripple_6th": ("1", "nonneg"),
         "emf_h5_ratio": ("1", "nonneg"),
     },
@@ -325,6 +344,8 @@ def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParam
         friction_y1=fric["y1"],
         friction_y2=fric["y2"],
         friction_x=fric["x"],
+        x_carriage_com_offset_m=g["x_carriage_com_offset_m"],
+        x_thrust_offset_m=g["x_thrust_offset_m"],
         limits=Limits(
             x_min_m=g["x_min_m"],
             x_max_m=g["x_max_m"],
