@@ -52,6 +52,8 @@ def _choices(enum: type[IntEnum]) -> str:
 def _enum_value(message: str, signal: str, enum: type[IntEnum], value: object) -> int:
     """``value`` as a member of ``enum``, or a one-line FrameValueError."""
     try:
+        if isinstance(value, bool):
+            raise TypeError("a bool is not a command")
         return int(enum(value))  # type: ignore[arg-type]
     except (ValueError, TypeError):
         raise FrameValueError(
