@@ -4,12 +4,15 @@
   switches to BDF when the problem turns stiff; Radau and BDF also), returning a
   :class:`SimResult`.  For offline studies and as the reference.
 * :class:`FixedStepPlant`: the emulated plant of the mock drives, one step per call at 10 kHz.
-  Semi-implicit (symplectic) Euler: velocities first, from one evaluation of the accelerations,
-  with the friction linearly implicit (its slope times ``dt`` added to the mass; LuGre bristles
-  updated exactly), then positions from the new velocities.  One force evaluation per step, no
-  numpy, no allocation beyond a few floats.  Symplectic Euler is stable for undamped
-  oscillations up to ``omega dt < 2``: the joint modes (<= ~210 Hz) sit at ``omega dt ~ 0.13``
-  and the smoothed Coulomb and LuGre terms cannot destabilise it whatever their stiffness.
+  Position Verlet: drift the positions half a step, one evaluation of the accelerations there,
+  kick the velocities a whole step, drift the other half with the new velocities.  The
+  friction is linearly implicit (its slope times ``dt`` added to the mass; LuGre bristles
+  updated exactly).  One force evaluation per step.  Position Verlet is symplectic and stable
+  for undamped oscillations up to ``omega dt < 2``: the joint modes (<= ~160 Hz) sit at
+  ``omega dt ~ 0.1`` and the smoothed Coulomb and LuGre terms cannot destabilise it whatever
+  their stiffness.  ``FixedStepPlant(...)`` returns the compiled plant
+  (:mod:`hdrive_hil.model.fastplant`, the same operations in C) when the extension is built,
+  else the pure-Python one; ``backend="python"`` or ``"c"`` chooses explicitly.
 
 Currents are held constant over each fixed step (zero-order hold, as a current loop does).
 """
@@ -179,13 +182,41 @@ class FixedStepPlant:
         Step in s (default 1e-4: 10 kHz).
     x0 : array_like, optional
         Initial state (default: at rest, Y at 0, X at the beam centre).
+    backend : {"auto", "c", "python"}
+        ``auto`` (default): the compiled plant if the extension is built, else Python; ``c``
+        raises :class:`ModelError` if it is not built.  Both give the same numbers
+        (``tests/model/test_model_fastplant.py``).
     """
+
+    #: "python" here, "c" for the compiled subclass
+    backend = "python"
+
+    def __new__(
+        cls,
+        params: HDriveParams,
+        dt_s: float = 1e-4,
+        x0: Sequence[float] | FloatArray | None = None,
+        *,
+        backend: str = "auto",
+    ) -> FixedStepPlant:
+        if backend not in ("auto", "c", "python"):
+            raise ModelError(f"FixedStepPlant: backend must be auto, c or python, got {backend!r}")
+        if cls is FixedStepPlant and backend != "python":
+            from hdrive_hil.model import fastplant
+
+            if fastplant.available():
+                return super().__new__(fastplant.CFixedStepPlant)
+            if backend == "c":
+                raise ModelError("FixedStepPlant: the C plant (_fastplant) is not built")
+        return super().__new__(cls)
 
     def __init__(
         self,
         params: HDriveParams,
         dt_s: float = 1e-4,
         x0: Sequence[float] | FloatArray | None = None,
+        *,
+        backend: str = "auto",
     ) -> None:
         if not (math.isfinite(dt_s) and 0 < dt_s <= 1e-3):
             raise ModelError(f"FixedStepPlant: dt_s must be in (0, 1e-3] s, got {dt_s}")
@@ -198,7 +229,11 @@ class FixedStepPlant:
         self._s: list[float] = []
         self._t = 0.0
         self._n = 0
+        self._init_backend()
         self.reset(x0)
+
+    def _init_backend(self) -> None:
+        """Hook for the compiled subclass (builds its C plant from ``self._core``)."""
 
     # -- state ------------------------------------------------------------------------------
     def reset(self, x0: Sequence[float] | FloatArray | None = None, t_s: float = 0.0) -> None:
@@ -284,10 +319,46 @@ class FixedStepPlant:
                 self.step(i1, i2, ix)
         else:
             i1, i2, ix = (float(c) for c in currents)
-            step = self.step
-            for _ in range(n):
-                step(i1, i2, ix)
+            self._advance_const(n, i1, i2, ix)
         return n
+
+    def _advance_const(self, n: int, i1: float, i2: float, ix: float) -> None:
+        """``n`` steps with constant currents (one C call in the compiled subclass)."""
+        step = self.step
+        for _ in range(n):
+            step(i1, i2, ix)
+
+    def advance_lagged(
+        self,
+        n_steps: int,
+        refs_a: Sequence[float],
+        currents_a: Sequence[float],
+        alphas: Sequence[float],
+        extra_a: Sequence[float] = (0.0, 0.0, 0.0),
+    ) -> tuple[float, float, float]:
+        """``n_steps`` steps with each drive's current following its reference through a
+        first-order lag, ``c <- r + (c - r) alpha`` before every step (the drives' current
+        loops, :func:`hdrive_hil.model.drive.run_steps`), the plant seeing ``c + extra``.
+
+        Returns the three currents after the last step.
+        """
+        values = [float(v) for v in (*refs_a, *currents_a, *alphas, *extra_a)]
+        if len(values) != 12:
+            raise ModelError("advance_lagged: refs, currents, alphas and extra need 3 values each")
+        return self._run_lagged(n_steps, *values)
+
+    def _run_lagged(
+        self, n_steps: int, r1: float, r2: float, rx: float, c1: float, c2: float, cx: float,
+        a1: float, a2: float, ax: float, h1: float, h2: float, hx: float,
+    ) -> tuple[float, float, float]:  # fmt: skip
+        """The loop of :meth:`advance_lagged` (in C in the compiled subclass)."""
+        step = self.step
+        for _ in range(n_steps):
+            c1 = r1 + (c1 - r1) * a1
+            c2 = r2 + (c2 - r2) * a2
+            cx = rx + (cx - rx) * ax
+            step(c1 + h1, c2 + h2, cx + hx)
+        return c1, c2, cx
 
     # -- outputs ----------------------------------------------------------------------------
     def outputs(self) -> dict[str, float]:

@@ -57,9 +57,12 @@ def test_generated_module_is_up_to_date() -> None:
 
     from hdrive_hil.model import derive
 
-    text = derive.generate()
+    files = derive.generate_files()
+    text = files[derive.OUTPUT]
     if sympy.__version__ == eq.SYMPY_VERSION:
-        assert derive.OUTPUT.read_text(encoding="utf-8") == text
+        # the Python module and its C twin (the compiled plant's bias forces)
+        for path, fresh_text in files.items():
+            assert path.read_text(encoding="utf-8") == fresh_text, f"{path.name} is stale"
         return
     # another sympy may print differently: compare the functions numerically instead
     fresh: dict[str, Any] = {}
