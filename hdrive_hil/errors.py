@@ -43,3 +43,11 @@ class ModelError(HdriveError):
 
 class DriveFaultError(HdriveError):
     """A drive reported a fault, or a safety limit was hit."""
+
+
+class ControlError(HdriveError):
+    """A controller or filter cannot be built as asked (e.g. a notch above Nyquist)."""
+
+
+class MoveError(HdriveError):
+    """A move file is unreadable or malformed, or a waypoint lies outside the stroke or limits."""

@@ -1,0 +1,1 @@
+"""Control: trajectories, axis controllers and filters, coupling strategies (no bus here)."""

@@ -1,0 +1,332 @@
+"""Coupling strategies: how the three currents are made from the plan and the encoders.
+
+The interface every strategy implements (the loop, ``simulate`` and the offline check use
+nothing else)::
+
+    s = make_strategy("independent")
+    s.prepare(plan, params, dt_s)       # before the move: tuning, references, feedforward
+    s.reset()                           # back to the state at the start of the plan
+    i_y1_a, i_y2_a, i_x_a = s.update(k, meas)    # every cycle k = 0, 1, ...
+
+``meas`` is a :class:`Measurement` the loop refills each cycle (encoder positions and
+velocities of cycle ``k`` in bus order, and ``estimate``: the observer's output, ``None``
+until the observer of the next issue fills it; a strategy that needs it sets
+``uses_estimate``).  ``update`` returns the currents that the drives apply from the next cycle
+on; ``k`` past the end of the plan holds its last sample.  The feedforward is prepared with
+the loop's delay already applied (``ff_lead_s``, default one cycle of bus + half a cycle of
+hold + the 1.5 kHz current loop's time constant), so the cycle only indexes lists of floats.
+
+All four baselines share one tuning (:func:`hdrive_hil.control.tuning.tune`, same bandwidth,
+rule, filters and feedforward), so only the coupling differs:
+
+``independent``
+    One PID per motor (Y1, Y2, X), each Y motor with half the gantry mass: the industrial
+    default; yaw is resisted only by the two position loops.
+``master-slave``
+    Y1 tracks the plan; Y2's position reference is Y1's measured position (its velocity
+    reference and feedforward stay the plan's: feeding Y1's measured velocity through Y2's
+    derivative gain passes Y1's joint-mode motion straight into Y2's current, and loses
+    stability on 15-28 of 30 perturbed plants).
+``cross-coupled``
+    The independent loops plus a skew loop on ``(y2 - y1) / 2`` (the skew axis of the tuning,
+    scaled by ``coupling``) fed with opposite signs to both Y motors.
+``decoupled``
+    Aerotech-style: mean position ``(y1 + y2) / 2`` and skew ``(y2 - y1) / 2 = d * yaw`` as two
+    axes with their own masses, no load split and no model dynamics.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hdrive_hil.control.axis import AxisController
+from hdrive_hil.control.trajectory import Plan
+from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, tune
+from hdrive_hil.errors import ControlError
+from hdrive_hil.model.params import HDriveParams
+
+__all__ = [
+    "CURRENT_LOOP_HZ",
+    "STRATEGIES",
+    "Measurement",
+    "Strategy",
+    "make_strategy",
+]
+
+#: Bandwidth of the drives' current loop the default feedforward lead accounts for.
+CURRENT_LOOP_HZ = 1500.0
+
+Currents = tuple[float, float, float]
+
+
+class Measurement:
+    """What the loop hands a strategy each cycle (refilled in place, no allocation).
+
+    Attributes
+    ----------
+    pos_m : list of float
+        Encoder positions Y1, Y2, X (m) of the cycle.
+    vel_mps : list of float
+        Encoder velocities Y1, Y2, X (m/s).
+    estimate : object or None
+        The observer's estimate (next issue); ``None`` without an observer.
+    """
+
+    __slots__ = ("estimate", "pos_m", "vel_mps")
+
+    def __init__(self) -> None:
+        self.pos_m = [0.0, 0.0, 0.0]
+        self.vel_mps = [0.0, 0.0, 0.0]
+        self.estimate: Any = None
+
+
+class Strategy(ABC):
+    """Base of every strategy: prepared references and feedforward, a per-cycle update.
+
+    Parameters
+    ----------
+    bandwidth_hz : float
+        Position-loop bandwidth of the shared tuning.
+    ff_lead_s : float, optional
+        How far ahead of the measurement instant the feedforward is sampled (default: the
+        delay of the bus path, see the module docstring).
+    """
+
+    name: ClassVar[str] = ""
+    uses_estimate: ClassVar[bool] = False
+
+    def __init__(
+        self, bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ, ff_lead_s: float | None = None
+    ) -> None:
+        self.bandwidth_hz = bandwidth_hz
+        self.ff_lead_s = ff_lead_s
+        self.tuning: MachineTuning | None = None
+        self.n = 0
+        # prepared per-cycle references (lists of floats, bus order rows)
+        self.ref_m: list[list[float]] = []
+        self.vref_mps: list[list[float]] = []
+        self.acc_ff_mps2: list[list[float]] = []
+
+    def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
+        """Tune from ``params`` and sample references and feedforward for ``plan``."""
+        if not math.isclose(plan.dt_s, dt_s, rel_tol=1e-9):
+            raise ControlError(f"strategy: plan sampled at {plan.dt_s} s, loop at {dt_s} s")
+        self.tuning = self.tune(params, dt_s)
+        lead = (
+            1.5 * dt_s + 1.0 / (2.0 * math.pi * CURRENT_LOOP_HZ)
+            if self.ff_lead_s is None
+            else self.ff_lead_s
+        )
+        t = plan.t_s
+        self.n = plan.n
+        self.ref_m = [row.tolist() for row in plan.pos_m]
+        self.vref_mps = [row.tolist() for row in plan.vel_mps]
+        self.acc_ff_mps2 = [np.interp(t + lead, t, row).tolist() for row in plan.acc_mps2]
+        self.build(self.tuning)
+        self.reset()
+
+    def tune(self, params: HDriveParams, dt_s: float) -> MachineTuning:
+        """The shared tuning (a strategy of the next issue may refine it)."""
+        return tune(params, dt_s, self.bandwidth_hz)
+
+    @abstractmethod
+    def build(self, tuning: MachineTuning) -> None:
+        """Create the axis controllers from the tuning."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Back to the state before cycle 0 (integrators and filters zeroed)."""
+
+    @abstractmethod
+    def update(self, k: int, meas: Measurement) -> Currents:
+        """Currents (Y1, Y2, X) in A for cycle ``k`` from its measurement."""
+
+    def _index(self, k: int) -> int:
+        n = self.n
+        if n == 0:
+            raise ControlError(f"strategy {self.name}: update before prepare")
+        return k if k < n else n - 1
+
+
+_REGISTRY: dict[str, type[Strategy]] = {}
+
+
+def _register(cls: type[Strategy]) -> type[Strategy]:
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def _clamp(v: float, lim: float) -> float:
+    return lim if v > lim else -lim if v < -lim else v
+
+
+@_register
+class Independent(Strategy):
+    """One PID per motor (the industrial default)."""
+
+    name = "independent"
+
+    def build(self, tuning: MachineTuning) -> None:
+        """Y1 and Y2 with the ``y`` axis tuning, X with ``x``."""
+        self.c1 = AxisController(tuning.y)
+        self.c2 = AxisController(tuning.y)
+        self.cx = AxisController(tuning.x)
+        self.ff_y = tuning.y.ff_a_s2_per_m
+        self.ff_x = tuning.x.ff_a_s2_per_m
+
+    def reset(self) -> None:
+        """Zero every controller."""
+        self.c1.reset()
+        self.c2.reset()
+        self.cx.reset()
+
+    def update(self, k: int, meas: Measurement) -> Currents:
+        """Three independent loops."""
+        i = self._index(k)
+        r, v, a = self.ref_m, self.vref_mps, self.acc_ff_mps2
+        p, pv = meas.pos_m, meas.vel_mps
+        i1 = self.c1.update(r[0][i], v[0][i], self.ff_y * a[0][i], p[0], pv[0])
+        i2 = self.c2.update(r[1][i], v[1][i], self.ff_y * a[1][i], p[1], pv[1])
+        ix = self.cx.update(r[2][i], v[2][i], self.ff_x * a[2][i], p[2], pv[2])
+        return (i1, i2, ix)
+
+
+@_register
+class MasterSlave(Independent):
+    """Y1 follows the plan, Y2 follows Y1's measured position."""
+
+    name = "master-slave"
+
+    def update(self, k: int, meas: Measurement) -> Currents:
+        """Y2's position reference is Y1's measurement of the same cycle."""
+        i = self._index(k)
+        r, v, a = self.ref_m, self.vref_mps, self.acc_ff_mps2
+        p, pv = meas.pos_m, meas.vel_mps
+        i1 = self.c1.update(r[0][i], v[0][i], self.ff_y * a[0][i], p[0], pv[0])
+        off = r[1][i] - r[0][i]
+        i2 = self.c2.update(p[0] + off, v[1][i], self.ff_y * a[1][i], p[1], pv[1])
+        ix = self.cx.update(r[2][i], v[2][i], self.ff_x * a[2][i], p[2], pv[2])
+        return (i1, i2, ix)
+
+
+@_register
+class CrossCoupled(Independent):
+    """Independent loops plus a skew loop feeding both Y motors with opposite signs.
+
+    Parameters
+    ----------
+    coupling : float
+        Scale of the skew loop's gains relative to the rule (``skew`` axis of the tuning).
+    """
+
+    name = "cross-coupled"
+    #: Skew-loop scale: the largest that keeps 30 plants perturbed by 10 % stable (docs/control.md).
+    DEFAULT_COUPLING = 0.05
+
+    def __init__(
+        self,
+        bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ,
+        ff_lead_s: float | None = None,
+        coupling: float = DEFAULT_COUPLING,
+    ) -> None:
+        super().__init__(bandwidth_hz, ff_lead_s)
+        if not (math.isfinite(coupling) and coupling >= 0):
+            raise ControlError(f"cross-coupled: coupling must be >= 0, got {coupling}")
+        self.coupling = coupling
+
+    def build(self, tuning: MachineTuning) -> None:
+        """The independent loops and the skew loop."""
+        super().build(tuning)
+        self.cs = AxisController(tuning.skew)
+        self.lim = tuning.y.i_max_a
+
+    def reset(self) -> None:
+        """Zero every controller."""
+        super().reset()
+        self.cs.reset()
+
+    def update(self, k: int, meas: Measurement) -> Currents:
+        """Independent currents, skew correction added with opposite signs."""
+        i1, i2, ix = super().update(k, meas)
+        i = self._index(k)
+        r, v = self.ref_m, self.vref_mps
+        p, pv = meas.pos_m, meas.vel_mps
+        us = self.coupling * self.cs.update(
+            0.5 * (r[1][i] - r[0][i]),
+            0.5 * (v[1][i] - v[0][i]),
+            0.0,
+            0.5 * (p[1] - p[0]),
+            0.5 * (pv[1] - pv[0]),
+        )
+        lim = self.lim
+        return (_clamp(i1 - us, lim), _clamp(i2 + us, lim), ix)
+
+
+@_register
+class Decoupled(Strategy):
+    """Mean position and skew (yaw times d) as two axes (Aerotech-style), plus X."""
+
+    name = "decoupled"
+
+    def build(self, tuning: MachineTuning) -> None:
+        """Mean axis with the ``y`` tuning, skew axis with ``skew``, X with ``x``."""
+        self.cm = AxisController(tuning.y)
+        self.cs = AxisController(tuning.skew)
+        self.cx = AxisController(tuning.x)
+        self.ff_y = tuning.y.ff_a_s2_per_m
+        self.ff_s = tuning.skew.ff_a_s2_per_m
+        self.ff_x = tuning.x.ff_a_s2_per_m
+        self.lim = tuning.y.i_max_a
+
+    def reset(self) -> None:
+        """Zero every controller."""
+        self.cm.reset()
+        self.cs.reset()
+        self.cx.reset()
+
+    def update(self, k: int, meas: Measurement) -> Currents:
+        """Common current to both Y motors, skew current with opposite signs."""
+        i = self._index(k)
+        r, v, a = self.ref_m, self.vref_mps, self.acc_ff_mps2
+        p, pv = meas.pos_m, meas.vel_mps
+        uc = self.cm.update(
+            0.5 * (r[0][i] + r[1][i]),
+            0.5 * (v[0][i] + v[1][i]),
+            self.ff_y * 0.5 * (a[0][i] + a[1][i]),
+            0.5 * (p[0] + p[1]),
+            0.5 * (pv[0] + pv[1]),
+        )
+        ud = self.cs.update(
+            0.5 * (r[1][i] - r[0][i]),
+            0.5 * (v[1][i] - v[0][i]),
+            self.ff_s * 0.5 * (a[1][i] - a[0][i]),
+            0.5 * (p[1] - p[0]),
+            0.5 * (pv[1] - pv[0]),
+        )
+        ix = self.cx.update(r[2][i], v[2][i], self.ff_x * a[2][i], p[2], pv[2])
+        lim = self.lim
+        return (_clamp(uc - ud, lim), _clamp(uc + ud, lim), ix)
+
+
+#: Every strategy by name (read-only view; the observer strategy joins it in the next issue).
+STRATEGIES: Mapping[str, type[Strategy]] = MappingProxyType(_REGISTRY)
+
+
+def make_strategy(name: str, **options: Any) -> Strategy:
+    """A new strategy by name (``options`` go to its constructor).
+
+    Raises
+    ------
+    ControlError
+        Unknown name (the message lists the known ones).
+    """
+    cls = _REGISTRY.get(name)
+    if cls is None:
+        raise ControlError(f"unknown strategy {name!r}; choose from {', '.join(sorted(_REGISTRY))}")
+    return cls(**options)
