@@ -31,43 +31,25 @@ A fault is latched: the first fault code stays until FAULT_RESET, which is the o
 The fault reaction (current to zero) completes within the cycle, so FAULT_REACTION_ACTIVE is
 never reported.  Only OPERATION_ENABLED and QUICK_STOP_ACTIVE power the motor.
 
-Current loop
-------------
-First order with the configured bandwidth (default 1.5 kHz), discretised exactly for the plant
-step: ``i <- i_ref + (i - i_ref) exp(-2 pi f_bw dt)``.  The reference is the setpoint clipped to
-the current limit (``Warning`` bit while clipping); with the power stage off the current is zero
-at once.  Beyond a travel limit (``LimitActive``) current that pushes further out is refused;
-more than ``overtravel_m`` beyond it the drive faults with TRAVEL_LIMIT.
+Current loop, limits, encoder
+-----------------------------
+Not here: the drive's physics between the commanded current and the plant (first-order
+1.5 kHz current loop, saturation at the current limit, refusal of current beyond a travel limit,
+1 um encoder) is :class:`hdrive_hil.model.drive.DriveEmulation`, the same code every offline
+simulation runs.  This module decides *what* current is commanded (the setpoint, the quick
+stop's braking current, or nothing with the power stage off, when the current is zero at once)
+and supervises: ``Warning`` while the setpoint exceeds the limit, ``LimitActive`` beyond a
+travel limit, and more than ``overtravel_m`` beyond it a fault with TRAVEL_LIMIT.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
-from hdrive_hil.protocol.enums import Control, DriveState, FaultCode, Mode
-from hdrive_hil.protocol.enums import check_enums as _check_enums
+from hdrive_hil.model.drive import DriveEmulation, DriveLimits
+from hdrive_hil.protocol.enums import Control, DriveState, FaultCode
 
-if TYPE_CHECKING:
-    from hdrive_hil.protocol import Protocol
-
-__all__ = [
-    "Control",
-    "Drive",
-    "DriveConfig",
-    "DriveState",
-    "FaultCode",
-    "Mode",
-    "check_enums",
-    "skew_exceeded",
-]
-
-
-def check_enums(proto: Protocol) -> None:
-    """Check the protocol's enums against the loaded DBC (see
-    :func:`hdrive_hil.protocol.enums.check_enums`; ``load_protocol`` already does this)."""
-    _check_enums(proto.db)
+__all__ = ["Drive", "DriveConfig", "skew_exceeded"]
 
 
 @dataclass(frozen=True)
@@ -113,6 +95,17 @@ class DriveConfig:
     quick_stop_timeout_s: float = 0.5
     encoder_resolution_m: float = 1e-6
 
+    def limits(self) -> DriveLimits:
+        """The emulation's part of the configuration."""
+        return DriveLimits(
+            current_limit_a=self.current_limit_a,
+            travel_min_m=self.travel_min_m,
+            travel_max_m=self.travel_max_m,
+            dt_s=self.dt_s,
+            bandwidth_hz=self.bandwidth_hz,
+            encoder_resolution_m=self.encoder_resolution_m,
+        )
+
 
 _POWERED = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
 _STOPPABLE = (DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON)
@@ -138,8 +131,8 @@ class Drive:
         Latched code; NONE unless in FAULT.
     setpoint_a : float
         Last current setpoint received.
-    current_a : float
-        Actual (measured) current.
+    emulation : DriveEmulation
+        Current loop, limits and encoder (``current_a``, ``encoder_offset_m`` delegate to it).
     saturated : bool
         The setpoint exceeds the current limit.
     limit_active : bool
@@ -148,17 +141,13 @@ class Drive:
         Set by the emulator's skew guard (Y drives).
     bemf : bool
         Back-EMF measurement mode: power stage off whatever the state.
-    encoder_offset_m : float
-        Added to the true position (encoder-jump fault injection).
     """
 
     __slots__ = (
         "_qs_elapsed_s",
-        "alpha",
         "bemf",
         "config",
-        "current_a",
-        "encoder_offset_m",
+        "emulation",
         "fault_code",
         "limit_active",
         "name",
@@ -174,15 +163,30 @@ class Drive:
         self.state = DriveState.NOT_READY_TO_SWITCH_ON
         self.fault_code = FaultCode.NONE
         self.setpoint_a = 0.0
-        self.current_a = 0.0
+        self.emulation = DriveEmulation(config.limits())
         self.saturated = False
         self.limit_active = False
         self.skew_warning = False
         self.bemf = False
-        self.encoder_offset_m = 0.0
-        #: Per-step decay factor of the current loop's error.
-        self.alpha = math.exp(-2.0 * math.pi * config.bandwidth_hz * config.dt_s)
         self._qs_elapsed_s = 0.0
+
+    @property
+    def current_a(self) -> float:
+        """Actual (measured) current, A."""
+        return self.emulation.current_a
+
+    @current_a.setter
+    def current_a(self, value: float) -> None:
+        self.emulation.current_a = value
+
+    @property
+    def encoder_offset_m(self) -> float:
+        """Added to the true position (encoder-jump fault injection), m."""
+        return self.emulation.encoder_offset_m
+
+    @encoder_offset_m.setter
+    def encoder_offset_m(self, value: float) -> None:
+        self.emulation.encoder_offset_m = value
 
     # -- state machine --------------------------------------------------------------------
     def boot(self) -> bool:
@@ -262,30 +266,27 @@ class Drive:
 
     def _power_off(self, state: DriveState) -> None:
         self.state = state
-        self.current_a = 0.0
+        self.emulation.current_a = 0.0
         self.saturated = False
 
     # -- current loop ---------------------------------------------------------------------
     def set_setpoint(self, current_a: float) -> None:
         """Store the host's current setpoint (peak phase current, A)."""
         self.setpoint_a = current_a
-        self.saturated = abs(current_a) > self.config.current_limit_a and self.powered
+        self.saturated = self.emulation.saturates(current_a) and self.powered
 
     def reference_a(self, pos_m: float, vel_mps: float) -> float:
-        """Current reference for the next plant steps, after saturation and travel limits."""
+        """Current reference for the next plant steps: the commanded current after the
+        emulation's saturation and travel limits (zero, at once, with the power stage off)."""
         if not self.powered:
-            self.current_a = 0.0
+            self.emulation.current_a = 0.0
             return 0.0
         cfg = self.config
-        limit = cfg.current_limit_a
         if self.state is DriveState.QUICK_STOP_ACTIVE:
-            ref = -cfg.quick_stop_damping_ns_per_m * vel_mps / cfg.k_f_n_per_a
+            command = -cfg.quick_stop_damping_ns_per_m * vel_mps / cfg.k_f_n_per_a
         else:
-            ref = self.setpoint_a
-        ref = max(-limit, min(limit, ref))
-        if (pos_m > cfg.travel_max_m and ref > 0) or (pos_m < cfg.travel_min_m and ref < 0):
-            ref = 0.0
-        return ref
+            command = self.setpoint_a
+        return self.emulation.reference_a(command, pos_m)
 
     def quick_stop_progress(self, vel_mps: float, elapsed_s: float) -> bool:
         """Advance a quick stop by ``elapsed_s``; True when it completed (state changed)."""
@@ -304,14 +305,13 @@ class Drive:
     # -- encoder and supervision ----------------------------------------------------------
     def encoder_counts(self, pos_true_m: float) -> int:
         """Encoder reading in counts of ``encoder_resolution_m`` (floor, like a real scale)."""
-        return math.floor((pos_true_m + self.encoder_offset_m) / self.config.encoder_resolution_m)
+        return self.emulation.encoder_counts(pos_true_m)
 
     def supervise(self, pos_m: float) -> bool:
         """Check the travel limits at encoder position ``pos_m``; True if the drive tripped."""
-        cfg = self.config
-        over = max(pos_m - cfg.travel_max_m, cfg.travel_min_m - pos_m)
+        over = self.emulation.beyond_travel_m(pos_m)
         self.limit_active = over > 0.0
-        if over > cfg.overtravel_m and self.armed:
+        if over > self.config.overtravel_m and self.armed:
             return self.trip(FaultCode.TRAVEL_LIMIT)
         return False
 

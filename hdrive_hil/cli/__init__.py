@@ -20,18 +20,28 @@ COMMANDS: dict[str, str] = {
     "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
     "dump": "hdrive_hil.cli.dump:dump",
     "frf": "hdrive_hil.cli.frf:frf",
-    "mock": "hdrive_hil.cli.mock:mock",
 }
+
+#: Entry-point group through which installed packages add commands ("name = module:attr"):
+#: ``mock`` comes from ``firmware_mock.cli`` this way, so ``hdrive_hil`` never imports it.
+ENTRY_POINT_GROUP = "hdrive_hil.commands"
+
+
+def _plugin_commands() -> dict[str, str]:
+    """Commands registered under :data:`ENTRY_POINT_GROUP` (read lazily, not at import)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
 class LazyGroup(click.Group):
     """A click group whose sub-commands are imported on first use."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(set(COMMANDS) | set(super().list_commands(ctx)))
+        return sorted(set(COMMANDS) | set(_plugin_commands()) | set(super().list_commands(ctx)))
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
-        target = COMMANDS.get(cmd_name)
+        target = COMMANDS.get(cmd_name) or _plugin_commands().get(cmd_name)
         if target is None:
             return super().get_command(ctx, cmd_name)
         module_name, attr = target.split(":")

@@ -57,6 +57,26 @@ def e2e_crc(frame_id: int, payload_after_crc: bytes | bytearray | memoryview) ->
     return crc ^ 0xFF
 
 
+def e2e_counter(data: bytes | bytearray) -> int:
+    """The alive counter of a protected payload (low nibble of byte 1)."""
+    return data[1] & 0x0F
+
+
+def with_counter(frame_id: int, data: bytes | bytearray, counter: int) -> bytes:
+    """The payload ``data`` of frame ``frame_id`` with alive counter ``counter`` and the CRC
+    that goes with it (the rest unchanged): what a sender whose counter is stuck would send."""
+    buf = bytearray(data)
+    buf[1] = (buf[1] & 0xF0) | (counter & 0x0F)
+    buf[0] = e2e_crc(frame_id, memoryview(buf)[1:])
+    return bytes(buf)
+
+
+def with_bad_crc(data: bytes | bytearray) -> bytes:
+    """The payload ``data`` with its CRC byte inverted, so that it fails the check for any
+    frame ID (what a corrupted frame that passed the bus's own CRC looks like here)."""
+    return bytes([data[0] ^ 0xFF]) + bytes(data[1:])
+
+
 #: Rejection codes shared by the compiled and the Python codec (0 = accepted).
 CODE_DLC = 1
 CODE_CRC = 2

@@ -80,6 +80,9 @@ class TransportStats:
         Receives that returned None.
     logged : int
         Frames written to the frame log.
+    rx_dropped : int
+        Frames the kernel dropped before this endpoint read them (receive buffer full), where
+        the backend can tell (socketcan's ``SO_RXQ_OVFL``); else 0.
     """
 
     sent: int = 0
@@ -89,6 +92,7 @@ class TransportStats:
     recv_errors: int = 0
     recv_timeouts: int = 0
     logged: int = 0
+    rx_dropped: int = 0
 
     def as_dict(self) -> dict[str, int]:
         """The counters as a plain dict."""
@@ -297,17 +301,7 @@ class Transport(abc.ABC):
         ValueError
             ``timeout_s`` is None, negative or not finite (there is no blocking forever).
         """
-        timeout = _check_timeout(timeout_s, "recv")
-        if self._closed:
-            raise TransportError(f"recv on {self.interface}:{self.channel} after shutdown")
-        try:
-            msg = self._recv(timeout)
-        except TransportError:
-            self.stats.recv_errors += 1
-            raise
-        except (can.CanError, OSError) as err:
-            self.stats.recv_errors += 1
-            raise TransportError(f"recv on {self.interface}:{self.channel} failed: {err}") from err
+        msg = self._recv_checked(self._recv, _check_timeout(timeout_s, "recv"))
         if msg is None:
             self.stats.recv_timeouts += 1
             return None
@@ -315,6 +309,38 @@ class Transport(abc.ABC):
         if self._writer is not None:
             self._log(msg, rx=True)
         return msg
+
+    def recv_pending(self, limit: int = 256) -> list[can.Message]:
+        """Every frame already received, oldest first, without waiting (at most ``limit``).
+
+        A reader that fell behind takes its whole backlog in one call this way (and can act
+        on the newest frame) instead of one frame per wake-up.  Each frame's ``timestamp`` is
+        its receive time (``time.time()`` clock), so the caller can tell how long it waited.
+
+        Raises
+        ------
+        TransportError
+            As :meth:`recv`.
+        """
+        msgs: list[can.Message] = self._recv_checked(self._recv_pending, limit)
+        self.stats.received += len(msgs)
+        if self._writer is not None:
+            for msg in msgs:
+                self._log(msg, rx=True)
+        return msgs
+
+    def _recv_checked(self, hook: Callable[[Any], Any], arg: Any) -> Any:
+        """Run a receive hook with python-can errors mapped to ours."""
+        if self._closed:
+            raise TransportError(f"recv on {self.interface}:{self.channel} after shutdown")
+        try:
+            return hook(arg)
+        except TransportError:
+            self.stats.recv_errors += 1
+            raise
+        except (can.CanError, OSError) as err:
+            self.stats.recv_errors += 1
+            raise TransportError(f"recv on {self.interface}:{self.channel} failed: {err}") from err
 
     def shutdown(self) -> None:
         """Close the bus and the frame log; safe to call any number of times."""
@@ -386,6 +412,16 @@ class Transport(abc.ABC):
     @abc.abstractmethod
     def _recv(self, timeout_s: float) -> can.Message | None:
         """Return one frame or None after ``timeout_s`` (python-can errors ok)."""
+
+    def _recv_pending(self, limit: int) -> list[can.Message]:
+        """Frames already received, without waiting (default: ``_recv(0)`` until None)."""
+        out: list[can.Message] = []
+        while len(out) < limit:
+            msg = self._recv(0.0)
+            if msg is None:
+                break
+            out.append(msg)
+        return out
 
     @abc.abstractmethod
     def _shutdown(self) -> None:

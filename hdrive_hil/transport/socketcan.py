@@ -8,7 +8,13 @@ On top of python-can it
 * enlarges the socket receive buffer (``SO_RCVBUFFORCE``, falling back to ``SO_RCVBUF``):
   with the default buffer a burst of a few hundred frames is lost when the reader is late;
 * maps ENOBUFS on send (transmit queue full; the default ``txqueuelen`` of CAN devices is 10)
-  to a clear error after retrying until the send timeout expires.
+  to a clear error after retrying until the send timeout expires;
+* sends a burst (``send_many``) with one non-blocking ``send`` per frame, falling back to the
+  waiting path only when the queue is full (python-can's ``send`` costs a ``select`` per frame,
+  which doubles the system calls, slow ones inside user-mode-linux);
+* reads a backlog (``recv_pending``) with non-blocking ``recvmsg`` calls, each frame with its
+  kernel receive timestamp, and counts the kernel's receive-buffer drops (``SO_RXQ_OVFL``) in
+  ``stats.rx_dropped``.
 """
 
 from __future__ import annotations
@@ -17,12 +23,14 @@ import contextlib
 import errno
 import os
 import socket
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import can
 from can import Message
+from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_frame
 
 from hdrive_hil.errors import BusTimeoutError, TransportError
 from hdrive_hil.transport.base import Transport
@@ -37,6 +45,11 @@ _IFF_UP = 0x1
 _CANFD_MTU = 72
 _SYS_NET = Path("/sys/class/net")
 _ENOBUFS_BACKOFF_S = 0.0005
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
+_CANFD_BRS, _CANFD_ESI = 0x01, 0x02
+_ANCILLARY_SIZE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
 
 
 def can_netdev_state(channel: str, sys_net: Path | None = None) -> tuple[bool, bool, bool, int]:
@@ -137,6 +150,9 @@ class SocketCanTransport(Transport):
         except can.CanError as err:
             raise TransportError(f"cannot open socketcan channel {channel}: {err}") from err
         self.rcvbuf = self._grow_rcvbuf(bus, rcvbuf)
+        self._sock: socket.socket = bus.socket  # type: ignore[attr-defined]
+        with contextlib.suppress(OSError):  # kernel drop counts on frames (see recv_pending)
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
         super().__init__(
             bus,
             channel=channel,
@@ -232,8 +248,63 @@ class SocketCanTransport(Transport):
                     ) from err
                 raise
 
+    def _send_batch(self, msgs: list[Message], timeout_s: float) -> None:
+        sock = self._sock
+        for msg in msgs:
+            if msg.is_fd and not self.fd:
+                raise TransportError(f"CAN FD frame on {self.channel}, opened without --fd")
+            frame = build_can_frame(msg)
+            try:
+                if sock.send(frame, socket.MSG_DONTWAIT) == len(frame):
+                    continue
+            except OSError:  # queue full, interface down, ...: the waiting path decides
+                pass
+            self._send(msg, timeout_s)
+
     def _recv(self, timeout_s: float) -> Message | None:
         return self.bus.recv(timeout=timeout_s)
+
+    def _recv_pending(self, limit: int) -> list[Message]:
+        sock = self._sock
+        out: list[Message] = []
+        while len(out) < limit:
+            try:
+                frame, ancillary, flags, _addr = sock.recvmsg(
+                    _CANFD_MTU, _ANCILLARY_SIZE, socket.MSG_DONTWAIT
+                )
+            except BlockingIOError:
+                break
+            stamp = 0.0
+            for level, kind, data in ancillary:
+                if level != socket.SOL_SOCKET:
+                    continue
+                if kind == _SO_TIMESTAMPNS and len(data) >= 16:
+                    sec, nsec = (
+                        int.from_bytes(data[:8], sys.byteorder),
+                        int.from_bytes(data[8:16], sys.byteorder),
+                    )
+                    stamp = sec + nsec * 1e-9
+                elif kind == _SO_RXQ_OVFL and len(data) >= 4:
+                    self.stats.rx_dropped = int.from_bytes(data[:4], sys.byteorder)
+            can_id, dlc, fd_flags, payload = dissect_can_frame(frame)
+            extended = bool(can_id & _CAN_EFF_FLAG)
+            out.append(
+                Message(
+                    timestamp=stamp or time.time(),
+                    channel=self.channel,
+                    arbitration_id=can_id & (0x1FFFFFFF if extended else 0x7FF),
+                    is_extended_id=extended,
+                    is_remote_frame=bool(can_id & _CAN_RTR_FLAG),
+                    is_error_frame=bool(can_id & _CAN_ERR_FLAG),
+                    is_fd=len(frame) == _CANFD_MTU,
+                    is_rx=not bool(flags & socket.MSG_DONTROUTE),
+                    bitrate_switch=bool(fd_flags & _CANFD_BRS),
+                    error_state_indicator=bool(fd_flags & _CANFD_ESI),
+                    dlc=dlc,
+                    data=payload,
+                )
+            )
+        return out
 
     def _shutdown(self) -> None:
         self.bus.shutdown()

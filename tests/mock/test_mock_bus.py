@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from mockhost import DRIVES, INTERFACES, VCAN0, MockHost
 
-from firmware_mock.drive import Control, DriveState, FaultCode, Mode
 from hdrive_hil.errors import TransportError
 from hdrive_hil.model.params import load_params
 from hdrive_hil.protocol.e2e import E2EState
+from hdrive_hil.protocol.enums import Control, DriveState, FaultCode, Mode
 
 ENABLE, DISABLE, RESET, QSTOP = (
     int(c) for c in (Control.ENABLE, Control.DISABLE, Control.FAULT_RESET, Control.QUICK_STOP)

@@ -6,16 +6,10 @@ import math
 
 import pytest
 
-from firmware_mock.drive import (
-    Control,
-    Drive,
-    DriveConfig,
-    DriveState,
-    FaultCode,
-    check_enums,
-    skew_exceeded,
-)
+from firmware_mock.drive import Drive, DriveConfig, skew_exceeded
 from hdrive_hil.errors import DbcError
+from hdrive_hil.model.drive import run_steps
+from hdrive_hil.protocol.enums import Control, DriveState, FaultCode, check_enums
 
 S = DriveState
 
@@ -38,14 +32,14 @@ def enabled_drive() -> Drive:
 
 
 def test_enums_match_the_dbc(proto) -> None:
-    check_enums(proto)
+    check_enums(proto.db)
 
 
 def test_enum_mismatch_is_reported(proto, monkeypatch) -> None:
     sig = proto.codec("Status_Y1").message.get_signal_by_name("FaultCode")
     monkeypatch.setattr(sig, "choices", {0: "NONE", 1: "TIMEOUT"})
     with pytest.raises(DbcError, match="FaultCode"):
-        check_enums(proto)
+        check_enums(proto.db)
 
 
 def test_enable_walks_one_state_per_setpoint() -> None:
@@ -112,17 +106,39 @@ def test_quick_stop_brakes_then_switches_off() -> None:
     assert drive.quick_stop_progress(0.5, 0.2)  # timeout 0.5 s
 
 
-def test_current_loop_is_first_order_with_its_bandwidth() -> None:
+def _drive_the_plant(drive: Drive, n_steps: int) -> list[float]:
+    """Run the drive's own current loop (as the mock does) into a plant that records the
+    current it is given at each step."""
+    seen: list[float] = []
+    others = make_drive().emulation, make_drive().emulation
+    ref = drive.reference_a(0.3, 0.0)
+    run_steps(
+        (drive.emulation, *others), (ref, 0.0, 0.0), n_steps, lambda i1, _i2, _ix: seen.append(i1)
+    )
+    return seen
+
+
+def test_current_loop_step_response_is_the_first_order_law() -> None:
+    """The loop's own step response against i(t) = i_ref (1 - exp(-2 pi 1500 t)), computed
+    here independently of the loop's recurrence."""
     drive = enabled_drive()
     drive.set_setpoint(1.0)
-    ref = drive.reference_a(0.3, 0.0)
-    dt = drive.config.dt_s
-    tau_s = 1.0 / (2.0 * math.pi * drive.config.bandwidth_hz)
-    current = 0.0
-    for _ in range(3):
-        current = ref + (current - ref) * drive.alpha
-    assert current == pytest.approx(1.0 - math.exp(-3 * dt / tau_s))
-    assert 0.9 < current < 0.96  # 1.5 kHz: 0.3 ms is ~2.8 time constants
+    seen = _drive_the_plant(drive, 10)
+    dt = 1e-4
+    expected = [1.0 - math.exp(-2.0 * math.pi * 1500.0 * (k + 1) * dt) for k in range(10)]
+    assert seen == pytest.approx(expected, rel=1e-12, abs=1e-12)
+    assert 0.61 < seen[0] < 0.611  # one 0.1 ms step is 0.94 of a time constant (106 us)
+    assert drive.current_a == pytest.approx(expected[-1], rel=1e-12)
+
+
+def test_current_loop_saturates_at_the_limit() -> None:
+    drive = enabled_drive()
+    drive.set_setpoint(6.0)
+    seen = _drive_the_plant(drive, 30)
+    expected = [4.0 * (1.0 - math.exp(-2.0 * math.pi * 1500.0 * (k + 1) * 1e-4)) for k in range(30)]
+    assert seen == pytest.approx(expected, rel=1e-12)
+    assert max(seen) <= 4.0 and seen[-1] == pytest.approx(4.0, abs=1e-5)
+    assert drive.warning
 
 
 def test_saturation_at_the_current_limit_sets_the_warning() -> None:

@@ -7,9 +7,9 @@ import math
 import pytest
 from click.testing import CliRunner
 
-from firmware_mock.drive import FaultCode
 from firmware_mock.faults import FaultInjector, FaultSpecError, parse_faults
 from hdrive_hil.cli import cli
+from hdrive_hil.protocol.enums import FaultCode
 
 CODES = {c.name: int(c) for c in FaultCode}
 
@@ -140,11 +140,30 @@ def test_cli_bad_spec_is_one_line_exit_2() -> None:
     assert len(lines) == 1 and "drop:q=1" in lines[0] and lines[0].startswith("hdrive-hil: error")
 
 
-def test_cli_bad_params_file_is_one_line_exit_2(tmp_path) -> None:
+@pytest.mark.parametrize("option", ["--params", "--plant-params"])
+def test_cli_bad_params_file_is_one_line_exit_2(tmp_path, option: str) -> None:
     bad = tmp_path / "p.toml"
     bad.write_text("[masses]\n")
     result = CliRunner().invoke(
-        cli, ["mock", "--interface", "loopback", "--channel", "unused", "--plant-params", str(bad)]
+        cli, ["mock", "--interface", "loopback", "--channel", "unused", option, str(bad)]
     )
     assert result.exit_code == 2
-    assert len(result.output.strip().splitlines()) == 1
+    errors = [line for line in result.output.strip().splitlines() if "error" in line]
+    assert (len(errors) == 1 and "masses" in errors[0]) or str(bad) in errors[0], result.output
+    if option == "--plant-params":  # the old name still works, with a deprecation warning
+        assert "--plant-params is deprecated, use --params" in result.output
+
+
+def test_cli_old_and_new_params_name_together_is_refused(tmp_path) -> None:
+    args = ["--params", str(tmp_path / "a.toml"), "--plant-params", str(tmp_path / "b.toml")]
+    result = CliRunner().invoke(cli, ["mock", "-i", "loopback", "-c", "unused", *args])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        "hdrive-hil: error: --plant-params is the old name of --params: give only --params"
+    ]
+
+
+def test_plant_params_is_hidden_from_help() -> None:
+    result = CliRunner().invoke(cli, ["mock", "--help"])
+    assert result.exit_code == 0
+    assert "--params" in result.output and "--plant-params" not in result.output

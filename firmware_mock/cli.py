@@ -1,7 +1,9 @@
-"""``hdrive-hil mock``: three emulated LiMMS drives and the H-drive plant on a bus.
+"""``hdrive-hil mock`` / ``python -m firmware_mock``: the mock's click command.
 
-A thin click layer over :mod:`firmware_mock` (``python -m firmware_mock`` runs this same
-command).  Documentation: ``docs/mock.md``.
+It lives with the mock, not in :mod:`hdrive_hil.cli`, so that nothing in ``hdrive_hil`` imports
+``firmware_mock``; ``hdrive-hil`` finds it through the ``hdrive_hil.commands`` entry point
+(``pyproject.toml``).  A thin layer over :func:`firmware_mock.emulator.run_mock`; documentation:
+``docs/mock.md``.
 """
 
 from __future__ import annotations
@@ -10,10 +12,12 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import bus_options, user_errors
+from hdrive_hil.cli._common import FiniteFloat, OneLineErrors, UserError, bus_options, user_errors
+
+__all__ = ["mock"]
 
 
-@click.command("mock")
+@click.command("mock", cls=OneLineErrors)
 @bus_options
 @click.option(
     "--lockstep",
@@ -22,7 +26,7 @@ from hdrive_hil.cli._common import bus_options, user_errors
 )
 @click.option(
     "--perturb",
-    type=click.FloatRange(min=0, max=1, max_open=True),
+    type=FiniteFloat(min=0, max=1, max_open=True),
     default=0.0,
     show_default=True,
     help="Scale plant parameters by factors in [1-F, 1+F].",
@@ -35,10 +39,19 @@ from hdrive_hil.cli._common import bus_options, user_errors
     help="Seed of the perturbation, measurement noise and fault injection.",
 )
 @click.option(
-    "--plant-params",
+    "--params",
+    "params_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Plant parameter file (default: the model's shipped TOML).",
+    help="Plant parameter file (TOML); default: the nominal hdrive_params.toml.",
+)
+@click.option(
+    "--plant-params",
+    "plant_params",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    hidden=True,
+    help="Deprecated name of --params.",
 )
 @click.option(
     "--faults",
@@ -48,7 +61,7 @@ from hdrive_hil.cli._common import bus_options, user_errors
 )
 @click.option(
     "--watchdog-ms",
-    type=click.FloatRange(min=0),
+    type=FiniteFloat(min=0),
     default=5.0,
     show_default=True,
     help="Setpoint watchdog time in ms (wall clock; 0 disables it).",
@@ -63,7 +76,7 @@ from hdrive_hil.cli._common import bus_options, user_errors
 @click.option(
     "--duration",
     "duration_s",
-    type=click.FloatRange(min=0, min_open=True),
+    type=FiniteFloat(min=0, min_open=True),
     default=None,
     help="Stop after this many seconds (wall clock).",
 )
@@ -75,6 +88,7 @@ def mock(
     lockstep: bool,
     perturb: float,
     seed: int,
+    params_path: Path | None,
     plant_params: Path | None,
     faults: str,
     watchdog_ms: float,
@@ -86,6 +100,11 @@ def mock(
 
     Runs until SIGINT/SIGTERM or --duration, then shuts the bus down cleanly.
     """
+    if plant_params is not None:
+        if params_path is not None:
+            raise UserError("--plant-params is the old name of --params: give only --params")
+        click.echo("hdrive-hil: warning: --plant-params is deprecated, use --params", err=True)
+        params_path = plant_params
     with user_errors():
         from firmware_mock.config import MockConfig
         from firmware_mock.emulator import run_mock
@@ -97,7 +116,7 @@ def mock(
             lockstep=lockstep,
             perturb=perturb,
             seed=seed,
-            plant_params=plant_params,
+            plant_params=params_path,
             faults=faults,
             watchdog_s=watchdog_ms * 1e-3,
             log_path=log_path,

@@ -1,0 +1,303 @@
+"""The three drives' firmware with the plant behind them, in plant time.
+
+The plant advances in fixed steps (``plant_dt_s``, 10 kHz) through the drives' emulation
+(:func:`hdrive_hil.model.drive.run_steps`: current loops, limits).  Every ``cycle_s`` of plant
+time (the Setpoint's DBC cycle time, 1 ms) a *tick* runs: timed faults, the drives' supervision
+(travel limits, skew guard, quick stop), the hand of the back-EMF mode, one Bemf sample, the
+Truth frames, and every ``status_s`` / ``heartbeat_s`` (DBC) the Status and Heartbeat frames.
+Because all of that is counted in plant time, it is exact and repeatable.  When plant time
+advances is the loop's business (:mod:`firmware_mock.emulator`); what a setpoint does, the
+receiver's (:mod:`firmware_mock.receive`).
+"""
+
+from __future__ import annotations
+
+import random
+import subprocess
+import sys
+from typing import TYPE_CHECKING
+
+from firmware_mock.bemf import BemfConfig, BemfSampler, Hand, HandMotion
+from firmware_mock.drive import Drive, DriveConfig, skew_exceeded
+from hdrive_hil.errors import DbcError
+from hdrive_hil.model.drive import run_steps
+from hdrive_hil.protocol.enums import AXES, AXIS_INDEX, FaultCode, Mode, NodeState
+
+if TYPE_CHECKING:
+    from firmware_mock.config import BusTiming, MockConfig
+    from firmware_mock.faults import FaultInjector, TimedEvent
+    from firmware_mock.plant import Machine
+    from firmware_mock.reports import Reports
+    from firmware_mock.sender import FrameSender
+    from firmware_mock.stats import EmulatorStats
+    from hdrive_hil.transport import Transport
+
+__all__ = ["Firmware"]
+
+
+def _clamp(value: float, lo: float, hi: float) -> float:
+    return lo if value < lo else hi if value > hi else value
+
+
+class Firmware:
+    """Drives, plant and the tick (see the module docstring).
+
+    Parameters
+    ----------
+    config : MockConfig
+    machine : Machine
+        The plant and its parameters.
+    timing : BusTiming
+        Periods from the DBC.
+    reports : Reports
+        Builds and sends the frames.
+    sender : FrameSender
+        Its ``silent`` flag follows crash and bus-down.
+    faults : FaultInjector
+    stats : EmulatorStats
+    transport : Transport
+        For ``bus-down`` on socketcan (``ip link set ... down``).
+    bemf_config : BemfConfig
+    """
+
+    def __init__(
+        self,
+        config: MockConfig,
+        machine: Machine,
+        timing: BusTiming,
+        reports: Reports,
+        sender: FrameSender,
+        faults: FaultInjector,
+        stats: EmulatorStats,
+        transport: Transport,
+        bemf_config: BemfConfig,
+    ) -> None:
+        self.machine = machine
+        self.plant = machine.plant
+        self.timing = timing
+        self.reports = reports
+        self.sender = sender
+        self.faults = faults
+        self.stats = stats
+        self.transport = transport
+        self.bemf_config = bemf_config
+        dt = self.plant.dt_s
+        self.steps_per_cycle = round(timing.cycle_s / dt)
+        if self.steps_per_cycle < 1 or abs(self.steps_per_cycle * dt - timing.cycle_s) > 1e-9:
+            raise DbcError(
+                f"Setpoint cycle time {timing.cycle_s} s is not a whole number of plant steps "
+                f"of {dt} s"
+            )
+        self.status_every = timing.every(timing.status_s)
+        self.heartbeat_every = timing.every(timing.heartbeat_s)
+        m = machine
+        self.drives: tuple[Drive, Drive, Drive] = tuple(  # type: ignore[assignment]
+            Drive(
+                DriveConfig(
+                    name=name,
+                    current_limit_a=m.current_limit_a,
+                    travel_min_m=m.travel_m[k][0],
+                    travel_max_m=m.travel_m[k][1],
+                    k_f_n_per_a=m.motors[k].k_f_n_per_a,
+                    dt_s=dt,
+                    bandwidth_hz=config.current_bandwidth_hz,
+                )
+            )
+            for k, name in enumerate(AXES)
+        )
+        self._emulations = tuple(d.emulation for d in self.drives)
+        self.skew_limit_m = m.skew_limit_m
+        #: Plant steps run since start.
+        self.steps_done = 0
+        self.steps_to_tick = self.steps_per_cycle
+        #: A valid setpoint has been seen (heartbeats say OPERATIONAL).
+        self.operational = False
+        self.crashed = False
+        self.bus_down = False
+        #: Encoder readings (m) at the last sample.
+        self.pos_enc = [0.0, 0.0, 0.0]
+        self._mode = int(Mode.CURRENT)
+        self._hand: Hand | None = None
+        self._hand_axis = -1
+        self._hand_current_a = [0.0, 0.0, 0.0]
+        self._sampler: BemfSampler | None = None
+        self._rng_hand = random.Random(f"hdrive-mock:{config.seed}:hand")
+        self._rng_adc = random.Random(f"hdrive-mock:{config.seed}:adc")
+
+    # -- time and measurements ------------------------------------------------------------------
+    def t_s(self) -> float:
+        """Plant time (s), from the step count."""
+        return self.steps_done * self.plant.dt_s
+
+    @property
+    def node_state(self) -> NodeState:
+        """What the periodic heartbeats say."""
+        return NodeState.OPERATIONAL if self.operational else NodeState.PRE_OPERATIONAL
+
+    def velocities(self) -> tuple[float, float, float]:
+        """True velocities of Y1, Y2, X (m/s)."""
+        plant = self.plant
+        return plant.v_y1_mps, plant.v_y2_mps, plant.v_x_mps
+
+    def sample_encoders(self) -> None:
+        """Read the three encoders at the present plant state."""
+        plant = self.plant
+        e1, e2, ex = self._emulations
+        enc = self.pos_enc
+        enc[0] = e1.encoder_m(plant.y1_m)
+        enc[1] = e2.encoder_m(plant.y2_m)
+        enc[2] = ex.encoder_m(plant.x_m)
+
+    def boot(self) -> None:
+        """Finish the drives' self test and announce them (BOOTUP heartbeat, first Status)."""
+        for drive in self.drives:
+            drive.boot()
+        self.sample_encoders()
+        self.reports.heartbeats(NodeState.BOOTUP)
+        for k in range(3):
+            self.reports.status(k, self.drives[k])
+
+    # -- the plant and the tick ---------------------------------------------------------------
+    def advance(self, n_steps: int) -> None:
+        """Run ``n_steps`` plant steps with the drives' current loops, ticking on the way."""
+        plant = self.plant
+        step = plant.step
+        d1, d2, dx = self.drives
+        emulations = self._emulations
+        while n_steps > 0:
+            k = min(n_steps, self.steps_to_tick)
+            refs = (
+                d1.reference_a(plant.y1_m, plant.v_y1_mps),
+                d2.reference_a(plant.y2_m, plant.v_y2_mps),
+                dx.reference_a(plant.x_m, plant.v_x_mps),
+            )
+            run_steps(emulations, refs, k, step, self._hand_current_a)
+            self.steps_done += k
+            n_steps -= k
+            self.steps_to_tick -= k
+            if self.steps_to_tick == 0:
+                self.steps_to_tick = self.steps_per_cycle
+                self.tick()
+
+    def tick(self) -> None:
+        """Work at the end of every cycle of plant time (see the module docstring)."""
+        stats = self.stats
+        stats.cycles += 1
+        cycle = stats.cycles
+        plant = self.plant
+        t_s = self.t_s()
+        if self.faults.active:
+            for event in self.faults.due(t_s + 1e-9):
+                self.fire(event)
+        self.sample_encoders()
+        changed = [False, False, False]
+        vel = self.velocities()
+        cycle_s = self.timing.cycle_s
+        for k, drive in enumerate(self.drives):
+            if drive.supervise(self.pos_enc[k]):
+                changed[k] = True
+            if drive.quick_stop_progress(vel[k], cycle_s):
+                changed[k] = True
+        y1, y2 = self.drives[0], self.drives[1]
+        skew = abs(self.pos_enc[0] - self.pos_enc[1])
+        y1.skew_warning = y2.skew_warning = skew > 0.8 * self.skew_limit_m
+        if (y1.armed or y2.armed) and skew_exceeded(
+            self.pos_enc[0], self.pos_enc[1], self.skew_limit_m
+        ):
+            changed[0] |= y1.trip(FaultCode.SKEW)
+            changed[1] |= y2.trip(FaultCode.SKEW)
+        reports = self.reports
+        if self._hand is not None:
+            k = self._hand_axis
+            pos = (plant.y1_m, plant.y2_m, plant.x_m)[k]
+            self._hand_current_a[k] = self._hand.equivalent_current_a(t_s, pos, vel[k])
+        if self._sampler is not None:
+            k = self._hand_axis
+            pos = (plant.y1_m, plant.y2_m, plant.x_m)[k]
+            u_ab, u_bc = self._sampler.sample(pos, vel[k])
+            reports.bemf(k, self.pos_enc[k], u_ab, u_bc)
+        reports.truth(plant, cycle)
+        status_due = cycle % self.status_every == 0
+        for k in range(3):
+            if status_due or changed[k]:
+                reports.status(k, self.drives[k])
+        if cycle % self.heartbeat_every == 0:
+            reports.heartbeats(self.node_state)
+
+    # -- modes ----------------------------------------------------------------------------------
+    def set_mode(self, mode: int) -> None:
+        """Apply ``Setpoint.Mode``: back-EMF measurement on one drive, or current mode."""
+        if mode == self._mode:
+            return
+        self._mode = mode
+        axis = mode - 1 if Mode.BEMF_Y1 <= mode <= Mode.BEMF_X else -1
+        for k, drive in enumerate(self.drives):
+            drive.bemf = k == axis
+            if drive.bemf:
+                drive.current_a = 0.0
+        self._hand_current_a = [0.0, 0.0, 0.0]
+        if axis < 0:
+            self._hand = None
+            self._sampler = None
+            self._hand_axis = -1
+            return
+        m = self.machine
+        motor = m.motors[axis]
+        plant = self.plant
+        start = (plant.y1_m, plant.y2_m, plant.x_m)[axis]
+        lo, hi = m.travel_m[axis]
+        reach = self.bemf_config.amplitude_pitches * motor.pole_pitch_m
+        center = _clamp(start, lo + reach, hi - reach) if hi - lo > 2 * reach else 0.5 * (lo + hi)
+        motion = HandMotion(
+            center, motor.pole_pitch_m, start, self.t_s(), self._rng_hand, self.bemf_config
+        )
+        self._hand = Hand(motion, m.axis_mass_kg(axis), motor.k_f_n_per_a, self.bemf_config)
+        self._hand_axis = axis
+        self._sampler = BemfSampler(motor, self._rng_adc, self.bemf_config)
+
+    # -- faults ---------------------------------------------------------------------------------
+    def trip_all(self, code: FaultCode) -> None:
+        """Fault every drive with ``code``; a Status of each one that changed."""
+        for k, drive in enumerate(self.drives):
+            if drive.trip(code):
+                self.reports.status(k, drive)
+
+    def fire(self, event: TimedEvent) -> None:
+        """One timed fault of the ``--faults`` plan."""
+        item = event.item
+        self.stats.faults[event.kind] = self.stats.faults.get(event.kind, 0) + 1
+        if event.kind == "crash":
+            self.crashed = self.sender.silent = True
+            for drive in self.drives:  # a crashed controller's power stage is off
+                drive.trip(FaultCode.INTERNAL)
+        elif event.kind == "encoder-jump":
+            self.drives[AXIS_INDEX[item.axis]].encoder_offset_m += item.jump_m
+        elif event.kind == "drive-fault":
+            k = AXIS_INDEX[item.axis]
+            if self.drives[k].trip(item.code):
+                self.reports.status(k, self.drives[k])
+        elif event.kind == "bus-down":
+            self.set_bus(up=False)
+        elif event.kind == "bus-up":
+            self.set_bus(up=True)
+
+    def set_bus(self, *, up: bool) -> None:
+        """Take the bus down or up (socketcan: the interface; otherwise: go silent)."""
+        transport = self.transport
+        if transport.interface == "socketcan":
+            state = "up" if up else "down"
+            try:
+                subprocess.run(
+                    ["ip", "link", "set", transport.channel, state],
+                    check=True,
+                    capture_output=True,
+                    timeout=2.0,
+                )
+            except (OSError, subprocess.SubprocessError) as err:
+                print(
+                    f"firmware_mock: bus-{state}: ip link set {transport.channel} {state} "
+                    f"failed ({err}); emulating it by going silent",
+                    file=sys.stderr,
+                )
+        self.bus_down = not up
+        self.sender.silent = self.crashed or self.bus_down
