@@ -1,13 +1,22 @@
-"""Shared pieces of the CLI: error reporting and the common bus options.
+"""Shared pieces of the CLI: one-line errors, checked numbers and the common bus options.
 
-Every command wraps its body in :func:`user_errors`, which turns any
-:class:`~hdrive_hil.errors.HdriveError` into one line on stderr and exit code 2
-(the same code click uses for usage errors), never a traceback.
+Every bad input ends the same way: one line ``hdrive-hil: error: ...`` on stderr and exit code 2,
+never a traceback and never click's four-line usage block.
+
+* Every command wraps its body in :func:`user_errors`, which turns any
+  :class:`~hdrive_hil.errors.HdriveError` (and file errors) into a :class:`UserError`.
+* The top-level group is a :class:`OneLineErrors` command, so click's own usage errors (unknown
+  option, bad value, missing argument), its own and its commands', print as one line too;
+  ``--help`` is untouched.
+* Numbers are taken with :class:`FiniteFloat`, which refuses ``nan`` and ``inf`` besides values
+  outside the option's range.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import math
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
@@ -18,6 +27,8 @@ from hdrive_hil.errors import HdriveError
 F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_USER_ERROR = 2
+#: Start of every error line.
+ERROR_PREFIX = "hdrive-hil: error:"
 
 
 class UserError(click.ClickException):
@@ -26,22 +37,122 @@ class UserError(click.ClickException):
     exit_code = EXIT_USER_ERROR
 
     def show(self, file: Any = None) -> None:
-        click.echo(f"hdrive-hil: error: {self.format_message()}", err=True)
+        click.echo(f"{ERROR_PREFIX} {self.format_message()}", err=True)
+
+
+class OneLineUsageError(click.UsageError):
+    """A click usage error shown as one line (no usage block, no "Try --help" hint)."""
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"{ERROR_PREFIX} {self.format_message()}", err=True)
+
+
+@contextlib.contextmanager
+def _one_line_usage() -> Iterator[None]:
+    try:
+        yield
+    except (OneLineUsageError, click.exceptions.NoArgsIsHelpError):
+        raise  # already one line, or the help text a bare group prints
+    except click.UsageError as err:
+        raise OneLineUsageError(err.format_message(), err.ctx) from err
+
+
+class OneLineErrors(click.Command):
+    """Mix-in for click commands and groups: every usage error raised while parsing or running
+    (a sub-command's included) is shown as one line with exit code 2.
+
+    Use as ``cls=`` of a command, or as a base before :class:`click.Group` for a group.
+    """
+
+    def make_context(
+        self,
+        info_name: str | None,
+        args: list[str],
+        parent: click.Context | None = None,
+        **extra: Any,
+    ) -> click.Context:
+        with _one_line_usage():
+            return super().make_context(info_name, args, parent, **extra)
+
+    def invoke(self, ctx: click.Context) -> Any:
+        with _one_line_usage():
+            return super().invoke(ctx)
+
+
+class FiniteFloat(click.FloatRange):
+    """A float option that must be finite (no ``nan``, ``inf``) and lie in an optional range.
+
+    Parameters are those of :class:`click.FloatRange` (``min``, ``max``, ``min_open``,
+    ``max_open``); ``clamp`` is not offered: a number out of range is refused, never changed.
+    """
+
+    name = "finite float"
+
+    def __init__(
+        self,
+        min: float | None = None,
+        max: float | None = None,
+        min_open: bool = False,
+        max_open: bool = False,
+    ) -> None:
+        super().__init__(min=min, max=max, min_open=min_open, max_open=max_open)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number.", param, ctx)
+        return number
 
 
 @contextlib.contextmanager
 def user_errors() -> Iterator[None]:
-    """Turn package errors (and file/OS errors) into a one-line :class:`UserError`."""
+    """Turn package errors (and file/OS errors) into a one-line :class:`UserError`.
+
+    A closed output pipe (``hdrive-hil frf | head``) is not an input error: it passes through
+    to the entry point, which ends quietly.
+    """
     try:
         yield
     except HdriveError as err:
         raise UserError(str(err)) from err
+    except BrokenPipeError:
+        raise
     except OSError as err:
         raise UserError(f"{err.strerror or err}: {err.filename or ''}".rstrip(": ")) from err
 
 
+#: The ``--dbc`` option of every command that reads the protocol.
+dbc_option = click.option(
+    "--dbc",
+    "dbc_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="DBC file (default: the shipped dbc/hdrive.dbc).",
+)
+
+
+def _require_channel(func: F) -> F:
+    """Refuse a bus command without ``--channel`` unless ``--interface auto`` picks one."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, interface: str, channel: str | None, **kwargs: Any) -> Any:
+        from hdrive_hil.transport import interface_names  # the registry, without python-can
+
+        name = (interface or "auto").strip().lower()
+        if name != "auto" and not channel and name in interface_names():
+            raise UserError(f"--channel is required with --interface {name}")
+        return func(*args, interface=interface, channel=channel, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
 def bus_options(func: F) -> F:
-    """Add the ``--interface`` / ``--channel`` / ``--fd`` options every bus command takes."""
+    """Add the ``--interface`` / ``--channel`` / ``--fd`` options every bus command takes.
+
+    ``--channel`` is required with every interface but ``auto`` (the same rule for every
+    command: no command falls back to a bus name of its own).
+    """
+    func = _require_channel(func)
     func = click.option(
         "--fd/--no-fd", default=False, show_default=True, help="Use CAN FD frames (socketcan)."
     )(func)
@@ -49,14 +160,14 @@ def bus_options(func: F) -> F:
         "--channel",
         "-c",
         default=None,
-        help="Channel: e.g. vcan0/can0 for socketcan, a group name for loopback. "
-        "Not needed with --interface auto.",
+        help="Channel: e.g. vcan0/can0 for socketcan, a bus name for loopback. "
+        "Required unless --interface is auto.",
     )(func)
     func = click.option(
         "--interface",
         "-i",
         default="auto",
         show_default=True,
-        help="Bus backend: auto (vcan0 if up, else loopback emulation), socketcan, loopback.",
+        help="Bus backend: auto (vcan0 if up, else the loopback emulation), socketcan, loopback.",
     )(func)
     return func

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from hdrive_hil.cli._common import bus_options, user_errors
+from hdrive_hil.cli._common import FiniteFloat, bus_options, dbc_option, user_errors
 
 if TYPE_CHECKING:
     from hdrive_hil.protocol import MessageCodec, Protocol
@@ -16,18 +16,35 @@ if TYPE_CHECKING:
 
 @click.command("dump")
 @bus_options
-@click.option("--count", "-n", type=click.IntRange(min=1), default=None,
-              help="Stop after this many frames.")
-@click.option("--duration", "duration_s", type=click.FloatRange(min=0, min_open=True),
-              default=None, help="Stop after this many seconds.")
-@click.option("--log", "log_path", type=click.Path(dir_okay=False, writable=True), default=None,
-              help="Also record every frame (.asc .blf .csv .log .mf4 .trc).")
-@click.option("--dbc", "dbc_path", type=click.Path(dir_okay=False), default=None,
-              help="DBC file (default: the shipped dbc/hdrive.dbc).")
+@click.option(
+    "--count", "-n", type=click.IntRange(min=1), default=None, help="Stop after this many frames."
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=FiniteFloat(min=0, min_open=True),
+    default=None,
+    help="Stop after this many seconds.",
+)
+@click.option(
+    "--log",
+    "log_path",
+    type=click.Path(dir_okay=False, writable=True),
+    default=None,
+    help="Also record every frame (.asc .blf .csv .log .mf4 .trc).",
+)
+@dbc_option
 @click.option("--json", "as_json", is_flag=True, help="One JSON object per frame.")
-def dump(interface: str, channel: str | None, fd: bool, count: int | None,
-         duration_s: float | None, log_path: str | None, dbc_path: str | None,
-         as_json: bool) -> None:
+def dump(
+    interface: str,
+    channel: str | None,
+    fd: bool,
+    count: int | None,
+    duration_s: float | None,
+    log_path: str | None,
+    dbc_path: str | None,
+    as_json: bool,
+) -> None:
     """Print frames from the bus, decoded; E2E-failing and unknown frames are flagged.
 
     Ends after --count frames, --duration seconds or Ctrl-C, then prints the
@@ -58,18 +75,31 @@ def dump(interface: str, channel: str | None, fd: bool, count: int | None,
             except KeyboardInterrupt:
                 pass
     stats = receiver.stats
-    summary = {"frames": seen, "accepted": stats.accepted, "unknown_id": stats.unknown_id,
-               "malformed": stats.malformed, "e2e_rejected": stats.e2e_rejected}
+    summary = {
+        "frames": seen,
+        "accepted": stats.accepted,
+        "unknown_id": stats.unknown_id,
+        "malformed": stats.malformed,
+        "e2e_rejected": stats.e2e_rejected,
+    }
     if as_json:
         click.echo(json.dumps({"summary": summary}))
     else:
         rejected = ", ".join(f"{k} {v}" for k, v in stats.e2e_rejected.items())
-        click.echo(f"-- {seen} frames: {stats.accepted} accepted, {stats.unknown_id} unknown id, "
-                   f"{stats.malformed} malformed; E2E rejected: {rejected}")
+        click.echo(
+            f"-- {seen} frames: {stats.accepted} accepted, {stats.unknown_id} unknown id, "
+            f"{stats.malformed} malformed; E2E rejected: {rejected}"
+        )
 
 
-def _print_frame(proto: Protocol, timestamp: float, frame_id: int, data: bytes,
-                 result: tuple[MessageCodec, dict[str, Any]] | None, as_json: bool) -> None:
+def _print_frame(
+    proto: Protocol,
+    timestamp: float,
+    frame_id: int,
+    data: bytes,
+    result: tuple[MessageCodec, dict[str, Any]] | None,
+    as_json: bool,
+) -> None:
     codec = proto.by_id.get(frame_id)
     name = codec.name if codec is not None else "?"
     if result is None:
@@ -78,8 +108,18 @@ def _print_frame(proto: Protocol, timestamp: float, frame_id: int, data: bytes,
     else:
         status, values = "ok", result[1]
     if as_json:
-        click.echo(json.dumps({"t": timestamp, "id": frame_id, "name": name, "status": status,
-                               "data": data.hex(), "values": values}))
+        click.echo(
+            json.dumps(
+                {
+                    "t": timestamp,
+                    "id": frame_id,
+                    "name": name,
+                    "status": status,
+                    "data": data.hex(),
+                    "values": values,
+                }
+            )
+        )
         return
     text = " ".join(f"{k}={_fmt(v)}" for k, v in values.items()) if values else data.hex(" ")
     click.echo(f"{timestamp:17.6f}  {frame_id:03x}  {name:<16} {status:<10} {text}")

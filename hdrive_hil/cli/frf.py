@@ -6,14 +6,14 @@ import json
 
 import click
 
-from hdrive_hil.cli._common import user_errors
+from hdrive_hil.cli._common import FiniteFloat, user_errors
 
 
 @click.command("frf")
 @click.option(
     "--x",
     "x_positions",
-    type=float,
+    type=FiniteFloat(),
     multiple=True,
     metavar="M",
     help="X position in m (repeatable). Default: centre, half stroke, near the end.",
@@ -36,13 +36,25 @@ from hdrive_hil.cli._common import user_errors
 @click.option(
     "--jog",
     "jog_mps",
-    type=float,
+    type=FiniteFloat(min=0),
     default=0.05,
     show_default=True,
-    help="Jogging velocity (m/s) at which friction is linearized, as App. B measured.",
+    help="Jogging speed (m/s, >= 0) at which friction is linearized, as App. B measured.",
 )
-@click.option("--f-min", type=float, default=10.0, show_default=True, help="Band start, Hz.")
-@click.option("--f-max", type=float, default=2000.0, show_default=True, help="Band end, Hz.")
+@click.option(
+    "--f-min",
+    type=FiniteFloat(min=0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="Band start, Hz.",
+)
+@click.option(
+    "--f-max",
+    type=FiniteFloat(min=0, min_open=True),
+    default=2000.0,
+    show_default=True,
+    help="Band end, Hz.",
+)
 def frf(
     x_positions: tuple[float, ...],
     as_json: bool,

@@ -32,13 +32,26 @@ def test_dump_decodes_checks_and_counts(unique_channel: str) -> None:
     corrupt = can.Message(arbitration_id=0x010, data=bytes(bad), is_extended_id=False)
     unknown = can.Message(arbitration_id=0x555, data=b"\x01\x02", is_extended_id=False)
     stop = threading.Event()
-    sender = threading.Thread(target=_send_until, args=(unique_channel, [good, corrupt, unknown],
-                                                        stop), daemon=True)
+    sender = threading.Thread(
+        target=_send_until, args=(unique_channel, [good, corrupt, unknown], stop), daemon=True
+    )
     sender.start()
     try:
         result = CliRunner().invoke(
-            cli, ["dump", "-i", "loopback", "-c", unique_channel, "-n", "3", "--duration", "10",
-                  "--json"])
+            cli,
+            [
+                "dump",
+                "-i",
+                "loopback",
+                "-c",
+                unique_channel,
+                "-n",
+                "3",
+                "--duration",
+                "10",
+                "--json",
+            ],
+        )
     finally:
         stop.set()
         sender.join(10)
@@ -59,7 +72,7 @@ def test_dump_decodes_checks_and_counts(unique_channel: str) -> None:
     ("args", "message"),
     [
         (["-i", "nope"], "unknown interface 'nope'"),
-        (["-i", "socketcan"], "--channel is required for interface socketcan"),
+        (["-i", "socketcan"], "--channel is required with --interface socketcan"),
         (["--dbc", "/nonexistent.dbc"], "DBC file not found"),
     ],
 )
