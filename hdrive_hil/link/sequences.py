@@ -2,7 +2,7 @@
 
 Each sequence sends one Setpoint per control cycle (zero current, the sequence's Control word)
 through :meth:`HostLink.cycle`, paced at the DBC's cycle time so that the drives' watchdogs
-stay fed, and watches the answers' state bits and the drives' Status frames.  The mock walks
+stay fed (a cycle waits at most :data:`ANSWER_WAIT_CYCLES` for its answers), and watches the answers' state bits and the drives' Status frames.  The mock walks
 ENABLE one transition per setpoint (SWITCH_ON_DISABLED -> READY_TO_SWITCH_ON -> SWITCHED_ON
 -> OPERATION_ENABLED), so an enable takes three cycles.  A sequence fails with one line,
 a :class:`~hdrive_hil.errors.DriveFaultError` naming the axis, its state and fault code:
@@ -26,6 +26,10 @@ if TYPE_CHECKING:
 
 __all__ = ["disable", "enable", "fault_reset"]
 
+#: How long a sequence waits for a cycle's answers, in cycles: longer than one (a drive that
+#: has just started may answer its first setpoints slowly), shorter than the drives' 5 ms
+#: watchdog so that the next setpoint still feeds it.
+ANSWER_WAIT_CYCLES = 3
 #: States in which a drive's power stage is off.
 UNPOWERED = frozenset(
     {DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED, DriveState.FAULT}
@@ -59,8 +63,9 @@ class _Seen:
 
 def _describe(link: HostLink, seen: _Seen, k: int) -> str:
     drive = link.tracker[k]
-    if not seen.answered[k] and drive.state is None:
-        return f"{drive.name} not answering"
+    if not seen.answered[k]:
+        last = "" if drive.state is None else f" (last Status: {drive.describe()})"
+        return f"{drive.name} not answering{last}"
     if seen.fault[k] and drive.state != DriveState.FAULT:
         return f"{drive.name} in FAULT (fault code not reported yet)"
     return drive.describe()
@@ -92,7 +97,8 @@ def _run(
     t_next = t0
     while True:
         link.cycle(
-            link.setpoints.build(ZERO_CURRENTS, control), deadline_s=min(deadline, t_next + period)
+            link.setpoints.build(ZERO_CURRENTS, control),
+            deadline_s=min(deadline, clock() + ANSWER_WAIT_CYCLES * period),
         )
         link.poll(0.0)  # the change-of-state Status follows the answers in the same burst
         seen.update(link)
