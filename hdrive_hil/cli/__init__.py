@@ -8,12 +8,14 @@ python-can; each command's module is imported only when that command runs
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from typing import Any
 
 import click
 
 from hdrive_hil import __version__
+from hdrive_hil.cli._common import OneLineErrors
 
 #: command name -> "module:attribute" of its click command.
 COMMANDS: dict[str, str] = {
@@ -34,7 +36,7 @@ def _plugin_commands() -> dict[str, str]:
     return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
-class LazyGroup(click.Group):
+class LazyGroup(OneLineErrors, click.Group):
     """A click group whose sub-commands are imported on first use."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
@@ -62,5 +64,16 @@ def cli() -> None:
 
 
 def main(argv: list[str] | None = None) -> Any:
-    """Console-script entry point."""
-    return cli.main(args=argv if argv is not None else sys.argv[1:], prog_name="hdrive-hil")
+    """Console-script entry point.
+
+    A reader that goes away (``hdrive-hil frf | head``) ends the command quietly with exit
+    code 1, as click itself does, instead of an error line or a traceback at exit.
+    """
+    try:
+        return cli.main(args=argv if argv is not None else sys.argv[1:], prog_name="hdrive-hil")
+    except BrokenPipeError:
+        # Point stdout at /dev/null: Python's own flush at exit would raise again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        raise SystemExit(1) from None
