@@ -191,7 +191,7 @@ def in_process(cycles: int) -> None:
         emulator.start()
         t0 = time.perf_counter()
         for msg in msgs:
-            emulator._on_frame(msg, 0.0)
+            emulator.receiver.on_frame(msg, 0.0)
         elapsed = time.perf_counter() - t0
     print(
         f"in-process: {elapsed / cycles * 1e6:.0f} us per lockstep cycle "
