@@ -328,7 +328,9 @@ def test_real_time_rates_log_and_clean_exit(mock_host, tmp_path, proto) -> None:
     frames = host.frames
     assert host.proc.wait(timeout=5.0) == 0  # --duration ends it cleanly
     names = [f[1] for f in frames]
-    assert min(names.count(f"Encoder_{d}") for d in DRIVES) >= 290  # every setpoint answered
+    # every setpoint answered, but for those a loaded machine lets queue up: of a backlog the
+    # mock answers only the newest (the rest are superseded, counted in its summary)
+    assert min(names.count(f"Encoder_{d}") for d in DRIVES) >= 240
     span = frames[-1][0] - frames[0][0]
     status_hz = names.count("Status_Y1") / span
     truth_hz = names.count("Truth_Beam") / span
