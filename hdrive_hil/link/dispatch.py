@@ -35,6 +35,14 @@ Handler = Callable[[tuple[Any, ...], float], None]
 #: Widest alive-counter window of a receiver (1..14): answers echo the Setpoint's counter.
 ANSWER_MAX_DELTA = 14
 
+#: Truth frames: (message, signal -> attribute of TruthSample, receive-time attribute).
+_TRUTH = (
+    ("Truth_Carriages", {"PositionY1": "y1_m", "PositionY2": "y2_m",
+                         "Sequence": "sequence_carriages"}, "t_carriages_s"),
+    ("Truth_Beam", {"PositionX": "x_m", "Yaw": "yaw_rad", "Sequence": "sequence_beam"},
+     "t_beam_s"),
+)  # fmt: skip
+
 
 def _crc_ok(frame_id: int, data: bytearray) -> bool:
     return e2e_crc(frame_id, memoryview(data)[1:]) == data[0]
@@ -130,12 +138,10 @@ class FrameDispatcher:
             bemf = proto.codecs.get(f"Bemf_{axis}")
             if bemf is not None:
                 self._handlers[bemf.frame_id] = self._bemf_handler(k, bemf)
-        carriages = proto.codecs.get("Truth_Carriages")
-        if carriages is not None:
-            self._handlers[carriages.frame_id] = self._truth_carriages_handler(carriages)
-        beam = proto.codecs.get("Truth_Beam")
-        if beam is not None:
-            self._handlers[beam.frame_id] = self._truth_beam_handler(beam)
+        for name, signals, t_attr in _TRUTH:
+            codec = proto.codecs.get(name)
+            if codec is not None:
+                self._handlers[codec.frame_id] = self._truth_handler(codec, signals, t_attr)
 
     def _status_handler(self, k: int) -> Callable[[tuple[Any, ...], float], None]:
         on_status, stats = self.tracker.on_status, self.stats
@@ -172,27 +178,18 @@ class FrameDispatcher:
 
         return handle
 
-    def _truth_carriages_handler(
-        self, codec: MessageCodec
+    def _truth_handler(
+        self, codec: MessageCodec, signals: dict[str, str], t_attr: str
     ) -> Callable[[tuple[Any, ...], float], None]:
-        i1, i2, iseq = (codec.index(s) for s in ("PositionY1", "PositionY2", "Sequence"))
+        """Copy ``signals`` (signal -> attribute of :attr:`truth`) and the receive time."""
+        pairs = tuple((codec.index(signal), attr) for signal, attr in signals.items())
         truth, stats = self.truth, self.stats
 
         def handle(f: tuple[Any, ...], t: float) -> None:
             stats.truth += 1
-            truth.y1_m, truth.y2_m = f[i1], f[i2]
-            truth.sequence_carriages, truth.t_carriages_s = f[iseq], t
-
-        return handle
-
-    def _truth_beam_handler(self, codec: MessageCodec) -> Callable[[tuple[Any, ...], float], None]:
-        ix, iyaw, iseq = (codec.index(s) for s in ("PositionX", "Yaw", "Sequence"))
-        truth, stats = self.truth, self.stats
-
-        def handle(f: tuple[Any, ...], t: float) -> None:
-            stats.truth += 1
-            truth.x_m, truth.yaw_rad = f[ix], f[iyaw]
-            truth.sequence_beam, truth.t_beam_s = f[iseq], t
+            for index, attr in pairs:
+                setattr(truth, attr, f[index])
+            setattr(truth, t_attr, t)
 
         return handle
 

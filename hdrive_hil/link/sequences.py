@@ -2,10 +2,11 @@
 
 Each sequence sends one Setpoint per control cycle (zero current, the sequence's Control word)
 through :meth:`HostLink.cycle`, paced at the DBC's cycle time so that the drives' watchdogs
-stay fed (a cycle waits at most :data:`ANSWER_WAIT_CYCLES` for its answers), and watches the answers' state bits and the drives' Status frames.  The mock walks
-ENABLE one transition per setpoint (SWITCH_ON_DISABLED -> READY_TO_SWITCH_ON -> SWITCHED_ON
--> OPERATION_ENABLED), so an enable takes three cycles.  A sequence fails with one line,
-a :class:`~hdrive_hil.errors.DriveFaultError` naming the axis, its state and fault code:
+stay fed (a cycle waits at most :data:`ANSWER_WAIT_CYCLES` for its answers), and watches the
+answers' state bits and the drives' Status frames.  The mock walks ENABLE one transition per
+setpoint (SWITCH_ON_DISABLED -> READY_TO_SWITCH_ON -> SWITCHED_ON -> OPERATION_ENABLED), so
+an enable takes three cycles.  A sequence fails with one line, a
+:class:`~hdrive_hil.errors.DriveFaultError` naming the axis, its state and fault code:
 ``"enable failed: Y2 in FAULT (COMM_TIMEOUT)"``, ``"enable timed out after 0.5 s: X in
 SWITCHED_ON"``, ``"Y2 in FAULT (COMM_TIMEOUT) after fault reset (0.5 s)"``.
 """

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -22,6 +21,8 @@ from hdrive_hil.transport import open_transport
 from hdrive_hil.transport.base import Transport
 
 REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO / "tests" / "mock"))  # the mock tests' helpers
+from mockhost import stop_process  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -92,17 +93,6 @@ def pair(proto: Protocol, unique_channel: str) -> Iterator[tuple[HostLink, Drive
         peer_bus.shutdown()
 
 
-def _stop(proc: subprocess.Popen[bytes]) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5.0)
-    return proc.returncode
-
-
 @pytest.fixture
 def mock_link(
     proto: Protocol, unique_channel: str, tmp_path: Path
@@ -132,6 +122,6 @@ def mock_link(
     yield start
     codes = []
     for link, proc in started:
-        codes.append(_stop(proc))
+        codes.append(stop_process(proc))
         link.close(safe_stop=False)
     assert all(code == 0 for code in codes), codes

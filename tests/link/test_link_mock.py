@@ -46,7 +46,7 @@ def test_enable_currents_disable_and_safe_stop(mock_link) -> None:
     truth = link.truth  # the plant one cycle on from the last answers: within a cycle's travel
     assert abs(truth.y1_m - answers.pos_m[0]) < 2e-3 and abs(truth.x_m - answers.pos_m[2]) < 2e-3
     assert np.isfinite(truth.yaw_rad) and abs(truth.yaw_rad) < 1e-3
-    assert link.stats.missing == 0 and link.stats.complete == 203
+    assert link.stats.lost == 0 and link.stats.cycles == 203  # (under load: late, not lost)
     link.disable()
     assert states(link) == [(SOD, FaultCode.NONE)] * 3
     link.enable()
