@@ -149,10 +149,23 @@ def test_symmetry_x_centre_equal_currents_no_yaw(params: HDriveParams) -> None:
     plant = FixedStepPlant(p)
     plant.advance(0.3, (2.0, 2.0, 0.0))
     assert plant.yaw_rad == 0.0 and plant.y1_m == plant.y2_m
-    # off-centre the same currents do yaw the beam (and the sign follows the offset)
-    off = simulate(p, 0.05, (2.0, 2.0, 0.0), rest_state(p, 0.0, 0.2))
-    assert off.yaw_rad[-1] != 0.0
-    off_m = simulate(p, 0.05, (2.0, 2.0, 0.0), rest_state(p, 0.0, -0.2))
+    # off-centre the same currents yaw the beam, the heavier side lagging (x > 0: towards Y2,
+    # so phi < 0), by about the rigid gantry's yaw on the leaf springs' rotational stiffness:
+    # phi(t) = alpha / w^2 (1 - cos w t), alpha = -m_x x Q / det (see test_model_couplings),
+    # w^2 = k_r m_tot / det; friction and the joint ringing leave ~8 % (asserted: 15 %)
+    x, t_end, i = 0.2, 0.05, 2.0
+    off = simulate(p, t_end, (i, i, 0.0), rest_state(p, 0.0, x))
+    d = p.joint_offset_m
+    j_tot = p.beam_kgm2 + p.x_carriage_kgm2 + (p.y1_carriage_kg + p.y2_carriage_kg) * d * d
+    j_tot += p.x_carriage_kg * x * x
+    m_yp = p.x_carriage_kg * x
+    det = p.y_total_kg * j_tot - m_yp * m_yp
+    alpha = -m_yp * 2 * i * p.motor_y1.k_f_n_per_a / det
+    w = math.sqrt((p.joint_y1.k_r_nm_per_rad + p.joint_y2.k_r_nm_per_rad) * p.y_total_kg / det)
+    expect = alpha / w**2 * (1.0 - math.cos(w * t_end))
+    assert off.yaw_rad[-1] < 0.0
+    assert off.yaw_rad[-1] == pytest.approx(expect, rel=0.15)
+    off_m = simulate(p, t_end, (i, i, 0.0), rest_state(p, 0.0, -x))
     assert off_m.yaw_rad[-1] == pytest.approx(-off.yaw_rad[-1], rel=1e-6)
 
 
