@@ -25,8 +25,9 @@ rule, filters and feedforward), so only the coupling differs:
 ``master-slave``
     Y1 tracks the plan; Y2's position reference is Y1's measured position (its velocity
     reference and feedforward stay the plan's: feeding Y1's measured velocity through Y2's
-    derivative gain passes Y1's joint-mode motion straight into Y2's current, and loses
-    stability on 15-28 of 30 perturbed plants).
+    derivative gain passes Y1's joint-mode motion straight into Y2's current).  The slave's
+    gains are halved so that the yaw mode sees the same loop gain as with independent loops
+    (see :class:`MasterSlave`).
 ``cross-coupled``
     The independent loops plus a skew loop on ``(y2 - y1) / 2`` (the skew axis of the tuning,
     scaled by ``coupling``) fed with opposite signs to both Y motors.
@@ -37,6 +38,7 @@ rule, filters and feedforward), so only the coupling differs:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
@@ -199,9 +201,45 @@ class Independent(Strategy):
 
 @_register
 class MasterSlave(Independent):
-    """Y1 follows the plan, Y2 follows Y1's measured position."""
+    """Y1 follows the plan, Y2 follows Y1's measured position.
+
+    Parameters
+    ----------
+    slave_gain : float
+        Scale of the slave's PID gains (its feedforward is kept).  In common and skew
+        coordinates the slave loop acts on the skew alone, so with full gains the yaw mode gets
+        1.5 times the differential loop gain of two independent loops and the 50 Hz yaw mode
+        oscillates on the nominal model; 0.5 gives it exactly the independent loops'
+        differential gain (``(i2 - i1) / 2 = -(0.5 + slave_gain) C(skew)``), the fair setting.
+    """
 
     name = "master-slave"
+    DEFAULT_SLAVE_GAIN = 0.5
+
+    def __init__(
+        self,
+        bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ,
+        ff_lead_s: float | None = None,
+        slave_gain: float = DEFAULT_SLAVE_GAIN,
+    ) -> None:
+        super().__init__(bandwidth_hz, ff_lead_s)
+        if not (math.isfinite(slave_gain) and slave_gain > 0):
+            raise ControlError(f"master-slave: slave_gain must be > 0, got {slave_gain}")
+        self.slave_gain = slave_gain
+
+    def build(self, tuning: MachineTuning) -> None:
+        """The independent loops, the slave's gains scaled by ``slave_gain``."""
+        super().build(tuning)
+        g = self.slave_gain
+        y = tuning.y
+        self.c2 = AxisController(
+            dataclasses.replace(
+                y,
+                kp_a_per_m=g * y.kp_a_per_m,
+                ki_a_per_m_s=g * y.ki_a_per_m_s,
+                kd_a_s_per_m=g * y.kd_a_s_per_m,
+            )
+        )
 
     def update(self, k: int, meas: Measurement) -> Currents:
         """Y2's position reference is Y1's measurement of the same cycle."""

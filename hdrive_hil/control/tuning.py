@@ -6,18 +6,20 @@ For a position-loop bandwidth ``f_c`` (the open-loop crossover frequency, defaul
 ``w_c = 2 pi f_c``) the PID is::
 
     kd = m w_c / (K_f sqrt(1 + 1/ALPHA^2))      |L(j w_c)| = 1 for the PD part
-    kp = kd w_c / ALPHA                         PD zero at f_c / ALPHA (ALPHA = 4: 76 deg lead)
+    kp = kd w_c / ALPHA                         PD zero at f_c / ALPHA (ALPHA = 3: 72 deg lead)
     ki = kp w_c / BETA                          PI zero at f_c / BETA (BETA = 10)
     ff = m / K_f                                mass feedforward, A per m/s^2
 
-plus a first-order low-pass on the measured velocity at ``D_FILTER_RATIO f_c`` (300 Hz, capped
-below Nyquist) and notches (``NOTCH_Q`` = 3, -3 dB width f/3) at the structural resonances that
+plus a first-order low-pass on the measured velocity at ``D_FILTER_RATIO f_c`` (150 Hz, capped
+below Nyquist) and notches (``NOTCH_Q`` = 1.5, -3 dB width f/1.5) at the structural resonances that
 the model's FRFs show on the channel the axis drives -- what a commissioning engineer reads off a
 measured FRF: the Y joint modes (about 110 and 153 Hz, the second one moving with X, so it is
 placed between its values at the beam centre and at 90 % of the half stroke) and the X mode
 (161 Hz).  With the 1.6 ms effective delay of the bus (one cycle + half a cycle of hold +
-the current loop) the rule leaves about 43 deg of phase margin on a rigid axis; ALPHA, BETA, the
-filter ratio and the notch width were chosen with that delay budget (docs/control.md).
+the current loop) the rule leaves about 25 deg of phase margin on a rigid axis at f_c.  ALPHA,
+the filter ratio and the notch width were chosen by running the standard moves on 30 plants
+perturbed by 10 %: narrower notches (Q = 2, 3) or a 300 Hz velocity filter let the 105 Hz joint
+mode of some of them oscillate (docs/control.md).
 
 The axes (all at the same ``f_c``, so strategies differ only in coupling):
 

@@ -1,0 +1,92 @@
+"""The baseline table: every strategy closed around the model plant on the standard move set.
+
+Offline and deterministic (:func:`hdrive_hil.control.offline.closed_loop`: 10 kHz plant, 1 kHz
+control, one-cycle delay, 1 mA / 1 um quantisation, 1.5 kHz current loops, 4 A).  Prints, per
+strategy and move, the peak true beam yaw, the peak encoder skew |Y1 - Y2|, the RMS tracking
+error of the gantry point and the largest current, for the nominal plant and a plant perturbed
+by ``--perturb`` (seed ``--seed``); then how many of ``--seeds`` perturbed plants x moves each
+strategy keeps stable, and the cost of one ``update`` call (target: a few us per axis).
+
+    python bench/bench_strategies.py [--perturb 0.1] [--seed 0] [--seeds 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from hdrive_hil.control.moves import standard_moves
+from hdrive_hil.control.offline import closed_loop
+from hdrive_hil.control.strategies import STRATEGIES, Measurement, make_strategy
+from hdrive_hil.model import load_params
+
+DT_S = 1e-3
+SETTLE_S = 0.3
+
+
+def _table(title: str, plant, nominal, moves) -> None:  # type: ignore[no-untyped-def]
+    print(f"\n{title}")
+    print(f"{'strategy':14s} {'move':11s} {'yaw_urad':>9s} {'skew_um':>8s} {'rms_um':>7s} "
+          f"{'max_um':>7s} {'i_max_A':>7s} {'stable':>6s}")  # fmt: skip
+    for s in STRATEGIES:
+        for m in moves:
+            r = closed_loop(make_strategy(s), m.plan(DT_S, SETTLE_S), plant, nominal)
+            stable = r.tail_current_ripple_a() < 0.02
+            print(
+                f"{s:14s} {m.name:11s} {r.peak_yaw_rad * 1e6:9.1f} {r.peak_skew_m * 1e6:8.1f} "
+                f"{r.rms_tracking_error_m * 1e6:7.1f} {r.max_tracking_error_m * 1e6:7.1f} "
+                f"{r.max_current_a:7.3f} {'yes' if stable else 'NO':>6s}"
+            )
+
+
+def main() -> None:
+    """Print the tables (see the module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--perturb", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=10)
+    args = ap.parse_args()
+    params = load_params()
+    moves = standard_moves(params)
+    y90 = next(m for m in moves if m.name == "y_x90")
+    a = y90.waypoints[-1].a_max_mps2
+    x = y90.waypoints[-1].x_m
+    _table("nominal plant", params, params, moves)
+    _table(
+        f"plant perturbed by {args.perturb} (seed {args.seed}), controller tuned on nominal",
+        params.perturbed(args.perturb, args.seed), params, moves,
+    )  # fmt: skip
+    r = closed_loop(make_strategy("independent"), y90.plan(DT_S, SETTLE_S), params)
+    print(f"\nindependent, y_x90: peak yaw / (a x) = {r.peak_yaw_rad / (a * x):.3e} rad/(m/s^2 m)"
+          "   (REFERENCE 6: about 1.3e-4)")  # fmt: skip
+
+    print(f"\nstable runs on {args.seeds} plants perturbed by {args.perturb} x {len(moves)} moves")
+    plants = [params.perturbed(args.perturb, s) for s in range(args.seeds)]
+    for s in STRATEGIES:
+        ok = sum(
+            closed_loop(make_strategy(s), m.plan(DT_S, SETTLE_S), p, params).tail_current_ripple_a()
+            < 0.02
+            for p in plants
+            for m in moves
+        )
+        print(f"{s:14s} {ok:3d} / {len(plants) * len(moves)}   (target: all)")
+
+    print("\nper-cycle update cost (y_x90 plan, best of 5 passes)")
+    plan = y90.plan(DT_S, SETTLE_S)
+    meas = Measurement()
+    for s in STRATEGIES:
+        strat = make_strategy(s)
+        strat.prepare(plan, params, DT_S)
+        best = float("inf")
+        for _ in range(5):
+            strat.reset()
+            upd = strat.update
+            t0 = time.perf_counter()
+            for k in range(plan.n):
+                upd(k, meas)
+            best = min(best, (time.perf_counter() - t0) / plan.n)
+        print(f"{s:14s} update {best * 1e6:5.1f} us/cycle   (target: a few us per axis)")
+
+
+if __name__ == "__main__":
+    main()

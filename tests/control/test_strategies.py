@@ -1,0 +1,167 @@
+"""Axis controller, tuning rule, strategies, and the offline check of every strategy in closed
+loop around the model plant (deterministic: 10 kHz plant, 1 kHz control, one-cycle delay,
+1 mA / 1 um quantisation, 1.5 kHz current loops with 4 A saturation)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hdrive_hil.control.axis import AxisController
+from hdrive_hil.control.moves import standard_moves
+from hdrive_hil.control.offline import OfflineResult, closed_loop
+from hdrive_hil.control.strategies import STRATEGIES, Measurement, make_strategy
+from hdrive_hil.control.tuning import structural_resonances, tune, tune_axis
+from hdrive_hil.errors import ControlError
+from hdrive_hil.model import load_params
+
+DT = 1e-3
+SETTLE_S = 0.3
+#: Stated tracking bounds of the shared 30 Hz tuning on the standard moves (gantry point).
+RMS_BOUND_M = 60e-6
+MAX_BOUND_M = 200e-6
+#: REFERENCE.md 6: independent loops, jerk-limited Y move: about 1.3e-4 rad per (m/s^2 x m).
+YAW_PER_ACC_X = 1.3e-4
+
+
+@pytest.fixture(scope="module")
+def params():  # type: ignore[no-untyped-def]
+    return load_params()
+
+
+@pytest.fixture(scope="module")
+def moves(params):  # type: ignore[no-untyped-def]
+    return {m.name: m for m in standard_moves(params)}
+
+
+@pytest.fixture(scope="module")
+def nominal(params, moves) -> dict[tuple[str, str], OfflineResult]:  # type: ignore[no-untyped-def]
+    return {
+        (s, name): closed_loop(make_strategy(s), m.plan(DT, SETTLE_S), params)
+        for s in STRATEGIES
+        for name, m in moves.items()
+    }
+
+
+def test_registry() -> None:
+    assert set(STRATEGIES) == {"independent", "master-slave", "cross-coupled", "decoupled"}
+    assert make_strategy("decoupled").name == "decoupled"
+    with pytest.raises(ControlError, match="unknown strategy 'pid'; choose from"):
+        make_strategy("pid")
+    with pytest.raises(ControlError, match="coupling"):
+        make_strategy("cross-coupled", coupling=-1.0)
+
+
+def test_tuning_rule_gives_the_stated_crossover(params) -> None:  # type: ignore[no-untyped-def]
+    t = tune(params, DT)
+    for ax in (t.y, t.skew, t.x):
+        assert ax.bandwidth_hz >= 25.0
+        wc = 2 * math.pi * ax.bandwidth_hz
+        pd = ax.kp_a_per_m + 1j * wc * ax.kd_a_s_per_m
+        plant = ax.k_f_n_per_a / (ax.mass_kg * (1j * wc) ** 2)
+        assert abs(pd * plant) == pytest.approx(1.0, rel=1e-12)  # crossover at f_c
+        pid = pd + ax.ki_a_per_m_s / (1j * wc)
+        assert abs(pid * plant) == pytest.approx(1.0, rel=0.05)  # the PI zero a decade below
+        assert ax.ff_a_s2_per_m == pytest.approx(ax.mass_kg / ax.k_f_n_per_a)
+    assert t.y.mass_kg == pytest.approx(params.y_total_kg / 2)
+    assert t.x.mass_kg == params.x_carriage_kg
+    # the yaw axis is lighter per motor than half the gantry: independent loops give it ~1.8x gain
+    assert t.y.mass_kg / t.skew.mass_kg == pytest.approx(1.8, abs=0.1)
+    with pytest.raises(ControlError, match="loop rate"):
+        tune_axis("y", 20.0, 74.4, DT, bandwidth_hz=150.0)
+
+
+def test_notches_sit_on_the_joint_modes(params) -> None:  # type: ignore[no-untyped-def]
+    y, x = structural_resonances(params)
+    assert len(y) == 2 and len(x) == 1
+    assert y[0] == pytest.approx(110.0, abs=3.0)
+    assert y[1] == pytest.approx(153.0, abs=6.0)
+    assert x[0] == pytest.approx(161.0, abs=3.0)
+
+
+def test_anti_windup_and_limit(params) -> None:  # type: ignore[no-untyped-def]
+    c = AxisController(tune(params, DT).y)
+    # 3 mm error (9 A of P action): the output stays at the limit, the integrator does not wind
+    outs = [c.update(0.003, 0.0, 0.0, 0.0, 0.0) for _ in range(100)]
+    held = c.integ  # what the few unsaturated cycles of the filters' transient integrated
+    outs += [c.update(0.003, 0.0, 0.0, 0.0, 0.0) for _ in range(1900)]
+    assert max(outs) == 4.0 and outs[-1] == 4.0
+    assert c.integ == held  # frozen while clamped (would be 1900 * ki dt * 3 mm = 10 A)
+    assert abs(held) < 0.5
+    # error reverses: the output leaves the limit at once (no wound-up integral to unwind)
+    assert min(c.update(-0.001, 0.0, 0.0, 0.0, 0.0) for _ in range(10)) < 0.0
+    c.reset()
+    assert c.integ == 0.0
+    # in the linear range the integrator accumulates ki dt e every cycle
+    for _ in range(3000):
+        c.update(10e-6, 0.0, 0.0, 0.0, 0.0)
+    assert c.integ == pytest.approx(3000 * c.ki_dt * 10e-6)
+
+
+def test_update_holds_the_last_sample_and_needs_prepare(params, moves) -> None:  # type: ignore[no-untyped-def]
+    s = make_strategy("independent")
+    meas = Measurement()
+    with pytest.raises(ControlError, match="before prepare"):
+        s.update(0, meas)
+    plan = moves["y_x0"].plan(DT)
+    s.prepare(plan, params, DT)
+    meas.pos_m[:] = [0.5, 0.5, 0.0]
+    a = s.update(plan.n + 100, meas)
+    s.reset()
+    b = s.update(plan.n - 1, meas)
+    assert a == b
+    with pytest.raises(ControlError, match="sampled at"):
+        s.prepare(plan, params, 2e-3)
+
+
+def test_every_strategy_is_stable_and_tracks(nominal) -> None:  # type: ignore[no-untyped-def]
+    for (s, m), r in nominal.items():
+        assert r.tail_current_ripple_a() < 0.02, (s, m)  # no oscillation after the move
+        assert r.final_error_m <= 5e-6, (s, m)  # settled to a few counts
+        assert r.rms_tracking_error_m < RMS_BOUND_M, (s, m)
+        assert r.max_tracking_error_m < MAX_BOUND_M, (s, m)
+        assert r.max_current_a < 4.0, (s, m)
+        assert r.peak_skew_m < 0.3e-3, (s, m)  # far below the 30 mm skew limit
+
+
+def test_independent_yaw_matches_the_reference_figure(nominal, moves) -> None:  # type: ignore[no-untyped-def]
+    per = {}
+    for name, x in (("y_x50", 0.15), ("y_x90", 0.27)):
+        a = moves[name].waypoints[-1].a_max_mps2
+        per[name] = nominal[("independent", name)].peak_yaw_rad / (a * x)
+        assert 0.5 * YAW_PER_ACC_X < per[name] < 1.5 * YAW_PER_ACC_X, (name, per[name])
+    # the yaw is the load split's: proportional to the X offset
+    assert per["y_x50"] == pytest.approx(per["y_x90"], rel=0.1)
+    # with the X carriage at the centre there is no load split: yaw stays at the count level
+    for s in STRATEGIES:
+        if s != "master-slave":  # Y2 lags its master: skew without a load split
+            assert nominal[(s, "y_x0")].peak_yaw_rad < 2e-6, s
+
+
+def test_yaw_follows_the_differential_stiffness(nominal) -> None:  # type: ignore[no-untyped-def]
+    yaw = {s: nominal[(s, "y_x90")].peak_yaw_rad for s in STRATEGIES}
+    # decoupled tunes the yaw axis for its own (smaller) inertia at the same bandwidth: less
+    # differential stiffness than two independent loops, hence more yaw; the skew loop adds some
+    assert yaw["decoupled"] > 1.5 * yaw["independent"]
+    assert yaw["cross-coupled"] < yaw["independent"]
+
+
+def test_runs_are_deterministic(params, moves) -> None:  # type: ignore[no-untyped-def]
+    plan = moves["diagonal"].plan(DT, 0.05)
+    a = closed_loop(make_strategy("cross-coupled"), plan, params)
+    b = closed_loop(make_strategy("cross-coupled"), plan, params)
+    assert np.array_equal(a.current_a, b.current_a)
+    assert np.array_equal(a.yaw_rad, b.yaw_rad)
+
+
+@pytest.mark.parametrize("strategy", ["independent", "decoupled"])
+def test_robust_to_a_perturbed_machine(params, moves, strategy: str) -> None:  # type: ignore[no-untyped-def]
+    """Tuned on the nominal model, run on machines 10 % off: still stable, still tracking."""
+    for seed in range(4):
+        plant = params.perturbed(0.1, seed)
+        for name in ("y_x0", "y_x90"):
+            r = closed_loop(make_strategy(strategy), moves[name].plan(DT, SETTLE_S), plant, params)
+            assert r.tail_current_ripple_a() < 0.02, (seed, name)
+            assert r.rms_tracking_error_m < RMS_BOUND_M, (seed, name)
