@@ -30,6 +30,7 @@ from pathlib import Path
 
 import can
 
+from hdrive_hil.link import HostLink, make_setpoint
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.transport import open_transport
 
@@ -38,6 +39,8 @@ _PROTO = load_protocol()
 ENCODER_IDS = tuple(_PROTO.codec(f"Encoder_{d}").frame_id for d in ("Y1", "Y2", "X"))
 SETPOINT_ID = _PROTO.codec("Setpoint").frame_id
 HEARTBEAT_X_ID = _PROTO.codec("Heartbeat_X").frame_id
+#: Currents of the lockstep and in-process runs (Y1, Y2, X; A).
+CURRENTS_A = (0.5, 0.5, 0.2)
 
 
 def _cpu_times(pid: int) -> tuple[float, float]:
@@ -82,13 +85,12 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 def real_time(interface: str, channel: str, seconds: float) -> None:
     """CPU use of the mock at 1 kHz real time, with a 1 kHz host."""
     proto = load_protocol()
-    tx = proto.sender("Setpoint")
-    values = {"Control": 0, "Mode": 0, "CurrentY1": 0.0, "CurrentY2": 0.0, "CurrentX": 0.0}
     with open_transport(interface, channel) as bus:
+        link = HostLink(proto, bus)  # the host side: zero-current setpoints, raw receive below
         proc = _start(interface, channel, "--watchdog-ms", "100")
         try:
             _wait_bootup(bus)
-            period = 1e-3
+            period = link.cycle_s
             sent = answers = late = 0
             warmup_s = 0.5
             t_start = time.monotonic()
@@ -104,8 +106,7 @@ def real_time(interface: str, channel: str, seconds: float) -> None:
                 if now >= t_next:
                     if now - t_next > period:
                         late += 1
-                    bus.send(can.Message(arbitration_id=SETPOINT_ID, data=tx.pack(values),
-                                         is_extended_id=False), 0.01)  # fmt: skip
+                    link.send_setpoint(link.make_setpoint())
                     sent += 1
                     t_next += period
                     continue
@@ -133,14 +134,12 @@ def real_time(interface: str, channel: str, seconds: float) -> None:
 def lockstep(interface: str, channel: str, cycles: int, window: int) -> None:
     """Cycles per second of wall time in lockstep, ``window`` setpoints in flight."""
     proto = load_protocol()
-    tx = proto.sender("Setpoint")
-    values = {"Control": 0, "Mode": 0, "CurrentY1": 0.5, "CurrentY2": 0.5, "CurrentX": 0.2}
-
-    def send() -> None:
-        msg = can.Message(arbitration_id=SETPOINT_ID, data=tx.pack(values), is_extended_id=False)
-        bus.send(msg, 0.01)
-
     with open_transport(interface, channel) as bus:
+        link = HostLink(proto, bus)
+
+        def send() -> None:
+            link.send_setpoint(link.make_setpoint(CURRENTS_A))
+
         proc = _start(interface, channel, "--lockstep", "--watchdog-ms", "0")
         try:
             _wait_bootup(bus)
@@ -179,11 +178,11 @@ def in_process(cycles: int) -> None:
 
     proto = load_protocol()
     tx = proto.sender("Setpoint")
-    values = {"Control": 0, "Mode": 0, "CurrentY1": 0.5, "CurrentY2": 0.5, "CurrentX": 0.2}
     msgs = [
-        can.Message(arbitration_id=SETPOINT_ID, data=tx.pack(values), is_extended_id=False)
+        can.Message(arbitration_id=SETPOINT_ID, data=make_setpoint(tx, CURRENTS_A),
+                    is_extended_id=False)
         for _ in range(cycles)
-    ]
+    ]  # fmt: skip
     channel = f"bench-inproc-{uuid.uuid4().hex[:8]}"
     config = MockConfig(interface="virtual", channel=channel, lockstep=True, watchdog_s=0.0)
     with open_transport("virtual", channel) as bus:
