@@ -11,8 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from hdrive_hil.errors import DbcError, HdriveError
-from hdrive_hil.protocol.dbc import DRIVES, message_attribute
+from hdrive_hil.errors import HdriveError
+from hdrive_hil.protocol.dbc import DRIVES
+from hdrive_hil.protocol.timing import cycle_time_s
 
 if TYPE_CHECKING:
     from hdrive_hil.protocol import Protocol
@@ -113,11 +114,7 @@ class BusTiming:
 
 
 def _cycle_time_s(proto: Protocol, name: str) -> float:
-    codec = proto.codec(name)
-    value = message_attribute(proto.db, codec.message, "GenMsgCycleTime")
-    if not isinstance(value, int | float) or value <= 0:
-        raise DbcError(f"DBC message {name} has no GenMsgCycleTime (needed by the mock)")
-    return float(value) * 1e-3
+    return cycle_time_s(proto, name, "the mock")
 
 
 def bus_timing(proto: Protocol) -> BusTiming:
