@@ -2,7 +2,8 @@
 
 Every bit of physics the mock uses comes from :mod:`hdrive_hil.model` (the one physics package
 shared by the simulator, the observer and the mock): the parameters (``load_params``,
-``HDriveParams.perturbed``), the 10 kHz integrator (``FixedStepPlant``) and the motors' back-EMF
+``HDriveParams.perturbed``), the 10 kHz integrator (``FixedStepPlant``: the compiled plant
+``hdrive_hil.model._fastplant`` when it is built, else the Python one) and the motors' back-EMF
 (``back_emf``).  This module only chooses the start state and gathers the few numbers the
 firmware needs (current limit, travel, skew limit, thrust constants), so that the rest of the
 mock touches the model through one place.

@@ -122,6 +122,11 @@ def test_energy_is_conserved_without_friction_damping_and_forcing(params: HDrive
                  t_eval=np.linspace(0.0, 2.0, 101))  # fmt: skip
     e = np.array([sum(energy(r.states[:, k], p)) for k in range(r.states.shape[1])])
     assert np.max(np.abs(e - e0)) / e0 < 1e-6
+    # at simulate()'s default tolerance (rtol 1e-8, atol 1e-11) LSODA drifts more: < 1e-5
+    # over the 2 s (2.8e-6 measured; docs/model.md, section 4)
+    r = simulate(p, 2.0, (0.0, 0.0, 0.0), x0, t_eval=np.linspace(0.0, 2.0, 101))
+    e = np.array([sum(energy(r.states[:, k], p)) for k in range(r.states.shape[1])])
+    assert np.max(np.abs(e - e0)) / e0 < 1e-5
     # the fixed-step integrator is symplectic: bounded error, no drift, at 10 kHz
     plant = FixedStepPlant(p, x0=x0)
     errs = []
