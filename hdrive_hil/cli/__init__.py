@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
     "dump": "hdrive_hil.cli.dump:dump",
     "frf": "hdrive_hil.cli.frf:frf",
+    "run": "hdrive_hil.cli.run:run",
+    "simulate": "hdrive_hil.cli.simulate:simulate",
 }
 
 #: Entry-point group through which installed packages add commands ("name = module:attr"):

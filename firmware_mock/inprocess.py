@@ -1,0 +1,146 @@
+"""The mock drives inside the caller's process: the emulated machine of ``simulate``.
+
+The same :class:`~firmware_mock.emulator.Emulator` as ``hdrive-hil mock`` (drive firmware, drive
+emulation, plant, frames), in lockstep, serving python-can's in-process ``virtual`` bus from a
+thread.  A host in the same process opens ``--interface virtual`` on :attr:`InProcessMock.channel`
+and runs exactly the loop it would run against the mock process, so an offline result is one the
+bus path would give.
+
+hdrive-hil finds this class through the entry point ``hdrive_hil.machines: mock`` (it never
+imports :mod:`firmware_mock` itself).
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from firmware_mock.config import MockConfig
+from firmware_mock.emulator import Emulator, EmulatorStats, StopFlag
+from firmware_mock.plant import build_machine
+from hdrive_hil.errors import HdriveError
+from hdrive_hil.model.dynamics import rest_state
+from hdrive_hil.protocol import load_protocol
+from hdrive_hil.transport import open_transport
+
+__all__ = ["InProcessMock"]
+
+
+class InProcessMock:
+    """Start the emulated drives and plant in a thread; stop them on leaving the block.
+
+    Parameters
+    ----------
+    perturb, seed : float, int
+        Plant perturbation (``HDriveParams.perturbed``) and its seed.
+    params_path : Path, optional
+        Nominal parameter file of the plant.
+    start_m : (float, float)
+        Gantry (mean Y) and X position the plant starts at, at rest.
+    faults : str
+        Fault-injection spec (``docs/mock.md``).
+    watchdog_s : float
+        The drives' setpoint watchdog (wall clock).  Generous by default: in one process the
+        host and the mock share the interpreter, and a lockstep run must not depend on how the
+        threads are scheduled.
+    channel : str, optional
+        Name of the virtual bus (default: a fresh one).
+
+    Attributes
+    ----------
+    interface : str
+        ``"virtual"``.
+    channel : str
+    stats : EmulatorStats or None
+        The emulator's counts, once stopped.
+    """
+
+    interface = "virtual"
+
+    def __init__(
+        self,
+        *,
+        perturb: float = 0.0,
+        seed: int = 0,
+        params_path: Path | None = None,
+        start_m: tuple[float, float] = (0.0, 0.0),
+        faults: str = "",
+        watchdog_s: float = 1.0,
+        channel: str | None = None,
+        **_ignored: Any,
+    ) -> None:
+        self.channel = channel or f"hdrive-sim-{uuid.uuid4().hex[:12]}"
+        self.config = MockConfig(
+            interface="virtual",
+            channel=self.channel,
+            lockstep=True,
+            perturb=perturb,
+            seed=seed,
+            plant_params=params_path,
+            faults=faults,
+            watchdog_s=watchdog_s,
+        )
+        self.start_m = start_m
+        self.stats: EmulatorStats | None = None
+        self._stop = StopFlag()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._ready = threading.Event()
+        self._transport: Any = None
+
+    def start(self) -> InProcessMock:
+        """Build the machine, open the bus and start serving it (returns once it listens)."""
+        config = self.config
+        proto = load_protocol()
+        machine = build_machine(config.plant_params, config.perturb, config.seed, config.plant_dt_s)
+        y0, x0 = self.start_m
+        machine.plant.reset(rest_state(machine.params, y0, x0))
+        self._transport = open_transport("virtual", self.channel)
+        emulator = Emulator(config, proto, self._transport, machine=machine)
+
+        def serve() -> None:
+            try:
+                self._ready.set()
+                self.stats = emulator.run(self._stop, poll_s=0.05)
+            except BaseException as err:  # reported by stop()
+                self._error = err
+            finally:
+                self._ready.set()
+
+        self._thread = threading.Thread(target=serve, name="hdrive-inprocess-mock", daemon=True)
+        self._thread.start()
+        self._ready.wait(5.0)
+        return self
+
+    def stop(self) -> None:
+        """Stop the thread and close the bus (idempotent).
+
+        Raises
+        ------
+        HdriveError
+            The emulator failed while serving.
+        """
+        self._stop.set("done")
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        if self._transport is not None:
+            self._transport.shutdown()
+            self._transport = None
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise HdriveError(f"the in-process mock failed: {err}") from err
+
+    def __enter__(self) -> InProcessMock:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()

@@ -1,0 +1,98 @@
+"""What ``simulate`` and ``run`` share: the move/strategy options, the report, exit codes.
+
+Exit codes: 0 the move completed; 2 bad input (before anything moved); 3 a safety stop (the
+drives were stopped: zero current, disabled; one line says why); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_SAFETY_STOP = 3
+EXIT_INTERRUPTED = 130
+
+
+def _strategy_names() -> list[str]:
+    # the registry's names, without importing numpy at --help time
+    return ["independent", "master-slave", "cross-coupled", "decoupled"]
+
+
+def run_options(func: F) -> F:
+    """``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``."""
+    for decorator in reversed(
+        [
+            click.option(
+                "--move",
+                "move_path",
+                required=True,
+                type=click.Path(dir_okay=False, path_type=Path),
+                help="Move file (TOML waypoints, see moves/).",
+            ),
+            click.option(
+                "--strategy",
+                default="independent",
+                show_default=True,
+                type=click.Choice(_strategy_names()),
+                help="Coupling strategy (all share one axis tuning).",
+            ),
+            click.option(
+                "--params",
+                "params_path",
+                type=click.Path(dir_okay=False, path_type=Path),
+                default=None,
+                help="Machine parameter file (default: the shipped hdrive_params.toml).",
+            ),
+            click.option(
+                "--log",
+                "log_path",
+                type=click.Path(dir_okay=False, path_type=Path),
+                default=None,
+                help="Raw frame log (.asc .blf .csv .log .mf4 .trc); the decoded signals "
+                "(<stem>.signals.csv) and the result record (<stem>.json) go beside it.",
+            ),
+            click.option(
+                "--json", "as_json", is_flag=True, help="Print the result record as JSON."
+            ),
+        ]
+    ):
+        func = decorator(func)
+    return func
+
+
+def report(record: dict[str, Any], as_json: bool) -> None:
+    """Print the result record and exit 3 after a safety stop."""
+    if as_json:
+        click.echo(json.dumps(record, indent=2))
+    else:
+
+        def num(key: str, scale: float, unit: str) -> str:
+            v = record[key]
+            return "-" if v is None else f"{v * scale:.4g} {unit}"
+
+        state = "completed" if record["completed"] else f"STOPPED: {record['reason']}"
+        click.echo(
+            f"{record['strategy']}: {state}, {record['cycles']} cycles ({record['duration_s']} s)"
+        )
+        click.echo(
+            f"  peak yaw {num('peak_yaw_rad', 1e6, 'urad')}, peak skew "
+            f"{num('peak_skew_m', 1e6, 'um')}, RMS tracking error "
+            f"{num('rms_tracking_error_m', 1e6, 'um')}, max current {num('max_current_a', 1, 'A')}"
+        )
+        lat = record["lateness_us"]
+        if lat["p50"] is not None:
+            click.echo(
+                f"  lateness p50/p99/p99.9/max {lat['p50']}/{lat['p99']}/{lat['p999']}/"
+                f"{lat['max']} us, {record['missed_deadlines']} missed deadlines, "
+                f"compute p50/p99 {record['compute_us']['p50']}/{record['compute_us']['p99']} us"
+            )
+        click.echo(f"  frames lost {record['frames_lost']}")
+    if not record["completed"]:
+        click.echo(f"hdrive-hil: safety stop: {record['reason']}", err=True)
+        raise SystemExit(EXIT_SAFETY_STOP)

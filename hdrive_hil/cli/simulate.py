@@ -1,0 +1,51 @@
+"""``hdrive-hil simulate``: one move against the emulated machine in this process (lockstep)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from hdrive_hil.cli._common import FiniteFloat, user_errors
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED, report, run_options
+
+
+@click.command("simulate")
+@run_options
+@click.option(
+    "--perturb",
+    type=FiniteFloat(min=0, max=0.5),
+    default=0.0,
+    show_default=True,
+    help="Perturb the plant's parameters by factors in [1-F, 1+F] (the controller keeps "
+    "the nominal ones).",
+)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of the perturbation.")  # fmt: skip
+def simulate(
+    move_path: Path,
+    strategy: str,
+    params_path: Path | None,
+    log_path: Path | None,
+    as_json: bool,
+    perturb: float,
+    seed: int,
+) -> None:
+    """Run a move with a strategy against the mock's drives and plant, in this process.
+
+    The same loop, strategy and supervisor as ``run``, over an in-process virtual bus in
+    lockstep, so the result record equals ``run --lockstep`` against ``hdrive-hil mock
+    --lockstep`` (timing fields aside).  Exit 3 after a safety stop.
+    """
+    with user_errors():
+        from hdrive_hil.loop.runner import RunInterruptedError
+        from hdrive_hil.loop.session import RunSpec
+        from hdrive_hil.loop.session import simulate as simulate_run
+
+        spec = RunSpec(move_path, strategy, params_path, log_path)
+        try:
+            result = simulate_run(spec, perturb=perturb, seed=seed)
+        except RunInterruptedError as err:
+            click.echo(f"hdrive-hil: {err}", err=True)
+            raise SystemExit(EXIT_INTERRUPTED) from err
+    report(result.record, as_json)

@@ -1,0 +1,241 @@
+"""The control cycle: one move of one strategy through the host link, with the supervisor.
+
+One cycle ``k`` (``../shared/ARCHITECTURE.md``)::
+
+    link.cycle(setpoint of the currents computed in cycle k - 1)   -> encoder answers of k
+    supervisor.check_answers (bridge one missing answer, faults, skew)
+    strategy.update(k, measurement)                               -> currents for cycle k + 1
+    record row k (preallocated arrays; files are written after the run)
+
+so a current acts one cycle after the measurement it was computed from (the one-cycle bus
+delay every strategy is tuned for).  In real time each cycle starts at an absolute deadline
+(:class:`~hdrive_hil.loop.realtime.Pacer`) and collects answers until shortly before the next;
+in lockstep there is no pacing and a cycle waits for its answers (up to a generous timeout),
+so the result depends on nothing but the frames.
+
+Every way out (end of the move, a supervisor stop, an exception, SIGINT/SIGTERM turned into
+``KeyboardInterrupt``/:class:`RunInterruptedError` by the caller) ends in the link's safe stop: zero
+current and DISABLE.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from hdrive_hil.control.strategies import Measurement, Strategy
+from hdrive_hil.control.trajectory import Plan
+from hdrive_hil.errors import HdriveError
+from hdrive_hil.link.builders import ZERO_CURRENTS
+from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.realtime import Pacer, prepare_realtime, restore_realtime
+from hdrive_hil.loop.record import RunRecord, result_record
+from hdrive_hil.loop.stats import CycleStats
+from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
+from hdrive_hil.model.params import HDriveParams
+
+__all__ = ["LoopOptions", "RunInterruptedError", "RunResult", "StartError", "run_move"]
+
+#: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
+_CURRENT_STEP_A = 1e-3
+
+
+class RunInterruptedError(HdriveError):
+    """The run was interrupted (SIGINT/SIGTERM); the drives were safe-stopped."""
+
+
+class StartError(HdriveError):
+    """The machine is not where the move starts, or the drives could not be enabled."""
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """How the loop runs.
+
+    Attributes
+    ----------
+    lockstep : bool
+        No pacing; each cycle waits for its answers (deterministic against a lockstep mock).
+    lockstep_timeout_s : float
+        Longest wait for a cycle's answers in lockstep.
+    answer_window : float
+        In real time, the fraction of the period a cycle collects answers for.
+    realtime_setup : bool
+        Ask for SCHED_FIFO, affinity, mlockall and no GC (real time only).
+    start_tolerance_m : float
+        Largest distance of any axis from the move's start before moving.
+    settle_cycles : int
+        Zero-current cycles after enabling, before the move (the first answers).
+    limits : SupervisorLimits
+    """
+
+    lockstep: bool = False
+    lockstep_timeout_s: float = 1.0
+    answer_window: float = 0.8
+    realtime_setup: bool = True
+    start_tolerance_m: float = 0.002
+    settle_cycles: int = 3
+    limits: SupervisorLimits = field(default_factory=SupervisorLimits)
+
+
+@dataclass
+class RunResult:
+    """What a run returns: the JSON record, the per-cycle record, the link's counts."""
+
+    record: dict[str, Any]
+    rows: RunRecord
+    link_stats: dict[str, int]
+    bridged: int
+
+    @property
+    def completed(self) -> bool:
+        """The move ran to its end."""
+        return bool(self.record["completed"])
+
+
+def _quantise(currents: tuple[float, float, float]) -> tuple[float, float, float]:
+    q = _CURRENT_STEP_A
+    return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
+
+
+def _check_start(meas: Measurement, plan: Plan, tol_m: float) -> None:
+    for a, name in enumerate(("Y1", "Y2", "X")):
+        start = float(plan.pos_m[a, 0])
+        if not abs(meas.pos_m[a] - start) <= tol_m:
+            raise StartError(
+                f"{name} is at {meas.pos_m[a]:+.4f} m, the move starts at {start:+.4f} m "
+                f"(tolerance {tol_m * 1e3:g} mm): home the machine first"
+            )
+
+
+def run_move(
+    link: HostLink,
+    strategy: Strategy,
+    plan: Plan,
+    params: HDriveParams,
+    options: LoopOptions = LoopOptions(),
+) -> RunResult:
+    """Enable the drives, run ``plan`` with ``strategy``, safe-stop; return the result.
+
+    Parameters
+    ----------
+    link : HostLink
+        The open link to the three drives (a real bus, vcan, the mock, or in-process).
+    strategy : Strategy
+        Prepared here with ``params`` (the controller's model of the machine).
+    plan : Plan
+        The sampled move; its ``dt_s`` must equal the link's cycle time.
+    params : HDriveParams
+        Parameters the strategy is tuned with.
+    options : LoopOptions
+
+    Returns
+    -------
+    RunResult
+        ``record["completed"]`` is False after a supervisor stop (``record["reason"]`` says
+        why).
+
+    Raises
+    ------
+    StartError
+        The drives could not be enabled, or the machine is not at the move's start.
+    RunInterruptedError
+        On KeyboardInterrupt (after the safe stop; the partial result is attached as
+        ``err.result``).
+    """
+    dt = link.cycle_s
+    if not math.isclose(plan.dt_s, dt, rel_tol=1e-9):
+        raise StartError(f"the move is sampled every {plan.dt_s} s, the bus cycle is {dt} s")
+    strategy.prepare(plan, params, dt)
+    strategy.reset()
+    n = plan.n
+    rows = RunRecord(n)
+    stats = CycleStats(n)
+    supervisor = Supervisor(options.limits, dt)
+    meas = Measurement()
+    lockstep = options.lockstep
+    timeout = options.lockstep_timeout_s if lockstep else None
+    clock = time.monotonic
+    truth = link.truth
+    completed = False
+    reason = "completed"
+    setup = None
+    interrupted: BaseException | None = None
+    lost0 = link.stats.missing
+    try:
+        try:
+            link.fault_reset()
+            link.enable()
+        except HdriveError as err:
+            raise StartError(f"cannot enable the drives: {err}") from err
+        for _ in range(max(1, options.settle_cycles)):
+            a = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout or dt)
+            if a.complete:
+                for ax in range(3):
+                    meas.pos_m[ax] = float(a.pos_m[ax])
+                    meas.vel_mps[ax] = float(a.vel_mps[ax])
+        _check_start(meas, plan, options.start_tolerance_m)
+        if not lockstep and options.realtime_setup:
+            setup = prepare_realtime()
+        pacer = Pacer(dt)
+        window = options.answer_window * dt
+        currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        pos, vel = meas.pos_m, meas.vel_mps
+        lost0 = link.stats.missing
+        t0 = pacer.start(clock() + dt) if not lockstep else clock()
+        try:
+            for k in range(n):
+                if lockstep:
+                    lateness = math.nan
+                    answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)
+                else:
+                    _, deadline, lateness = pacer.wait()
+                    answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
+                t_rx = clock()
+                rows.current_a[k] = currents
+                supervisor.check_answers(k, answers, pos, vel)
+                currents = _quantise(strategy.update(k, meas))
+                supervisor.check_currents(k, currents)
+                rows.t_s[k] = k * dt
+                rows.ref_m[k] = plan.pos_m[:, k]
+                rows.pos_m[k] = pos
+                rows.vel_mps[k] = vel
+                rows.arrived[k] = answers.arrived
+                rows.truth[k] = (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad)
+                rows.n = k + 1
+                stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
+                if k % 10 == 0:
+                    supervisor.check_drives(link.tracker)
+            completed = True
+        finally:
+            stats.missed_deadlines = pacer.missed
+            del t0
+    except SafetyStopError as err:
+        reason = str(err)
+    except KeyboardInterrupt as err:
+        reason = "interrupted"
+        interrupted = err
+    finally:
+        if setup is not None:
+            restore_realtime(setup)
+        link.safe_stop()
+    link_counts = link.stats.as_dict()
+    frames_lost = link.stats.missing - lost0
+    stats.answers_lost = frames_lost
+    record = result_record(
+        rows,
+        strategy=strategy.name,
+        completed=completed,
+        reason=reason,
+        dt_s=dt,
+        frames_lost=frames_lost,
+        timing=None if lockstep else stats.summary(),
+    )
+    result = RunResult(record, rows, link_counts, supervisor.bridged)
+    if interrupted is not None:
+        err2 = RunInterruptedError("interrupted: drives stopped (zero current, disabled)")
+        err2.result = result  # type: ignore[attr-defined]
+        raise err2 from interrupted
+    return result

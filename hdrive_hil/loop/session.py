@@ -1,0 +1,136 @@
+"""One run from files and names: what ``simulate`` and ``run`` (and later ``sweep`` and the
+pytest plugin) call.  Loads the parameters and the move, builds the strategy, opens the link
+(to an emulated machine in this process, or to a bus), runs the loop, writes the logs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hdrive_hil.control.moves import load_move
+from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.errors import HdriveError
+from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.machines import open_machine
+from hdrive_hil.loop.record import SIGNALS, RunRecord
+from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
+from hdrive_hil.model.params import HDriveParams, load_params
+
+__all__ = ["RunSpec", "run_on_bus", "simulate", "write_logs"]
+
+#: Time after the last waypoint the loop keeps running (the settling is part of the result).
+SETTLE_S = 0.2
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to run.
+
+    Attributes
+    ----------
+    move : Path
+        Move file (TOML waypoints).
+    strategy : str
+        Strategy name (``hdrive_hil.control.strategies.STRATEGIES``).
+    params : Path or None
+        Nominal machine parameters (the controller's model; the emulated plant starts from
+        them too).
+    log : Path or None
+        Raw frame log (python-can writer, format from the suffix); the decoded signal log
+        (``<stem>.signals.csv``) and the result record (``<stem>.json``) go beside it.
+    """
+
+    move: Path
+    strategy: str = "independent"
+    params: Path | None = None
+    log: Path | None = None
+
+
+def _prepare(spec: RunSpec, dt_s: float) -> tuple[HDriveParams, Any, Any]:
+    params = load_params(spec.params)
+    move = load_move(spec.move, params)
+    plan = move.plan(dt_s, settle_s=SETTLE_S)
+    strategy = make_strategy(spec.strategy)
+    return params, plan, strategy
+
+
+def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str = "") -> RunResult:
+    """Run ``spec`` against the emulated machine in this process, in lockstep.
+
+    The machine is the mock's (drive firmware, drive emulation, plant; perturbed by
+    ``perturb`` with ``seed``) serving an in-process virtual bus, so the record equals that of
+    ``run --lockstep`` against the mock process with the same options, timing fields aside.
+    """
+    link_dt = 1e-3
+    params, plan, strategy = _prepare(spec, link_dt)
+    start = (float(plan.pos_m[0, 0]), float(plan.pos_m[2, 0]))
+    with (
+        open_machine(
+            "mock",
+            perturb=perturb,
+            seed=seed,
+            params_path=spec.params,
+            start_m=start,
+            faults=faults,
+        ) as machine,
+        HostLink.open(machine.interface, machine.channel, log_path=spec.log) as link,
+    ):
+        if not math.isclose(link.cycle_s, link_dt):
+            plan = load_move(spec.move, params).plan(link.cycle_s, settle_s=SETTLE_S)
+        result = run_move(link, strategy, plan, params, LoopOptions(lockstep=True))
+    if spec.log is not None:
+        write_logs(spec.log, result)
+    return result
+
+
+def run_on_bus(
+    spec: RunSpec,
+    interface: str,
+    channel: str | None,
+    *,
+    lockstep: bool = False,
+    rate_hz: float | None = None,
+    fd: bool = False,
+    realtime_setup: bool = True,
+) -> RunResult:
+    """Run ``spec`` on a bus (a real machine, the mock process, vcan).
+
+    Parameters
+    ----------
+    rate_hz : float, optional
+        Loop rate (default: the DBC's Setpoint cycle).  Lockstep runs use the DBC's cycle:
+        the mock advances one DBC cycle per setpoint.
+    """
+    with HostLink.open(interface, channel, fd=fd, log_path=spec.log) as link:
+        if rate_hz is not None and not lockstep:
+            if not (math.isfinite(rate_hz) and 10.0 <= rate_hz <= 5000.0):
+                raise HdriveError(f"--rate {rate_hz} Hz is outside 10..5000 Hz")
+            link.cycle_s = 1.0 / rate_hz
+            link.answer_timeout_s = link.cycle_s
+        params, plan, strategy = _prepare(spec, link.cycle_s)
+        options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup)
+        result = run_move(link, strategy, plan, params, options)
+    if spec.log is not None:
+        write_logs(spec.log, result)
+    return result
+
+
+def write_logs(log: Path, result: RunResult) -> tuple[Path, Path]:
+    """Write the decoded signal log (CSV with a units row) and the JSON result record beside
+    the raw frame log ``log``; return their paths."""
+    signals = log.with_name(log.stem + ".signals.csv")
+    record = log.with_name(log.stem + ".json")
+    rows: RunRecord = result.rows
+    with signals.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow([name for name, _ in SIGNALS])
+        w.writerow([unit for _, unit in SIGNALS])
+        for row in rows.table():
+            w.writerow([f"{v:.9g}" for v in row])
+    record.write_text(json.dumps(result.record, indent=2) + "\n", encoding="utf-8")
+    return signals, record

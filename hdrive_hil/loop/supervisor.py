@@ -1,0 +1,120 @@
+"""The supervisor: the checks that end a run with a safe stop, and the lost-answer policy.
+
+Checked every cycle, after the answers and before the strategy:
+
+* **lost answers**: one missing answer of an axis is bridged (its position predicted from the
+  last answer's position and velocity, counted); the same axis missing twice in a row stops;
+* **drive faults**: an answer with the ``Fault`` bit, or a Status in FAULT, stops (naming the
+  axis and its fault code);
+* **skew**: ``|Y1 - Y2|`` from the encoders above ``skew_limit_m`` stops;
+* **current**: a commanded current beyond the limit is clipped by the strategy; a non-finite
+  one stops (a controller that diverged).
+
+A stop raises :class:`SafetyStopError` (a :class:`~hdrive_hil.errors.DriveFaultError`) whose message
+is the one line the CLI prints with exit code 3; the loop's ``finally`` safe-stops the drives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hdrive_hil.errors import DriveFaultError
+from hdrive_hil.link.answers import Answers
+from hdrive_hil.link.states import DriveTracker
+from hdrive_hil.protocol.enums import AXES, DriveState
+
+__all__ = ["SafetyStopError", "Supervisor", "SupervisorLimits"]
+
+
+class SafetyStopError(DriveFaultError):
+    """The supervisor stopped the run (the message is the one-line reason)."""
+
+
+@dataclass(frozen=True)
+class SupervisorLimits:
+    """Thresholds of the supervisor.
+
+    Attributes
+    ----------
+    skew_limit_m : float
+        Largest allowed ``|Y1 - Y2|`` (the thesis allows 30 mm; the mock's drives fault at
+        their own limit).
+    max_missing_in_row : int
+        Consecutive missing answers of one axis that stop the run (2: one is bridged).
+    """
+
+    skew_limit_m: float = 0.030
+    max_missing_in_row: int = 2
+
+
+class Supervisor:
+    """Per-cycle safety checks (see the module docstring).
+
+    Parameters
+    ----------
+    limits : SupervisorLimits
+    dt_s : float
+        Cycle period, for the prediction of a missing answer.
+    """
+
+    __slots__ = ("bridged", "dt_s", "limits", "missing_in_row")
+
+    def __init__(self, limits: SupervisorLimits, dt_s: float) -> None:
+        self.limits = limits
+        self.dt_s = dt_s
+        self.missing_in_row = [0, 0, 0]
+        self.bridged = 0
+
+    def check_answers(self, k: int, answers: Answers, pos_m: list[float],
+                      vel_mps: list[float]) -> None:  # fmt: skip
+        """Copy the answers into ``pos_m``/``vel_mps``, bridging one missing answer per axis.
+
+        Raises
+        ------
+        SafetyStopError
+            An axis missed ``max_missing_in_row`` answers in a row, or reports a fault.
+        """
+        arrived = answers.arrived
+        for a in range(3):
+            if arrived[a]:
+                self.missing_in_row[a] = 0
+                pos_m[a] = float(answers.pos_m[a])
+                vel_mps[a] = float(answers.vel_mps[a])
+                if answers.fault[a]:
+                    raise SafetyStopError(f"{AXES[a]} reports a fault in cycle {k}")
+            else:
+                self.missing_in_row[a] += 1
+                if self.missing_in_row[a] >= self.limits.max_missing_in_row:
+                    raise SafetyStopError(
+                        f"{AXES[a]} silent: {self.missing_in_row[a]} answers missing in a row "
+                        f"(cycle {k})"
+                    )
+                self.bridged += 1
+                pos_m[a] += vel_mps[a] * self.dt_s  # predict, keep the velocity
+        skew = abs(pos_m[0] - pos_m[1])
+        if skew > self.limits.skew_limit_m:
+            raise SafetyStopError(
+                f"skew |Y1 - Y2| = {skew * 1e3:.3f} mm over the limit "
+                f"{self.limits.skew_limit_m * 1e3:g} mm (cycle {k})"
+            )
+
+    @staticmethod
+    def check_drives(tracker: DriveTracker) -> None:
+        """Stop on a drive whose latest Status is FAULT.
+
+        Raises
+        ------
+        SafetyStopError
+        """
+        for a in range(3):
+            status = tracker[a]
+            if status.state == DriveState.FAULT:
+                raise SafetyStopError(status.describe())
+
+    @staticmethod
+    def check_currents(k: int, currents_a: tuple[float, float, float]) -> None:
+        """Stop on a non-finite current (a diverged controller)."""
+        for a in range(3):
+            if not math.isfinite(currents_a[a]):
+                raise SafetyStopError(f"{AXES[a]} current is not finite in cycle {k}")
