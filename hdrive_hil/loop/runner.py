@@ -153,7 +153,7 @@ def run_move(
     n = plan.n
     rows = RunRecord(n)
     stats = CycleStats(n)
-    supervisor = Supervisor(options.limits, dt)
+    supervisor = Supervisor(options.limits, dt, params.limits.max_skew_m)
     meas = Measurement()
     lockstep = options.lockstep
     timeout = options.lockstep_timeout_s if lockstep else None
@@ -195,7 +195,7 @@ def run_move(
                     answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
                 t_rx = clock()
                 rows.current_a[k] = currents
-                supervisor.check_answers(k, answers, pos, vel)
+                supervisor.check_answers(k, answers, pos, vel, link.tracker)
                 currents = _quantise(strategy.update(k, meas))
                 supervisor.check_currents(k, currents)
                 rows.t_s[k] = k * dt

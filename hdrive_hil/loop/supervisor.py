@@ -37,14 +37,14 @@ class SupervisorLimits:
 
     Attributes
     ----------
-    skew_limit_m : float
-        Largest allowed ``|Y1 - Y2|`` (the thesis allows 30 mm; the mock's drives fault at
-        their own limit).
+    skew_limit_m : float or None
+        Largest allowed ``|Y1 - Y2|``; None takes the machine's ``limits.max_skew_m`` (the
+        thesis allows 30 mm).
     max_missing_in_row : int
         Consecutive missing answers of one axis that stop the run (2: one is bridged).
     """
 
-    skew_limit_m: float = 0.030
+    skew_limit_m: float | None = None
     max_missing_in_row: int = 2
 
 
@@ -56,19 +56,35 @@ class Supervisor:
     limits : SupervisorLimits
     dt_s : float
         Cycle period, for the prediction of a missing answer.
+    default_skew_limit_m : float
+        The skew limit when ``limits.skew_limit_m`` is None (the machine's).
     """
 
-    __slots__ = ("bridged", "dt_s", "limits", "missing_in_row")
+    __slots__ = ("bridged", "dt_s", "limits", "missing_in_row", "skew_limit_m")
 
-    def __init__(self, limits: SupervisorLimits, dt_s: float) -> None:
+    def __init__(
+        self, limits: SupervisorLimits, dt_s: float, default_skew_limit_m: float = 0.030
+    ) -> None:
         self.limits = limits
+        self.skew_limit_m = (
+            default_skew_limit_m if limits.skew_limit_m is None else limits.skew_limit_m
+        )
         self.dt_s = dt_s
         self.missing_in_row = [0, 0, 0]
         self.bridged = 0
 
-    def check_answers(self, k: int, answers: Answers, pos_m: list[float],
-                      vel_mps: list[float]) -> None:  # fmt: skip
+    def check_answers(
+        self,
+        k: int,
+        answers: Answers,
+        pos_m: list[float],
+        vel_mps: list[float],
+        tracker: DriveTracker | None = None,
+    ) -> None:
         """Copy the answers into ``pos_m``/``vel_mps``, bridging one missing answer per axis.
+
+        A faulted axis is named with its fault code from ``tracker`` (the drive sends its
+        Status at once when it faults, before the answer that carries the ``Fault`` bit).
 
         Raises
         ------
@@ -82,7 +98,13 @@ class Supervisor:
                 pos_m[a] = float(answers.pos_m[a])
                 vel_mps[a] = float(answers.vel_mps[a])
                 if answers.fault[a]:
-                    raise SafetyStopError(f"{AXES[a]} reports a fault in cycle {k}")
+                    status = None if tracker is None else tracker[a]
+                    what = (
+                        status.describe()
+                        if status is not None and status.state == DriveState.FAULT
+                        else f"{AXES[a]} reports a fault"
+                    )
+                    raise SafetyStopError(f"{what} (cycle {k})")
             else:
                 self.missing_in_row[a] += 1
                 if self.missing_in_row[a] >= self.limits.max_missing_in_row:
@@ -93,10 +115,10 @@ class Supervisor:
                 self.bridged += 1
                 pos_m[a] += vel_mps[a] * self.dt_s  # predict, keep the velocity
         skew = abs(pos_m[0] - pos_m[1])
-        if skew > self.limits.skew_limit_m:
+        if skew > self.skew_limit_m:
             raise SafetyStopError(
                 f"skew |Y1 - Y2| = {skew * 1e3:.3f} mm over the limit "
-                f"{self.limits.skew_limit_m * 1e3:g} mm (cycle {k})"
+                f"{self.skew_limit_m * 1e3:g} mm (cycle {k})"
             )
 
     @staticmethod

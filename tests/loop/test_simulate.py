@@ -1,0 +1,125 @@
+"""``simulate``: the loop, strategies and supervisor against the mock's machine in-process.
+
+Lockstep, so every figure here is deterministic: these tests assert control results and the
+supervisor's outcomes, never timing.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import can
+import pytest
+from click.testing import CliRunner
+
+from hdrive_hil.cli import cli
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
+from hdrive_hil.control.offline import closed_loop
+from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.loop.record import RESULT_KEYS
+from hdrive_hil.loop.session import SETTLE_S, RunSpec, simulate
+from hdrive_hil.model.params import load_params
+from hdrive_hil.protocol import Control, load_protocol
+
+Y_X90 = STANDARD_MOVES_DIR / "y_x90.toml"
+
+
+@pytest.fixture(scope="module")
+def nominal() -> dict[str, object]:
+    return simulate(RunSpec(Y_X90, "independent")).record
+
+
+def test_record_keys_and_nominal_figures(nominal: dict[str, object]) -> None:
+    assert tuple(nominal) == RESULT_KEYS
+    assert nominal["completed"] is True and nominal["reason"] == "completed"
+    assert nominal["frames_lost"] == 0
+    assert nominal["peak_yaw_est_rad"] is None  # no observer yet
+    assert nominal["lateness_us"] == {"p50": None, "p99": None, "p999": None, "max": None}
+    assert 0.5 < nominal["max_current_a"] < 4.0  # type: ignore[operator]
+    assert nominal["rms_tracking_error_m"] < 100e-6  # type: ignore[operator]
+    # skew from the encoders and yaw from the truth frames: yaw ~ skew / joint spacing
+    params = load_params(None)
+    d = 2.0 * params.joint_offset_m  # joint spacing
+    ratio = nominal["peak_skew_m"] / nominal["peak_yaw_rad"]  # type: ignore[operator]
+    assert 0.5 * d < ratio < 2.0 * d
+
+
+def test_simulate_agrees_with_the_offline_closed_loop(nominal: dict[str, object]) -> None:
+    """Two code paths (bus + drive firmware + in-process mock vs the control package's
+    offline loop) around the same plant give the same peak yaw and skew."""
+    params = load_params(None)
+    plan = load_move(Y_X90, params).plan(1e-3, settle_s=SETTLE_S)
+    off = closed_loop(make_strategy("independent"), plan, params)
+    assert nominal["peak_yaw_rad"] == pytest.approx(off.peak_yaw_rad, rel=0.05)
+    assert nominal["peak_skew_m"] == pytest.approx(off.peak_skew_m, rel=0.1, abs=2e-6)
+
+
+def test_simulate_is_deterministic(nominal: dict[str, object]) -> None:
+    again = simulate(RunSpec(Y_X90, "independent")).record
+    assert again == nominal
+
+
+def test_perturbed_plant_differs_and_is_reproducible() -> None:
+    a = simulate(RunSpec(Y_X90, "independent"), perturb=0.1, seed=4).record
+    b = simulate(RunSpec(Y_X90, "independent"), perturb=0.1, seed=4).record
+    c = simulate(RunSpec(Y_X90, "independent"), perturb=0.1, seed=5).record
+    assert a == b
+    assert a["completed"] and c["completed"]
+    assert a["peak_yaw_rad"] != c["peak_yaw_rad"]
+
+
+def _last_setpoints(log: Path, n: int) -> list[dict[str, float]]:
+    proto = load_protocol()
+    sp = proto.codec("Setpoint")
+    frames = [m for m in can.LogReader(str(log)) if m.arbitration_id == sp.frame_id]
+    return [proto.decode(sp.frame_id, bytes(m.data)) for m in frames[-n:]]
+
+
+def _assert_safe_stopped(log: Path) -> None:
+    for values in _last_setpoints(log, 3):
+        assert values["Control"] == Control.DISABLE
+        assert values["CurrentY1"] == values["CurrentY2"] == values["CurrentX"] == 0.0
+
+
+def test_skew_trip_ends_in_a_safe_stop(tmp_path: Path) -> None:
+    log = tmp_path / "skew.log"
+    # Y1's encoder jumps 40 mm: the skew is over the 30 mm limit at once
+    result = simulate(
+        RunSpec(Y_X90, "independent", log=log), faults="encoder-jump:axis=Y1,um=40000,t=0.5"
+    )
+    rec = result.record
+    assert rec["completed"] is False
+    # the host's skew check or the drives' own skew guard, whichever comes first
+    assert "skew" in str(rec["reason"]).lower(), rec["reason"]
+    assert 400 < rec["cycles"] < 600  # type: ignore[operator]
+    _assert_safe_stopped(log)
+    saved = json.loads(log.with_name("skew.json").read_text())
+    assert saved == rec
+
+
+def test_drive_fault_ends_in_a_safe_stop(tmp_path: Path) -> None:
+    log = tmp_path / "fault.log"
+    rec = simulate(
+        RunSpec(Y_X90, "independent", log=log), faults="drive-fault:axis=Y2,code=OVERCURRENT,t=0.3"
+    ).record
+    assert rec["completed"] is False
+    assert "Y2" in str(rec["reason"])
+    assert rec["cycles"] < 400  # type: ignore[operator]
+    _assert_safe_stopped(log)
+
+
+def test_cli_simulate_exit_codes(tmp_path: Path) -> None:
+    runner = CliRunner()
+    ok = runner.invoke(cli, ["simulate", "--move", str(Y_X90), "--json"])
+    assert ok.exit_code == 0, ok.output
+    assert json.loads(ok.stdout)["completed"] is True
+    stop = runner.invoke(
+        cli, ["simulate", "--move", str(Y_X90), "--strategy", "decoupled", "--seed", "1"]
+    )
+    assert stop.exit_code == 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[waypoint]]\nx = 0.1\ny = nan\n")
+    err = runner.invoke(cli, ["simulate", "--move", str(bad)])
+    assert err.exit_code == 2
+    assert len(err.stderr.strip().splitlines()) == 1 and "waypoint 1" in err.stderr
