@@ -161,7 +161,6 @@ class Firmware:
     def advance(self, n_steps: int) -> None:
         """Run ``n_steps`` plant steps with the drives' current loops, ticking on the way."""
         plant = self.plant
-        step = plant.step
         d1, d2, dx = self.drives
         emulations = self._emulations
         while n_steps > 0:
@@ -171,7 +170,7 @@ class Firmware:
                 d2.reference_a(plant.y2_m, plant.v_y2_mps),
                 dx.reference_a(plant.x_m, plant.v_x_mps),
             )
-            run_steps(emulations, refs, k, step, self._hand_current_a)
+            run_steps(emulations, refs, k, plant, self._hand_current_a)
             self.steps_done += k
             n_steps -= k
             self.steps_to_tick -= k

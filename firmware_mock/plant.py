@@ -18,7 +18,7 @@ from hdrive_hil.model.dynamics import back_emf, rest_state
 from hdrive_hil.model.integrate import FixedStepPlant
 from hdrive_hil.model.params import HDriveParams, MotorParams, load_params
 
-__all__ = ["AXIS_KEYS", "Machine", "build_machine", "line_voltages"]
+__all__ = ["AXIS_KEYS", "HOME_X_M", "HOME_Y_M", "Machine", "build_machine", "line_voltages"]
 
 #: Model axis key of each drive, in bus order.
 AXIS_KEYS: tuple[str, ...] = ("y1", "y2", "x")
@@ -63,10 +63,18 @@ class Machine:
         return self.params.y_total_kg
 
 
+#: Home of the machine: the gantry position and the X carriage position every move starts from.
+HOME_Y_M = 0.0
+HOME_X_M = 0.0
+
+
 def build_machine(
     params_path: Path | None, perturb: float, seed: int, dt_s: float = 1e-4
 ) -> Machine:
-    """Load the parameters, perturb them, and build the plant at rest mid-stroke.
+    """Load the parameters, perturb them, and build the plant at rest at home.
+
+    Home is ``y = 0`` (the gantry) and ``x = 0`` (the X carriage mid-beam): where every move
+    starts (the move files' convention), inside the travel of both axes.
 
     Parameters
     ----------
@@ -88,9 +96,7 @@ def build_machine(
     if perturb > 0:
         params = params.perturbed(perturb, seed)
     lim = params.limits
-    y_mid = 0.5 * (lim.y_min_m + lim.y_max_m)
-    x_mid = 0.5 * (lim.x_min_m + lim.x_max_m)
-    plant = FixedStepPlant(params, dt_s=dt_s, x0=rest_state(params, y_mid, x_mid))
+    plant = FixedStepPlant(params, dt_s=dt_s, x0=rest_state(params, HOME_Y_M, HOME_X_M))
     motors = (params.motor("y1"), params.motor("y2"), params.motor("x"))
     y_travel = (lim.y_min_m, lim.y_max_m)
     return Machine(params, plant, motors, (y_travel, y_travel, (lim.x_min_m, lim.x_max_m)))

@@ -11,7 +11,8 @@ right after) and its currents act from the next plant step.  In real time the lo
 everything that was pending in one pass (:meth:`Receiver.on_frames`): every frame is checked in
 order, every EStop acted upon, but only the newest valid setpoint is acted upon; the older ones
 are *superseded* (a drive that reads its mailbox late acts on the latest command, not on a
-backlog).
+backlog); a superseded setpoint younger than the watchdog time is still answered with the
+encoders at that instant, so a host loses no answer to one late pass.
 
 **Watchdog** (wall clock in both modes).  An armed drive (OPERATION_ENABLED or
 QUICK_STOP_ACTIVE) that has not seen a valid setpoint for ``watchdog_s`` goes to FAULT /
@@ -124,7 +125,7 @@ class Receiver:
                     self.on_setpoint(values, now, msg.timestamp)
                     continue
                 if newest is not None:
-                    self.stats.superseded += 1
+                    self._answer_superseded(*newest)
                 newest = (values, msg)
             elif frame_id == self._estop_id:
                 estop = True
@@ -132,6 +133,18 @@ class Receiver:
             self.firmware.trip_all(FaultCode.E_STOP)
         if newest is not None:
             self.on_setpoint(newest[0], now, newest[1].timestamp)
+
+    def _answer_superseded(self, values: dict[str, Any], msg: can.Message) -> None:
+        """A superseded setpoint is not acted upon, but one still fresh (younger than the
+        watchdog time) is answered with the encoders now, as a drive answers every SYNC it
+        reads: the host loses no answer to a late pass, only the setpoint's effect."""
+        self.stats.superseded += 1
+        stamp_s = msg.timestamp
+        if stamp_s and self.wall_time() - stamp_s > self._stale_after_s:
+            return
+        fw = self.firmware
+        fw.sample_encoders()
+        self.reports.encoders(fw.drives, fw.pos_enc, fw.velocities(), int(values["Counter"]))
 
     def on_setpoint(self, values: dict[str, Any], now: float, stamp_s: float = 0.0) -> None:
         """Act on one valid setpoint received at wall time ``stamp_s`` (0: unknown)."""

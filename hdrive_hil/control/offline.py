@@ -127,7 +127,7 @@ def closed_loop(
             cur[a, k] = setpoint[a]
         yaw[k] = plant.yaw_rad
         refs = [drives[a].reference_a(setpoint[a], meas.pos_m[a]) for a in range(3)]
-        run_steps(drives, refs, steps, plant.step)
+        run_steps(drives, refs, steps, plant)
         out = strategy.update(k, meas)
         setpoint = [round(c / CURRENT_STEP_A) * CURRENT_STEP_A for c in out]
         if not all(math.isfinite(c) for c in setpoint):

@@ -25,8 +25,22 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 __all__ = ["DriveEmulation", "DriveLimits", "run_steps"]
+
+
+class _LaggedPlant(Protocol):
+    """A plant that runs the drives' current loops inside its own step loop."""
+
+    def advance_lagged(
+        self,
+        n_steps: int,
+        refs_a: Sequence[float],
+        currents_a: Sequence[float],
+        alphas: Sequence[float],
+        extra_a: Sequence[float] = ...,
+    ) -> tuple[float, float, float]: ...
 
 
 @dataclass(frozen=True)
@@ -119,7 +133,7 @@ def run_steps(
     drives: Sequence[DriveEmulation],
     references_a: Sequence[float],
     n_steps: int,
-    plant_step: Callable[[float, float, float], object],
+    plant: Callable[[float, float, float], object] | _LaggedPlant,
     extra_a: Sequence[float] = (0.0, 0.0, 0.0),
 ) -> None:
     """Advance three drives' current loops and the plant together for ``n_steps`` steps.
@@ -136,12 +150,26 @@ def run_steps(
         Current references, held for the ``n_steps`` steps (from :meth:`reference_a`).
     n_steps : int
         Plant steps.
-    plant_step : callable
-        ``plant_step(i_y1, i_y2, i_x)`` advances the plant by one step.
+    plant : FixedStepPlant or callable
+        A plant with ``advance_lagged`` (:class:`~hdrive_hil.model.integrate.FixedStepPlant`):
+        the recurrence then runs inside the plant's own step loop, in C where the plant is
+        compiled; or any ``plant_step(i_y1, i_y2, i_x)`` callable advancing a plant by one
+        step.  Both give the same currents and states bit for bit (tested).
     extra_a : sequence of three float
         Current added to each axis at the plant but not through the loop.
     """
     d1, d2, dx = drives
+    lagged = getattr(plant, "advance_lagged", None)
+    if lagged is not None:
+        d1.current_a, d2.current_a, dx.current_a = lagged(
+            n_steps,
+            references_a,
+            (d1.current_a, d2.current_a, dx.current_a),
+            (d1.alpha, d2.alpha, dx.alpha),
+            extra_a,
+        )
+        return
+    plant_step: Callable[[float, float, float], object] = plant  # type: ignore[assignment]
     r1, r2, rx = references_a
     a1, a2, ax = d1.alpha, d2.alpha, dx.alpha
     c1, c2, cx = d1.current_a, d2.current_a, dx.current_a

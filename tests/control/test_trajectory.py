@@ -153,7 +153,7 @@ def _doc(*wps: dict) -> dict:  # type: ignore[type-arg]
     [
         (_doc({"x": 0.5, "y": 0.1}), "waypoint 1: x = 0.5 m is outside the X stroke"),
         (_doc({"x": 0.0, "y": 0.1}, {"x": 0.0, "y": 0.7}), "waypoint 2: y = 0.7 m is outside"),
-        (_doc({"x": 0.0, "y": -0.01}), "waypoint 1: y = -0.01 m is outside"),
+        (_doc({"x": 0.0, "y": -0.06}), "waypoint 1: y = -0.06 m is outside"),
         (_doc({"x": math.nan, "y": 0.1}), "waypoint 1: x must be finite"),
         (_doc({"x": 0.0, "y": math.inf}), "waypoint 1: y must be finite"),
         (_doc({"x": 0.0, "y": 0.1, "v_max": math.nan}), "waypoint 1: v_max must be finite"),

@@ -54,10 +54,13 @@ def answers(host, proto) -> list[int]:
 def test_a_backlog_is_acted_on_once_with_the_newest_setpoint(rig, proto) -> None:
     emulator, host, tx = rig
     answers(host, proto)
-    backlog = [setpoint(tx, current=0.1 * k) for k in range(6)]
+    # two stale setpoints (older than the 5 ms watchdog), then four fresh ones
+    backlog = [setpoint(tx, current=0.1 * k, stamp_s=time.time() - (0.05 if k < 2 else 0.0))
+               for k in range(6)]  # fmt: skip
     emulator.receiver.on_frames(backlog, time.monotonic())
     assert emulator.stats.setpoints == 1 and emulator.stats.superseded == 5
-    assert answers(host, proto) == [backlog[-1].data[1] & 0x0F]  # the newest one's counter
+    # acted upon: only the newest; answered: every fresh one, oldest first, none of the stale
+    assert answers(host, proto) == [m.data[1] & 0x0F for m in backlog[2:]]
     assert emulator.drives[0].setpoint_a == pytest.approx(0.5)
 
 

@@ -89,3 +89,30 @@ def test_run_steps_feeds_the_plant_the_loops_currents_each_step() -> None:
         assert c == pytest.approx(first_order(0.5, t) + 0.1, rel=1e-12)  # extra current added
     # the loop state excludes the extra current
     assert drives[2].current_a == pytest.approx(first_order(0.5, 5 * DT), rel=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["python", "c"])
+def test_run_steps_in_the_plant_loop_equals_the_step_by_step_loop(backend: str) -> None:
+    """The drives' current loop run inside the plant's own loop (``advance_lagged``, C when
+    compiled) and the step-by-step loop of :func:`run_steps` give the same currents and plant
+    states, bit for bit: one recurrence, two speeds."""
+    from hdrive_hil.model.dynamics import rest_state
+    from hdrive_hil.model.integrate import FixedStepPlant
+    from hdrive_hil.model.params import load_params
+
+    params = load_params(None)
+    if backend == "c":
+        fast = FixedStepPlant(params, 1e-4, rest_state(params, 0.1, 0.2))
+        if getattr(fast, "backend", "python") != "c":
+            pytest.skip("the C plant is not built here")
+    else:
+        fast = FixedStepPlant(params, 1e-4, rest_state(params, 0.1, 0.2), backend="python")
+    slow = FixedStepPlant(params, 1e-4, rest_state(params, 0.1, 0.2), backend="python")
+    lim = DriveLimits(4.0, -1.0, 1.0, dt_s=1e-4)
+    a = [DriveEmulation(lim) for _ in range(3)]
+    b = [DriveEmulation(lim) for _ in range(3)]
+    for refs in [(1.0, -0.5, 2.0), (4.0, 4.0, -4.0), (0.0, 0.3, 0.0)]:
+        run_steps(a, refs, 10, fast, (0.0, 0.0, 0.01))
+        run_steps(b, refs, 10, slow.step, (0.0, 0.0, 0.01))
+        assert [d.current_a for d in a] == [d.current_a for d in b]
+        assert list(fast.state) == list(slow.state)
