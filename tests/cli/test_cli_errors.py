@@ -98,6 +98,9 @@ def _bus_commands() -> list[str]:
 
 BUS_COMMANDS = _bus_commands()
 
+#: What a bus command needs besides the bus to get as far as opening it.
+REQUIRED_ARGS: dict[str, list[str]] = {"run": ["--move", "moves/y_x0.toml"]}
+
 
 def test_the_channel_rule_is_checked_on_real_commands() -> None:
     assert "dump" in BUS_COMMANDS  # and mock, once it is registered
@@ -107,7 +110,7 @@ def test_the_channel_rule_is_checked_on_real_commands() -> None:
 @pytest.mark.parametrize("command", BUS_COMMANDS)
 @pytest.mark.parametrize("interface", ["loopback", "socketcan", "LoopBack"])
 def test_every_bus_command_requires_a_channel_unless_auto(command: str, interface: str) -> None:
-    result = CliRunner().invoke(cli, [command, "-i", interface])
+    result = CliRunner().invoke(cli, [command, *REQUIRED_ARGS.get(command, []), "-i", interface])
     line = _one_error_line(result)
     assert line == f"hdrive-hil: error: --channel is required with --interface {interface.lower()}"
 
