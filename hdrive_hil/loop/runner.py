@@ -32,7 +32,7 @@ from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.realtime import Pacer, prepare_realtime, restore_realtime
 from hdrive_hil.loop.record import RunRecord, result_record
-from hdrive_hil.loop.stats import CycleStats
+from hdrive_hil.loop.stats import CycleStats, TimingSummary
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
 from hdrive_hil.model.params import HDriveParams
 
@@ -88,6 +88,7 @@ class RunResult:
     rows: RunRecord
     link_stats: dict[str, int]
     bridged: int
+    timing: TimingSummary | None = None
 
     @property
     def completed(self) -> bool:
@@ -165,6 +166,8 @@ def run_move(
     interrupted: BaseException | None = None
     lost0 = link.stats.missing
     try:
+        if not lockstep and options.realtime_setup:
+            setup = prepare_realtime()  # before enabling: it may take longer than a watchdog
         try:
             link.fault_reset()
             link.enable()
@@ -177,8 +180,6 @@ def run_move(
                     meas.pos_m[ax] = float(a.pos_m[ax])
                     meas.vel_mps[ax] = float(a.vel_mps[ax])
         _check_start(meas, plan, options.start_tolerance_m)
-        if not lockstep and options.realtime_setup:
-            setup = prepare_realtime()
         pacer = Pacer(dt)
         window = options.answer_window * dt
         currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -224,6 +225,7 @@ def run_move(
     link_counts = link.stats.as_dict()
     frames_lost = link.stats.missing - lost0
     stats.answers_lost = frames_lost
+    timing = None if lockstep else stats.summary()
     record = result_record(
         rows,
         strategy=strategy.name,
@@ -231,9 +233,9 @@ def run_move(
         reason=reason,
         dt_s=dt,
         frames_lost=frames_lost,
-        timing=None if lockstep else stats.summary(),
+        timing=timing,
     )
-    result = RunResult(record, rows, link_counts, supervisor.bridged)
+    result = RunResult(record, rows, link_counts, supervisor.bridged, timing)
     if interrupted is not None:
         err2 = RunInterruptedError("interrupted: drives stopped (zero current, disabled)")
         err2.result = result  # type: ignore[attr-defined]
