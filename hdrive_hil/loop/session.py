@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.record import SIGNALS, RunRecord
-from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
+from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
 from hdrive_hil.model.params import HDriveParams, load_params
 
 __all__ = ["RunSpec", "run_on_bus", "simulate", "write_logs"]
@@ -82,9 +83,8 @@ def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str 
     ):
         if not math.isclose(link.cycle_s, link_dt):
             plan = load_move(spec.move, params).plan(link.cycle_s, settle_s=SETTLE_S)
-        result = run_move(link, strategy, plan, params, LoopOptions(lockstep=True))
-    if spec.log is not None:
-        write_logs(spec.log, result)
+        result = _logged(spec, lambda: run_move(link, strategy, plan, params,
+                                                 LoopOptions(lockstep=True)))  # fmt: skip
     return result
 
 
@@ -114,7 +114,20 @@ def run_on_bus(
             link.answer_timeout_s = link.cycle_s
         params, plan, strategy = _prepare(spec, link.cycle_s)
         options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup)
-        result = run_move(link, strategy, plan, params, options)
+        result = _logged(spec, lambda: run_move(link, strategy, plan, params, options))
+    return result
+
+
+def _logged(spec: RunSpec, run: Callable[[], RunResult]) -> RunResult:
+    """Run, then write the decoded log and the record beside the raw log, also when the run
+    was interrupted (what was recorded is never lost)."""
+    try:
+        result = run()
+    except RunInterruptedError as err:
+        partial = getattr(err, "result", None)
+        if spec.log is not None and partial is not None:
+            write_logs(spec.log, partial)
+        raise
     if spec.log is not None:
         write_logs(spec.log, result)
     return result
