@@ -38,6 +38,8 @@ from hdrive_hil.model.params import HDriveParams
 
 __all__ = ["LoopOptions", "RunInterruptedError", "RunResult", "StartError", "run_move"]
 
+#: Time kept free before the spin tail when writing the frame log in a cycle's slack.
+_LOG_MARGIN_S = 100e-6
 #: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
 _CURRENT_STEP_A = 1e-3
 
@@ -181,6 +183,9 @@ def run_move(
                     meas.vel_mps[ax] = float(a.vel_mps[ax])
         _check_start(meas, plan, options.start_tolerance_m)
         pacer = Pacer(dt)
+        transport = link.transport
+        transport.defer_log()
+        flush = transport.flush_log
         window = options.answer_window * dt
         currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
         pos, vel = meas.pos_m, meas.vel_mps
@@ -209,6 +214,11 @@ def run_move(
                 stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
                 if k % 10 == 0:
                     supervisor.check_drives(link.tracker)
+                if lockstep:
+                    if k % 64 == 0:
+                        flush()
+                else:  # the frame log is written in the slack before the next deadline
+                    flush(pacer.deadline(k + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
             completed = True
         finally:
             stats.missed_deadlines = pacer.missed
@@ -222,6 +232,7 @@ def run_move(
         if setup is not None:
             restore_realtime(setup)
         link.safe_stop()
+        link.transport.flush_log()
     link_counts = link.stats.as_dict()
     frames_lost = link.stats.missing - lost0
     stats.answers_lost = frames_lost

@@ -171,6 +171,7 @@ class Transport(abc.ABC):
         self._shutdown_lock = threading.Lock()
         self._log_lock = threading.Lock()
         self._writer: can.io.generic.MessageWriter | None = None
+        self._pending: list[can.Message] | None = None
         self._log_channel = _log_channel(channel, self.log_path)
         if self.log_path is not None:
             try:
@@ -261,8 +262,9 @@ class Transport(abc.ABC):
                 self._log(msg, rx=False)
         return len(batch)
 
-    def _send_checked(self, hook: Callable[[Any, float], None], what: Any,
-                      timeout_s: float) -> None:
+    def _send_checked(
+        self, hook: Callable[[Any, float], None], what: Any, timeout_s: float
+    ) -> None:
         """Run a send hook with the timeout check and python-can errors mapped to ours."""
         timeout = _check_timeout(timeout_s, "send")
         if self._closed:
@@ -383,6 +385,10 @@ class Transport(abc.ABC):
             entry.timestamp = time.time()
         entry.is_rx = rx and msg.is_rx
         entry.channel = self._log_channel
+        pending = self._pending
+        if pending is not None:  # deferred: the owner writes them in its slack (flush_log)
+            pending.append(entry)
+            return
         with self._log_lock:
             writer = self._writer
             if writer is None:
@@ -390,7 +396,39 @@ class Transport(abc.ABC):
             writer.on_message_received(entry)
             self.stats.logged += 1
 
+    def defer_log(self) -> None:
+        """Keep logged frames in memory until :meth:`flush_log` (or :meth:`shutdown`) writes
+        them, so that a real-time loop writes its log in the slack of its cycles, not on their
+        critical path.  Every frame is still written, in order; a crash loses only what was
+        not flushed yet."""
+        if self._writer is not None and self._pending is None:
+            self._pending = []
+
+    def flush_log(self, budget_s: float | None = None) -> int:
+        """Write deferred frames, for at most ``budget_s`` (None: all); return how many are
+        left."""
+        pending = self._pending
+        if not pending:
+            return 0
+        end = math.inf if budget_s is None else time.monotonic() + budget_s
+        with self._log_lock:
+            writer = self._writer
+            if writer is None:
+                pending.clear()
+                return 0
+            i, n = 0, len(pending)
+            while i < n:
+                writer.on_message_received(pending[i])
+                i += 1
+                if not i & 15 and time.monotonic() >= end:
+                    break
+            del pending[:i]
+            self.stats.logged += i
+            return len(pending)
+
     def _close_log(self) -> None:
+        self.flush_log()
+        self._pending = None
         with self._log_lock:
             writer, self._writer = self._writer, None
         if writer is not None:

@@ -210,3 +210,25 @@ def test_frame_log_with_any_channel_name(tmp_path: Path, unique_channel: str, su
     with open_transport("virtual", channel, log_path=path) as bus:
         bus.send(MSG)
     assert [m.arbitration_id for m in can.LogReader(path)] == [0x42]
+
+
+def test_a_deferred_log_keeps_every_frame_in_order(tmp_path: Path) -> None:
+    """defer_log: frames wait in memory until flush_log writes them (within a budget) or the
+    shutdown does; none is lost, the order is kept."""
+    import uuid
+
+    from hdrive_hil.transport.virtual import VirtualTransport
+
+    log = tmp_path / "deferred.log"
+    channel = f"defer-{uuid.uuid4().hex[:8]}"
+    with VirtualTransport(channel, log_path=log) as t:
+        t.defer_log()
+        for k in range(100):
+            t.send(can.Message(arbitration_id=0x10, data=bytes([k]), is_extended_id=False))
+        assert t.stats.logged == 0
+        left = t.flush_log(0.0)  # no budget: one block of 16 at most
+        assert 0 < left < 100 and t.stats.logged == 100 - left
+        for k in range(100, 120):
+            t.send(can.Message(arbitration_id=0x10, data=bytes([k]), is_extended_id=False))
+    frames = [m.data[0] for m in can.LogReader(str(log))]
+    assert frames == list(range(120))
