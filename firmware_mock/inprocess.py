@@ -20,10 +20,12 @@ from typing import Any
 
 from firmware_mock.config import MockConfig
 from firmware_mock.emulator import Emulator, EmulatorStats, StopFlag
+from firmware_mock.faults import parse_faults
 from firmware_mock.plant import build_machine
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.model.dynamics import rest_state
 from hdrive_hil.protocol import load_protocol
+from hdrive_hil.protocol.enums import FaultCode
 from hdrive_hil.transport import open_transport
 
 __all__ = ["InProcessMock"]
@@ -98,8 +100,14 @@ class InProcessMock:
         machine = build_machine(config.plant_params, config.perturb, config.seed, config.plant_dt_s)
         y0, x0 = self.start_m
         machine.plant.reset(rest_state(machine.params, y0, x0))
+        parse_faults(config.faults, {c.name: int(c) for c in FaultCode})  # before the bus
         self._transport = open_transport("virtual", self.channel)
-        emulator = Emulator(config, proto, self._transport, machine=machine)
+        try:
+            emulator = Emulator(config, proto, self._transport, machine=machine)
+        except BaseException:
+            self._transport.shutdown()
+            self._transport = None
+            raise
 
         def serve() -> None:
             try:

@@ -22,6 +22,12 @@ from hdrive_hil.cli._runs import EXIT_INTERRUPTED, report, run_options
 )
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the perturbation.")  # fmt: skip
+@click.option(
+    "--faults",
+    default="",
+    metavar="SPEC",
+    help="Inject the mock's faults, e.g. 'encoder-jump:axis=Y1,um=40000,t=0.5' (docs/mock.md).",
+)
 def simulate(
     move_path: Path,
     strategy: str,
@@ -30,6 +36,7 @@ def simulate(
     as_json: bool,
     perturb: float,
     seed: int,
+    faults: str,
 ) -> None:
     """Run a move with a strategy against the mock's drives and plant, in this process.
 
@@ -44,7 +51,7 @@ def simulate(
 
         spec = RunSpec(move_path, strategy, params_path, log_path)
         try:
-            result = simulate_run(spec, perturb=perturb, seed=seed)
+            result = simulate_run(spec, perturb=perturb, seed=seed, faults=faults)
         except RunInterruptedError as err:
             click.echo(f"hdrive-hil: {err}", err=True)
             raise SystemExit(EXIT_INTERRUPTED) from err

@@ -200,17 +200,21 @@ def run_move(
                     _, deadline, lateness = pacer.wait()
                     answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
                 t_rx = clock()
+                # the row first (with the answers as they came), so that the cycle that
+                # makes the supervisor stop is in the record too
                 rows.current_a[k] = currents
-                supervisor.check_answers(k, answers, pos, vel, link.tracker)
-                currents = _quantise(strategy.update(k, meas))
-                supervisor.check_currents(k, currents)
                 rows.t_s[k] = k * dt
                 rows.ref_m[k] = plan.pos_m[:, k]
-                rows.pos_m[k] = pos
-                rows.vel_mps[k] = vel
+                rows.pos_m[k] = answers.pos_m
+                rows.vel_mps[k] = answers.vel_mps
                 rows.arrived[k] = answers.arrived
                 rows.truth[k] = (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad)
                 rows.n = k + 1
+                supervisor.check_answers(k, answers, pos, vel, link.tracker)
+                rows.pos_m[k] = pos  # a missing answer: the prediction the strategy used
+                rows.vel_mps[k] = vel
+                currents = _quantise(strategy.update(k, meas))
+                supervisor.check_currents(k, currents)
                 stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
                 if k % 10 == 0:
                     supervisor.check_drives(link.tracker)

@@ -123,3 +123,12 @@ def test_cli_simulate_exit_codes(tmp_path: Path) -> None:
     err = runner.invoke(cli, ["simulate", "--move", str(bad)])
     assert err.exit_code == 2
     assert len(err.stderr.strip().splitlines()) == 1 and "waypoint 1" in err.stderr
+
+
+def test_cli_simulate_bad_fault_spec_is_one_line_and_leaks_nothing() -> None:
+    result = CliRunner().invoke(cli, ["simulate", "--move", str(Y_X90), "--faults", "bogus:x=1"])
+    assert result.exit_code == 2
+    assert result.stderr.strip().splitlines() == [
+        "hdrive-hil: error: --faults: bad item 'bogus:x=1': unknown kind 'bogus' (choose from: "
+        "drop, delay, corrupt-crc, repeat-counter, crash, encoder-jump, drive-fault, bus-down)"
+    ]
