@@ -102,6 +102,9 @@ class Strategy(ABC):
 
     name: ClassVar[str] = ""
     uses_estimate: ClassVar[bool] = False
+    #: The strategy's latest estimate of the beam yaw (rad), NaN for strategies without an
+    #: observer; the loop records it beside the true yaw after every ``update``.
+    yaw_est_rad: float = math.nan
 
     def __init__(
         self, bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ, ff_lead_s: float | None = None

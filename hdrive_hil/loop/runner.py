@@ -214,6 +214,7 @@ def run_move(
                 rows.pos_m[k] = pos  # a missing answer: the prediction the strategy used
                 rows.vel_mps[k] = vel
                 currents = _quantise(strategy.update(k, meas))
+                rows.yaw_est_rad[k] = strategy.yaw_est_rad
                 supervisor.check_currents(k, currents)
                 stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
                 if k % 10 == 0:
