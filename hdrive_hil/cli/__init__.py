@@ -20,6 +20,7 @@ from hdrive_hil.cli._common import OneLineErrors
 #: command name -> "module:attribute" of its click command.
 COMMANDS: dict[str, str] = {
     "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
+    "compare": "hdrive_hil.cli.compare:compare",
     "dump": "hdrive_hil.cli.dump:dump",
     "frf": "hdrive_hil.cli.frf:frf",
     "run": "hdrive_hil.cli.run:run",

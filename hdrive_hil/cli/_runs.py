@@ -19,11 +19,6 @@ EXIT_SAFETY_STOP = 3
 EXIT_INTERRUPTED = 130
 
 
-def _strategy_names() -> list[str]:
-    # the registry's names, without importing numpy at --help time
-    return ["independent", "master-slave", "cross-coupled", "decoupled"]
-
-
 def run_options(func: F) -> F:
     """``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``."""
     for decorator in reversed(
@@ -39,8 +34,9 @@ def run_options(func: F) -> F:
                 "--strategy",
                 default="independent",
                 show_default=True,
-                type=click.Choice(_strategy_names()),
-                help="Coupling strategy (all share one axis tuning).",
+                metavar="NAME",
+                help="Coupling strategy: independent, master-slave, cross-coupled, decoupled, "
+                "observer (all share one axis tuning).",
             ),
             click.option(
                 "--params",

@@ -1,0 +1,85 @@
+"""``hdrive-hil compare``: every strategy on the same moves and plant, one table."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from hdrive_hil.cli._common import FiniteFloat, user_errors
+
+
+def _fmt(v: float | None, scale: float = 1.0, spec: str = ".1f") -> str:
+    return "-" if v is None else format(v * scale, spec)
+
+
+@click.command("compare")
+@click.option(
+    "--move",
+    "moves",
+    multiple=True,
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Move file (repeatable).",
+)
+@click.option(
+    "--strategy",
+    "strategies",
+    multiple=True,
+    metavar="NAME",
+    help="Strategy to include (repeatable; default: all; independent is always included).",
+)
+@click.option("--perturb", type=FiniteFloat(min=0, max=0.5), default=0.0, show_default=True,
+              help="Perturb the plant by factors in [1-F, 1+F].")  # fmt: skip
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Machine parameter file.")  # fmt: skip
+@click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
+              help="Write the yaw-against-time plot to a PNG file (needs matplotlib).")  # fmt: skip
+def compare(
+    moves: tuple[Path, ...],
+    strategies: tuple[str, ...],
+    perturb: float,
+    seed: int,
+    params_path: Path | None,
+    as_json: bool,
+    plot_path: str | None,
+) -> None:
+    """Run every strategy on each move (simulate: in-process, lockstep) and print peak yaw,
+    peak skew, RMS tracking error, max current and the ratios to independent."""
+    with user_errors():
+        from hdrive_hil.loop.compare import compare as run_compare
+
+        def progress(what: str) -> None:
+            if not as_json:
+                click.echo(f"  running {what} ...", err=True)
+
+        result = run_compare(
+            list(moves), list(strategies) or None, perturb=perturb, seed=seed,
+            params=params_path, progress=progress,
+        )  # fmt: skip
+        rows = result.table()
+        if plot_path:
+            from hdrive_hil.loop.plotting import plot_comparison
+
+            plot_comparison(result, plot_path)
+        if as_json:
+            doc = {"perturb": perturb, "seed": seed, "rows": rows}
+            click.echo(json.dumps(doc, indent=2))
+            return
+        plant = "nominal plant" if perturb == 0 else f"plant perturbed by {perturb:g}, seed {seed}"
+        click.echo(f"{plant}; ratios are independent / strategy (higher is better)")
+        click.echo(f"{'move':<12} {'strategy':<14} {'yaw urad':>9} {'x lower':>8} {'skew um':>8} "
+                   f"{'rms um':>7} {'i_max A':>7}  end")  # fmt: skip
+        for r in rows:
+            end = "ok" if r["completed"] else f"STOP {r['reason']}"
+            click.echo(
+                f"{r['move']:<12} {r['strategy']:<14} {_fmt(r['peak_yaw_rad'], 1e6):>9} "
+                f"{_fmt(r['yaw_ratio'], 1, '.1f'):>8} {_fmt(r['peak_skew_m'], 1e6):>8} "
+                f"{_fmt(r['rms_tracking_error_m'], 1e6):>7} {_fmt(r['max_current_a'], 1, '.3f'):>7}"
+                f"  {end}"
+            )
+        if plot_path:
+            click.echo(f"plot written to {plot_path}")
