@@ -371,3 +371,8 @@ def make_strategy(name: str, **options: Any) -> Strategy:
     if cls is None:
         raise ControlError(f"unknown strategy {name!r}; choose from {', '.join(sorted(_REGISTRY))}")
     return cls(**options)
+
+
+# The observer strategy lives in its own module (it needs the anti-tilt inverse dynamics);
+# importing it here registers it, so every user of the registry sees it.
+from hdrive_hil.control import observer_strategy as _observer_strategy  # noqa: E402, F401

@@ -46,7 +46,13 @@ def nominal(params, moves) -> dict[tuple[str, str], OfflineResult]:  # type: ign
 
 
 def test_registry() -> None:
-    assert set(STRATEGIES) == {"independent", "master-slave", "cross-coupled", "decoupled"}
+    assert set(STRATEGIES) == {
+        "independent",
+        "master-slave",
+        "cross-coupled",
+        "decoupled",
+        "observer",
+    }
     assert make_strategy("decoupled").name == "decoupled"
     with pytest.raises(ControlError, match="unknown strategy 'pid'; choose from"):
         make_strategy("pid")

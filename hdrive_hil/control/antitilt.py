@@ -1,0 +1,248 @@
+"""The anti-tilt feedforward: the model's inverse dynamics along the planned trajectory.
+
+Require the beam not to yaw (``phi = 0``) while its centre ``yb`` follows the plan's Y and the
+X carriage follows the plan's X (relative to the beam, as its encoder reads).  With ``phi`` and
+its rates zero, the equations of motion ``M(q) q'' = Q(q, q') + Q_applied`` of
+:mod:`hdrive_hil.model.derive` (the generated ``mass_matrix``, ``stiffness_matrix`` and
+``damping_matrix``, evaluated here at ``phi = 0``) split into:
+
+* the beam's X row (``ub``: the beam along its joints' X springs), which has no input and is
+  driven by the X carriage's acceleration: ``M_ub,ub ub'' + C_x ub' + K_x ub = -M_ub,x x''``
+  (a stable 161 Hz zero dynamics, integrated exactly along the plan);
+* the beam's Y and yaw rows (``yb``, ``phi``), which the two Y joint forces ``f1``, ``f2``
+  (spring + damper, force on the beam) alone must balance::
+
+      f1 + f2     = M_yb,yb yb'' + M_yb,ub ub'' + M_yb,x x''     = (m_b + m_x) yb''
+      d (f2 - f1) = M_phi,yb yb'' + M_phi,ub ub'' + M_phi,x x''  = m_x x yb'' - m_x e (ub'' + x'')
+
+  the load split of an off-centre X carriage and the moment of an X acceleration on the
+  carriage's centre-of-mass offset ``e``;
+* the joints: ``c_i e_i' + k_i e_i = f_i`` gives each joint's deflection ``e_i = y_i - yb``
+  (a first-order filter at ``k/c`` = 2.75 kHz, integrated exactly), so the carriages must be
+  at ``y_i = yb + e_i``, positions that differ by the deflections and that the encoders cannot
+  distinguish from a yawed beam;
+* the carriages' and the X carriage's rows, which give the motor forces::
+
+      F_i = m_ci y_i'' + f_i + friction_i(y_i')       F_x = M_x,x x'' + M_x,ub ub'' + friction_x(x')
+
+  and each current from the motor's own thrust law, cogging and ripple included:
+  ``i = (F - A_cog sin(2 pi pos / tau + p_c)) / (K_f (1 + r6 cos 6 theta_e))``.
+
+Everything is computed before the move on a grid ``oversample`` times finer than the loop
+(the plan's piecewise-cubic S-curve reconstructed between its samples), then averaged over the
+interval where each cycle's current acts: the current returned in cycle ``k`` is applied from
+cycle ``k + 1`` for one cycle and reaches the motor through the drives' first-order current
+loop, so the average is taken over ``[t_k + lead - dt/2, t_k + lead + dt/2]`` with
+``lead = 1.5 dt + 1 / (2 pi f_current)`` (the default lead of every strategy).  With
+``antitilt=False`` the same inverse is taken for a rigid, equally split load (``f1 = f2``, no
+deflection difference): the common-mode feedforward of a careful single-axis design, against
+which the anti-tilt term is measured.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from hdrive_hil.control.trajectory import FloatArray, Plan
+from hdrive_hil.errors import ControlError
+from hdrive_hil.model import _equations as eq
+from hdrive_hil.model.dynamics import friction_force
+from hdrive_hil.model.params import HDriveParams, MotorParams
+
+__all__ = ["Feedforward", "antitilt_feedforward"]
+
+#: Cycles of held final state appended to the fine grid (the lead looks past the plan's end).
+_TAIL_CYCLES = 4
+
+
+@dataclass(frozen=True)
+class Feedforward:
+    """What the anti-tilt inverse prepares for one plan (arrays per cycle, bus order rows).
+
+    Attributes
+    ----------
+    ref_m, vref_mps : ndarray, shape (3, n)
+        Encoder references at each cycle's measurement instant: the plan's Y plus each joint's
+        deflection for Y1 and Y2, the plan's X.
+    current_a : ndarray, shape (3, n)
+        Feedforward current to return in cycle ``k`` (already led by the loop's delay).
+    joint_force_n : ndarray, shape (2, n)
+        Force of the Y1 and Y2 joints on the beam at the measurement instants.
+    deflection_m : ndarray, shape (2, n)
+        Joint deflections ``y_i - yb`` at the measurement instants.
+    """
+
+    ref_m: FloatArray
+    vref_mps: FloatArray
+    current_a: FloatArray
+    joint_force_n: FloatArray
+    deflection_m: FloatArray
+
+
+def _fine_trajectory(
+    plan: Plan, row: int, oversample: int, n_fine: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Position, velocity and acceleration of plan row ``row`` on the fine grid.
+
+    Between samples the S-curve is a cubic; where the jerk changes inside an interval the
+    switching instant is recovered from the two sampled accelerations, so the acceleration is
+    the plan's continuous piecewise-linear one (not a linear interpolation across the kink).
+    """
+    dt = plan.dt_s
+    n = plan.n
+    rows = (plan.pos_m, plan.vel_mps, plan.acc_mps2, plan.jerk_mps3)
+    p, v, a, j = (np.asarray(arr[row], dtype=float) for arr in rows)
+    idx = np.minimum(np.arange(n_fine) // oversample, n - 1)
+    h = (np.arange(n_fine) - idx * oversample) * (dt / oversample)
+    past = np.arange(n_fine) >= (n - 1) * oversample
+    h[past] = 0.0  # hold the last sample
+    k0 = idx
+    k1 = np.minimum(idx + 1, n - 1)
+    j0, j1 = j[k0], j[k1]
+    a0, a1 = a[k0], a[k1]
+    dj = j0 - j1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(np.abs(dj) > 1e-12, (a1 - a0 - j1 * dt) / dj, dt)
+    s = np.clip(np.nan_to_num(s, nan=dt), 0.0, dt)
+    acc = a0 + j0 * np.minimum(h, s) + j1 * np.maximum(h - s, 0.0)
+    vel = v[k0] + a0 * h + 0.5 * j0 * h * h
+    pos = p[k0] + v[k0] * h + 0.5 * a0 * h * h + j0 * h**3 / 6.0
+    return pos, vel, acc
+
+
+def _second_order(
+    m: float, c: float, k: float, u: FloatArray, t: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """``m z'' + c z' + k z = u(t)`` from rest (input linear between samples): z, z'."""
+    sys = signal.StateSpace([[0.0, 1.0], [-k / m, -c / m]], [[0.0], [1.0 / m]], np.eye(2),
+                            np.zeros((2, 1)))  # fmt: skip
+    _, _, xs = signal.lsim(sys, u, t, interp=True)
+    return xs[:, 0], xs[:, 1]
+
+
+def _first_order(c: float, k: float, u: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``c z' + k z = u(t)`` from rest: z, z'."""
+    sys = signal.StateSpace([[-k / c]], [[1.0 / c]], [[1.0]], [[0.0]])
+    _, z, _ = signal.lsim(sys, u, t, interp=True)
+    z = np.asarray(z, dtype=float)
+    return z, (u - k * z) / c
+
+
+def _current(force_n: FloatArray, pos_m: FloatArray, motor: MotorParams) -> FloatArray:
+    """Current that makes the motor's thrust ``force_n`` at ``pos_m`` (inverse of the model's
+    thrust law: ripple divides, cogging subtracts)."""
+    th = math.pi * pos_m / motor.pole_pitch_m
+    cog = motor.cogging_n * np.sin(2.0 * th + motor.cogging_phase_rad)
+    ripple = 1.0 + motor.ripple_6th * np.cos(6.0 * (th + motor.phase_offset_rad))
+    return np.asarray((force_n - cog) / (motor.k_f_n_per_a * ripple))
+
+
+def _window_mean(fine: FloatArray, oversample: int, n: int, lead_s: float, dt: float) -> FloatArray:
+    """Mean of a fine-grid signal over ``[t_k + lead - dt/2, t_k + lead + dt/2]`` per cycle k
+    (trapezoid on the fine grid, the window's ends interpolated)."""
+    h = dt / oversample
+    t = np.arange(fine.size) * h
+    cum = np.concatenate(([0.0], np.cumsum(0.5 * (fine[1:] + fine[:-1]) * h)))
+    tk = np.arange(n) * dt
+    lo = np.clip(tk + lead_s - 0.5 * dt, 0.0, t[-1])
+    hi = np.clip(tk + lead_s + 0.5 * dt, 0.0, t[-1])
+    return np.asarray((np.interp(hi, t, cum) - np.interp(lo, t, cum)) / dt)
+
+
+def _matrices(params: HDriveParams, x: FloatArray) -> tuple[Any, Any, Any]:
+    """Mass, stiffness and damping matrices at ``phi = 0`` (entries broadcast over ``x``)."""
+    mech = params.mech_tuple()
+    zero = np.zeros_like(x)
+    q = (zero, zero, zero, 0.0, zero, x)
+    m = eq.mass_matrix(*q, *mech)
+    k = eq.stiffness_matrix(*q, *mech)
+    c = eq.damping_matrix(*q, *mech)
+    return m, k, c
+
+
+def antitilt_feedforward(
+    plan: Plan,
+    params: HDriveParams,
+    *,
+    lead_s: float,
+    oversample: int = 20,
+    antitilt: bool = True,
+) -> Feedforward:
+    """The anti-tilt inverse dynamics of ``plan`` (see the module docstring).
+
+    Parameters
+    ----------
+    plan : Plan
+        The sampled move (rows Y1, Y2 equal: the gantry reference; X).
+    params : HDriveParams
+        The controller's model of the machine.
+    lead_s : float
+        Centre of the interval where cycle ``k``'s current acts, after ``t_k``.
+    oversample : int
+        Fine-grid points per cycle.
+    antitilt : bool
+        False: equal joint forces (rigid load split in half), the reference without the
+        anti-tilt term.
+
+    Raises
+    ------
+    ControlError
+        A non-positive oversampling or a lead outside ``[0, 10 dt]``.
+    """
+    dt = plan.dt_s
+    if oversample < 2:
+        raise ControlError(f"anti-tilt: oversample must be >= 2, got {oversample}")
+    if not (math.isfinite(lead_s) and 0.0 <= lead_s <= 10.0 * dt):
+        raise ControlError(f"anti-tilt: lead {lead_s} s outside 0..{10 * dt:g} s")
+    n = plan.n
+    n_fine = (n + _TAIL_CYCLES) * oversample + 1
+    t: FloatArray = np.arange(n_fine, dtype=np.float64) * (dt / oversample)
+    yb, ybd, ybdd = _fine_trajectory(plan, 0, oversample, n_fine)
+    x, xd, xdd = _fine_trajectory(plan, 2, oversample, n_fine)
+    m, k, c = _matrices(params, x)
+    # beam along X (row ub, no input): M_uu ub'' + C_uu ub' + K_uu ub = -M_ux x''
+    m_uu, m_ux = float(m[4][4]), float(m[4][5])
+    ub, ubd = _second_order(m_uu, float(c[4][4]), float(k[4][4]), -m_ux * xdd, t)
+    ubdd = (-m_ux * xdd - float(c[4][4]) * ubd - float(k[4][4]) * ub) / m_uu
+    # beam Y and yaw rows: what the two Y joints must apply
+    r_y = m[2][2] * ybdd + m[2][4] * ubdd + m[2][5] * xdd
+    r_phi = m[3][2] * ybdd + m[3][4] * ubdd + m[3][5] * xdd
+    d = params.joint_offset_m
+    if antitilt:
+        f1 = 0.5 * (r_y - r_phi / d)
+        f2 = 0.5 * (r_y + r_phi / d)
+    else:
+        f1 = f2 = 0.5 * r_y
+    f1 = np.broadcast_to(f1, t.shape).astype(float)
+    f2 = np.broadcast_to(f2, t.shape).astype(float)
+    # joints: c e' + k e = f (k, c: the diagonal of the carriage rows)
+    e1, e1d = _first_order(float(c[0][0]), float(k[0][0]), f1, t)
+    e2, e2d = _first_order(float(c[1][1]), float(k[1][1]), f2, t)
+    currents = []
+    refs, vrefs = [], []
+    for e, ed, f, row, axis in ((e1, e1d, f1, 0, "y1"), (e2, e2d, f2, 1, "y2")):
+        y = yb + e
+        yd = ybd + ed
+        ydd = np.gradient(yd, t)
+        force = float(m[row][row]) * ydd + f + friction_force(yd, params.friction(axis))
+        currents.append(_current(force, y, params.motor(axis)))
+        refs.append(y[: n * oversample : oversample])
+        vrefs.append(yd[: n * oversample : oversample])
+    force_x = m[5][5] * xdd + m[5][4] * ubdd + friction_force(xd, params.friction("x"))
+    currents.append(_current(np.broadcast_to(force_x, t.shape), x, params.motor_x))
+    refs.append(x[: n * oversample : oversample])
+    vrefs.append(xd[: n * oversample : oversample])
+    cur = np.stack([_window_mean(ci, oversample, n, lead_s, dt) for ci in currents])
+    at = slice(0, n * oversample, oversample)
+    return Feedforward(
+        ref_m=np.stack(refs),
+        vref_mps=np.stack(vrefs),
+        current_a=cur,
+        joint_force_n=np.stack([f1[at], f2[at]]),
+        deflection_m=np.stack([e1[at], e2[at]]),
+    )
