@@ -87,19 +87,22 @@ def _run(
     done: Callable[[_Seen], bool],
     failed: Callable[[_Seen], str | None],
     on_timeout: Callable[[_Seen], str],
+    answer_wait_s: float | None = None,
 ) -> None:
-    """Send ``control`` once per cycle until ``done``, ``failed`` or the timeout."""
+    """Send ``control`` once per cycle until ``done``, ``failed`` or the timeout; each cycle
+    waits ``answer_wait_s`` at most for its answers (default: three cycles)."""
     timeout = _check_timeout(timeout_s, what)
     clock = link.clock
     t0 = clock()
     deadline = t0 + timeout
     seen = _Seen(t0)
     period = link.cycle_s
+    wait = ANSWER_WAIT_CYCLES * period if answer_wait_s is None else answer_wait_s
     t_next = t0
     while True:
         link.cycle(
             link.setpoints.build(ZERO_CURRENTS, control),
-            deadline_s=min(deadline, clock() + ANSWER_WAIT_CYCLES * period),
+            deadline_s=min(deadline, clock() + wait),
         )
         link.poll(0.0)  # the change-of-state Status follows the answers in the same burst
         seen.update(link)
@@ -120,8 +123,12 @@ def _laggards(link: HostLink, seen: _Seen, lagging: Callable[[int], bool]) -> st
     return ", ".join(_describe(link, seen, k) for k in range(len(AXES)) if lagging(k))
 
 
-def enable(link: HostLink, timeout_s: float = 0.5) -> None:
+def enable(link: HostLink, timeout_s: float = 0.5, answer_wait_s: float | None = None) -> None:
     """ENABLE with zero current until all three answers show OPERATION_ENABLED.
+
+    The answers' ``Enabled`` bits decide, so against a lockstep mock the number of ENABLE
+    setpoints is always the same when ``answer_wait_s`` is long enough for every answer to
+    arrive (a lockstep run passes its own answer timeout).
 
     Raises
     ------
@@ -152,6 +159,7 @@ def enable(link: HostLink, timeout_s: float = 0.5) -> None:
             f"enable timed out after {timeout:g} s: "
             + _laggards(link, seen, lambda k: not seen.enabled[k])
         ),
+        answer_wait_s=answer_wait_s,
     )
 
 
@@ -185,7 +193,7 @@ def disable(link: HostLink, timeout_s: float = 0.5) -> None:
     )
 
 
-def fault_reset(link: HostLink, timeout_s: float = 0.5) -> None:
+def fault_reset(link: HostLink, timeout_s: float = 0.5, answer_wait_s: float | None = None) -> None:
     """FAULT_RESET with zero current until no drive is in FAULT (all SWITCH_ON_DISABLED).
 
     Raises
@@ -217,4 +225,5 @@ def fault_reset(link: HostLink, timeout_s: float = 0.5) -> None:
             _laggards(link, seen, lambda k: not clear(seen, k))
             + f" after fault reset ({timeout:g} s)"
         ),
+        answer_wait_s=answer_wait_s,
     )

@@ -28,6 +28,7 @@ from typing import Any
 from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.errors import HdriveError
+from hdrive_hil.link import sequences
 from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.realtime import Pacer, prepare_realtime, restore_realtime
@@ -170,9 +171,15 @@ def run_move(
     try:
         if not lockstep and options.realtime_setup:
             setup = prepare_realtime()  # before enabling: it may take longer than a watchdog
+        # one zero-current cycle first: a fault reset only where an answer shows a fault, and
+        # an enable decided by the answers' bits, so a lockstep run always spends the same
+        # number of setpoints (plant cycles) before the move
+        wait = timeout if lockstep else None
+        first = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout or dt)
         try:
-            link.fault_reset()
-            link.enable()
+            if first.fault.any() or not first.complete:
+                sequences.fault_reset(link, answer_wait_s=wait)
+            sequences.enable(link, answer_wait_s=wait)
         except HdriveError as err:
             raise StartError(f"cannot enable the drives: {err}") from err
         for _ in range(max(1, options.settle_cycles)):
