@@ -9,9 +9,15 @@ time, and how the run ended.  A run the supervisor stops (two answers of one axi
 row, a drive's watchdog fault) says so: on a machine with scheduling stalls longer than the
 drives' 5 ms watchdog that is the fail-safe outcome, not a benchmark error.
 
-Options: ``--seconds S`` (default 60), ``--rate HZ`` (default 1000), ``--no-rt`` (SCHED_OTHER),
-``--interface/--channel`` to run on another bus (e.g. socketcan vcan0 inside user-mode-linux)
-with a mock started there.
+The mock runs as a real-time process too (``--rt``: SCHED_FIFO 40, below the loop's 50, and
+polling for each setpoint from shortly before it is due) pinned to another CPU than the loop's
+(the loop takes the last one), as a drive's firmware answers in microseconds; ``--plain-mock``
+runs it as an ordinary process that sleeps in its receive (what the bench measured first).
+
+Options: ``--seconds S`` (default 60), ``--rate HZ`` (default 1000), ``--no-rt`` (the loop on
+SCHED_OTHER), ``--plain-mock``, ``--mock-spin-us US``, ``--answer-spin-us US`` (the loop's
+non-blocking poll for its answers, default the link's), ``--interface/--channel`` to run on
+another bus (e.g. socketcan vcan0 inside user-mode-linux) with a mock started there.
 """
 
 from __future__ import annotations
@@ -43,6 +49,32 @@ def hold_plan(seconds: float, dt_s: float) -> Plan:
     return Plan(dt_s, zeros, zeros, zeros, zeros, 0.0, "hold")
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process, from /proc/<pid>/stat (0 where unreadable)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _wait_for_mock(link: HostLink, mock: subprocess.Popen[str], timeout_s: float = 120.0) -> None:
+    """Until the mock's drives are heard (a mock starts in about 1 s here, 25 s inside
+    user-mode-linux); SystemExit if it exits or stays silent."""
+    end = time.monotonic() + timeout_s
+    while link.stats.heartbeats + link.stats.status == 0:
+        if mock.poll() is not None or time.monotonic() > end:
+            raise SystemExit(f"bench_loop: the mock did not come up: {mock.stderr.read()[-500:]}")
+        link.poll(0.1)
+    link.poll(0.2)
+
+
+def _other_cpu() -> list[str]:
+    """``--cpu N`` for the mock: the first CPU, when the loop (on the last one) has another."""
+    allowed = sorted(os.sched_getaffinity(0))
+    return ["--cpu", str(allowed[0])] if len(allowed) > 1 else []
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
@@ -50,24 +82,33 @@ def main() -> int:
     ap.add_argument("--no-rt", action="store_true")
     ap.add_argument("--interface", default="loopback")
     ap.add_argument("--channel", default=None)
+    ap.add_argument("--plain-mock", action="store_true")
+    ap.add_argument("--mock-spin-us", type=float, default=None)
+    ap.add_argument("--answer-spin-us", type=float, default=None)
     args = ap.parse_args()
     channel = args.channel or f"bench-loop-{uuid.uuid4().hex[:8]}"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
+    if args.mock_spin_us is not None:
+        mock_args += ["--spin-us", str(args.mock_spin_us)]
     mock = subprocess.Popen(
-        [sys.executable, "-m", "firmware_mock", "-i", args.interface, "-c", channel],
+        [sys.executable, "-m", "firmware_mock", "-i", args.interface, "-c", channel, *mock_args],
         env=env,
         stderr=subprocess.PIPE,
         text=True,
     )
     try:
-        time.sleep(1.5)
         params = load_params(None)
         with HostLink.open(args.interface, channel) as link:
+            _wait_for_mock(link, mock)
             link.cycle_s = 1.0 / args.rate
             link.answer_timeout_s = link.cycle_s
+            if args.answer_spin_us is not None:
+                link.answer_spin_s = args.answer_spin_us * 1e-6
             plan = hold_plan(args.seconds, link.cycle_s)
             t0 = time.process_time()
             w0 = time.monotonic()
+            m0 = _cpu_s(mock.pid)
             result = run_move(
                 link,
                 make_strategy("independent"),
@@ -75,7 +116,9 @@ def main() -> int:
                 params,
                 LoopOptions(realtime_setup=not args.no_rt),
             )
-            cpu = (time.process_time() - t0) / (time.monotonic() - w0)
+            wall = time.monotonic() - w0
+            cpu = (time.process_time() - t0) / wall
+            mock_cpu = (_cpu_s(mock.pid) - m0) / wall
     finally:
         mock.terminate()
         try:
@@ -86,6 +129,7 @@ def main() -> int:
     r = result.record
     lat, comp = r["lateness_us"], r["compute_us"]
     rt = "SCHED_OTHER" if args.no_rt else "SCHED_FIFO if permitted"
+    rt += ", plain mock" if args.plain_mock else f", mock {' '.join(mock_args)}"
     print(f"loop on {args.interface}: {args.rate:g} Hz, {r['cycles']} cycles of "
           f"{plan.n} ({r['cycles'] / args.rate:.1f} s), {rt}; ended: {r['reason']}")  # fmt: skip
     print(f"lateness : p50 {lat['p50']} us, p99 {lat['p99']} us (target < 50), "
@@ -98,10 +142,13 @@ def main() -> int:
         t = result.timing.round_trip_us
         print(f"round trip: p50 {t['p50']} us, p99 {t['p99']} us, max {t['max']} us")
     print(f"compute  : p50 {comp['p50']} us (target < 50, aim 20), p99 {comp['p99']} us; "
-          f"host CPU {cpu:.2f} of one core")  # fmt: skip
+          f"CPU of one core: host {cpu:.2f}, mock {mock_cpu:.2f}")  # fmt: skip
+    for line in err.splitlines():
+        if "warning" in line and "falling behind" not in line:
+            print(f"mock     : {line[:300]}")
     tail = [line for line in err.splitlines() if "stopped" in line]
     if tail:
-        print(f"mock     : {tail[-1][:300]}")
+        print(f"mock     : {tail[-1][:600]}")
     return 0
 
 

@@ -16,6 +16,12 @@ from hdrive_hil.cli._common import FiniteFloat, OneLineErrors, UserError, bus_op
 
 __all__ = ["mock"]
 
+#: SCHED_FIFO priority of ``--rt``: below the host loop's (``prepare_realtime``'s 50), so a
+#: host and a mock on one CPU still favour the host's deadlines.
+RT_PRIORITY = 40
+#: ``--spin-us`` of ``--rt``: covers this VM's wake-up latency (100-300 us) before the setpoint.
+DEFAULT_RT_SPIN_US = 300.0
+
 
 @click.command("mock", cls=OneLineErrors)
 @bus_options
@@ -80,6 +86,26 @@ __all__ = ["mock"]
     default=None,
     help="Stop after this many seconds (wall clock).",
 )
+@click.option(
+    "--rt",
+    is_flag=True,
+    help="Real-time process: SCHED_FIFO 40 (below the host loop's 50), locked memory, and "
+    f"--spin-us {DEFAULT_RT_SPIN_US:g} unless given (each falls back with a warning).",
+)
+@click.option(
+    "--cpu",
+    type=click.IntRange(min=0),
+    default=None,
+    help="Pin the mock to this CPU (e.g. 0 while the host loop runs on the last one).",
+)
+@click.option(
+    "--spin-us",
+    "spin_us",
+    type=FiniteFloat(min=0, max=100_000),
+    default=None,
+    help="Real time: poll for the next setpoint from this many us before it is expected "
+    "instead of sleeping in the receive (answers in tens of us, at that much CPU; 0: never).",
+)
 @click.option("--quiet", "-q", is_flag=True, help="No summary line at exit.")
 def mock(
     interface: str,
@@ -94,6 +120,9 @@ def mock(
     watchdog_ms: float,
     log_path: Path | None,
     duration_s: float | None,
+    rt: bool,
+    cpu: int | None,
+    spin_us: float | None,
     quiet: bool,
 ) -> None:
     """Emulate the Y1, Y2 and X drives and the plant, speaking dbc/hdrive.dbc.
@@ -122,4 +151,12 @@ def mock(
             log_path=log_path,
             duration_s=duration_s,
         )
-        run_mock(config, quiet=quiet)
+        if spin_us is None:
+            spin_us = DEFAULT_RT_SPIN_US if rt and not lockstep else 0.0
+        run_mock(
+            config,
+            quiet=quiet,
+            rt_priority=RT_PRIORITY if rt else 0,
+            cpu=cpu,
+            spin_s=spin_us * 1e-6,
+        )

@@ -15,6 +15,16 @@ The parts: :mod:`~firmware_mock.firmware` (drives, plant, tick), :mod:`~firmware
   overrun; the cycles skipped are counted) instead of racing.  While setpoints arrive every
   cycle the loop does not wake up for ticks: the next setpoint's catch-up runs the tick that
   fell due.  A wake-up costs more CPU on a VM than a cycle's work.
+* **Spin** (real time, ``spin_s > 0``, ``--rt``): waking a sleeping process costs 100-300 us on
+  the project's VMs (the idle vCPU halts; the sender pays an IPI), more than a drive's whole
+  answer time.  While setpoints flow, the loop therefore sleeps only until ``spin_s`` before the
+  next one is expected (the last one's arrival plus the host's period, the median of the last
+  intervals) and then polls the bus without blocking until it comes or ``spin_s`` after it was
+  expected, keeping the plant caught up to the wall clock meanwhile (the ticks that fall due
+  run while polling, their frames held for the answer's burst).  When the setpoint arrives only
+  the last plant step or two remain before its answer.  A setpoint that comes later than that
+  is met the ordinary way (sleeping in the receive).  The frames and their order are those of
+  the ordinary real-time loop; only the waiting differs.
 * **Lockstep**: plant time advances only by valid setpoints, exactly one cycle each.  A
   setpoint is answered with the encoder state at its instant, then its currents act for one
   cycle and the tick at the end of that cycle runs.  Frames therefore depend on nothing but the
@@ -54,6 +64,8 @@ __all__ = ["Emulator", "EmulatorStats", "StopFlag", "run_mock"]
 
 #: Most frames read in one pass (the rest wait for the next pass).
 _DRAIN_LIMIT = 512
+#: Setpoint intervals the host's period is estimated from (median).
+_PERIOD_WINDOW = 8
 
 
 class StopFlag:
@@ -136,6 +148,11 @@ class Emulator:
         self.receiver = Receiver(config, proto, self.firmware, self.reports, self.stats, self.lag)
         self._t0_wall = 0.0
         self._last_hb_wall = -math.inf
+        #: Real time: poll this long before (and after) the next setpoint is expected (0: never).
+        self.spin_s = 0.0
+        self._intervals: list[float] = []
+        self._last_arrival: float | None = None
+        self._period_s = self.timing.cycle_s
 
     def _plant_time(self) -> float:
         return self.firmware.t_s()
@@ -177,6 +194,62 @@ class Emulator:
                 print(f"firmware_mock: receive failed: {err}", file=sys.stderr)
             time.sleep(0.001)
             return []
+
+    def _note_arrival(self) -> None:
+        """Track the host's setpoint period (median of the last intervals) for the spin."""
+        last = self.receiver.last_setpoint
+        if last is None or last == self._last_arrival:
+            return
+        if self._last_arrival is not None:
+            gap = last - self._last_arrival
+            if 0.0 < gap < 0.1:
+                window = self._intervals
+                window.append(gap)
+                if len(window) > _PERIOD_WINDOW:
+                    del window[0]
+                self._period_s = sorted(window)[len(window) // 2]
+        self._last_arrival = last
+
+    def _expected(self, now: float) -> float | None:
+        """When the next setpoint is expected, while they flow and spinning is on; else None."""
+        last = self.receiver.last_setpoint
+        if self.spin_s <= 0.0 or last is None or now - last > 2.0 * self._period_s:
+            return None
+        return last + self._period_s
+
+    def _spin(self, until: float) -> list[Any]:
+        """Poll the bus without blocking until a frame is pending or ``until``, keeping the
+        plant caught up meanwhile (call with the sender held)."""
+        transport, clock = self.transport, self.clock
+        try:
+            while True:
+                msgs = transport.recv_pending(_DRAIN_LIMIT)
+                if msgs:
+                    return msgs
+                now = clock()
+                if now >= until:
+                    return []
+                self._catch_up(now)
+        except TransportError:
+            return self._read(0.0)  # counts and reports it
+
+    def _watchdog_due(self, now: float) -> bool:
+        deadline = self.receiver.watchdog_deadline()
+        return deadline is not None and now >= deadline
+
+    def _last_look(self) -> None:
+        """Real time, before the watchdog trips: act on the frames already pending.  A
+        setpoint that arrived while this process was not running (a scheduling stall between
+        its last look and the watchdog check) came in time; a drive's watchdog is reset by
+        the reception itself."""
+        msgs = self._read(0.0)
+        if msgs:
+            now = self.clock()
+            self.sender.hold()
+            self._catch_up(now)
+            self.receiver.on_frames(msgs, now)
+            self._note_arrival()
+            self.sender.release()
 
     def _wake_time(self, now: float, poll_s: float, end: float) -> float:
         """When the loop must look again: the next tick (real time), the watchdog deadline,
@@ -239,19 +312,34 @@ class Emulator:
                 sender.hold()
                 self._catch_up(now)
                 sender.release()
-            msgs = self._read(max(0.0, self._wake_time(now, poll_s, end) - now))
+            wake = self._wake_time(now, poll_s, end)
+            expected = None if lockstep else self._expected(now)
+            if expected is not None and now >= expected - self.spin_s:
+                # spin (module docstring): the ticks that fall due while polling join the
+                # burst of the answer, after it, as they would when run by its catch-up
+                sender.hold()
+                msgs = self._spin(min(expected + self.spin_s, wake))
+            else:
+                if expected is not None:
+                    wake = min(wake, expected - self.spin_s)
+                msgs = self._read(max(0.0, wake - now))
+                if msgs:
+                    sender.hold()
             now = clock()
             if msgs:
                 # everything the frames cause goes out as one burst: the encoder answers
                 # first, then the ticks run while catching up and the Status of any change,
                 # in the order they were made
-                sender.hold()
                 if not lockstep:
                     self._catch_up(now)
                 receiver.on_frames(msgs, now)
-                sender.release()
+                if not lockstep:
+                    self._note_arrival()
+            sender.release()
             if sender.next_delayed() is not None:
                 sender.flush_delayed(now)
+            if not lockstep and not msgs and self._watchdog_due(now):
+                self._last_look()
             receiver.check_watchdog(now)
             if not lockstep:
                 self.lag.check(now)
@@ -269,7 +357,32 @@ class Emulator:
         self.sender.finish()
 
 
-def run_mock(config: MockConfig, stop: StopFlag | None = None, *, quiet: bool = False) -> int:
+def _prepare_process(rt_priority: int, cpu: int | None) -> None:
+    """SCHED_FIFO, locked memory and CPU affinity as asked; one stderr line per refusal."""
+    if rt_priority <= 0 and cpu is None:
+        return
+    import warnings
+
+    from hdrive_hil.loop.realtime import prepare_realtime
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        prepare_realtime(
+            priority=rt_priority, cpu=cpu, lock_memory=rt_priority > 0, freeze_gc=False
+        )
+    for warning in caught:
+        print(f"firmware_mock: warning: {warning.message}", file=sys.stderr)
+
+
+def run_mock(
+    config: MockConfig,
+    stop: StopFlag | None = None,
+    *,
+    quiet: bool = False,
+    rt_priority: int = 0,
+    cpu: int | None = None,
+    spin_s: float = 0.0,
+) -> int:
     """Run the mock until SIGINT/SIGTERM, ``stop`` or ``config.duration_s``; the CLI's body.
 
     Everything that can be wrong with the options (parameter file, fault spec, DBC) is checked
@@ -283,6 +396,16 @@ def run_mock(config: MockConfig, stop: StopFlag | None = None, *, quiet: bool = 
         Stop flag (default: a new one, set by SIGINT and SIGTERM).
     quiet : bool
         Do not print the one-line summary to stderr at exit.
+    rt_priority : int
+        SCHED_FIFO priority of the process (0: stay on SCHED_OTHER); with locked memory.
+    cpu : int, optional
+        CPU to pin the process to.
+    spin_s : float
+        Real time: poll for the next setpoint from this long before it is expected (see the
+        module docstring; 0: always sleep in the receive).
+
+    Each scheduling request that is refused is one warning line on stderr, and the mock runs
+    on without it.
 
     Returns
     -------
@@ -320,6 +443,8 @@ def run_mock(config: MockConfig, stop: StopFlag | None = None, *, quiet: bool = 
             config.interface, config.channel, fd=config.fd, log_path=config.log_path
         ) as transport:
             emulator = Emulator(config, proto, transport, machine=machine)
+            emulator.spin_s = spin_s
+            _prepare_process(rt_priority, cpu)
             gc.collect()
             gc.freeze()  # the start-up objects never need scanning again
             stats = emulator.run(stop)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import atexit
 import logging
+import os
 import time
 from collections.abc import Callable
 from types import TracebackType
@@ -34,6 +35,11 @@ from hdrive_hil.transport.base import Transport
 __all__ = ["HostLink"]
 
 LOG = logging.getLogger(__name__)
+
+#: Default :attr:`HostLink.answer_spin_s` on a machine with more than one CPU.
+ANSWER_SPIN_S = 250e-6
+#: Most frames a cycle reads without waiting when its deadline has passed.
+_FINAL_DRAIN = 64
 
 
 class HostLink(FrameDispatcher):
@@ -68,6 +74,13 @@ class HostLink(FrameDispatcher):
     tap : callable or None
         Called as ``tap(msg, t_rx_s)`` with every received frame before it is dispatched
         (recording, tests).
+    answer_spin_s : float or None
+        How long a real-time cycle (one given ``deadline_s``) polls for its answers without
+        blocking before it sleeps in the receive: waking a sleeping process costs 100-300 us
+        on the project's VMs, more than a quick peer takes to answer.  None (default):
+        :data:`ANSWER_SPIN_S` while the process runs on SCHED_FIFO on a machine with more
+        than one CPU, else 0 (on one CPU, or time-shared, a busy host only delays the peer it
+        waits for).
     """
 
     def __init__(
@@ -87,6 +100,8 @@ class HostLink(FrameDispatcher):
         self.cycle_s = cycle_time_s(proto, "Setpoint", "the host link")
         self.heartbeat_period_s = cycle_time_s(proto, "Heartbeat_Y1", "the host link")
         self.answer_timeout_s = self.cycle_s if answer_timeout_s is None else answer_timeout_s
+        self.answer_spin_s: float | None = None
+        self._multi_cpu = (os.cpu_count() or 1) > 1
         self.sender = proto.sender("Setpoint")
         self.setpoints = SetpointBuilder(self.sender)
         super().__init__(proto, self.heartbeat_period_s, clock())
@@ -149,7 +164,8 @@ class HostLink(FrameDispatcher):
         setpoint : bytes
             From :meth:`make_setpoint` (its alive counter identifies the answers).
         deadline_s : float, optional
-            Absolute monotonic time to stop collecting.
+            Absolute monotonic time to stop collecting (a real-time cycle: the first
+            :attr:`answer_spin_s` of it polls without blocking).
         timeout_s : float, optional
             Collection time after the send (default :attr:`answer_timeout_s`); ignored when
             ``deadline_s`` is given.
@@ -158,7 +174,9 @@ class HostLink(FrameDispatcher):
         -------
         Answers
             :attr:`answers`, filled: what arrived and what is missing.  Collection ends as
-            soon as every axis answered (or sent an answer that failed E2E).
+            soon as every axis answered (or sent an answer that failed E2E).  At the deadline
+            the frames already in the receive queue are read once more without waiting (an
+            answer that arrived while this process was not running has been delivered).
 
         Raises
         ------
@@ -172,12 +190,23 @@ class HostLink(FrameDispatcher):
         try:
             t_send = self.send_setpoint(setpoint)
             a.t_send_s = t_send
+            transport, dispatch = self.transport, self.dispatch
             if deadline_s is None:
                 deadline_s = t_send + (self.answer_timeout_s if timeout_s is None else timeout_s)
-            recv, dispatch = self.transport.recv, self.dispatch
+            elif (spin_s := self._spin_s()) > 0.0:
+                spin_end = min(t_send + spin_s, deadline_s)
+                pending = transport.recv_pending
+                while a.n_arrived + a.n_rejected < 3 and clock() < spin_end:
+                    for early in pending(64):
+                        dispatch(early, clock())
+            recv = transport.recv
             while a.n_arrived + a.n_rejected < 3:
                 remaining = deadline_s - clock()
                 if remaining <= 0.0:
+                    # what reached the receive queue in time but was not read (this process
+                    # was not running) has been delivered: look once before calling it missing
+                    for queued in transport.recv_pending(_FINAL_DRAIN):
+                        dispatch(queued, clock())
                     break
                 msg = recv(remaining)
                 if msg is not None:
@@ -189,6 +218,14 @@ class HostLink(FrameDispatcher):
                 self._next_node_check_s = now + self.heartbeat_period_s
                 self.check_nodes(now)
         return a
+
+    def _spin_s(self) -> float:
+        if self.answer_spin_s is not None:
+            return self.answer_spin_s
+        fifo = getattr(os, "SCHED_FIFO", None)
+        if not self._multi_cpu or fifo is None or os.sched_getscheduler(0) != fifo:
+            return 0.0
+        return ANSWER_SPIN_S
 
     def check_nodes(self, now_s: float | None = None) -> tuple[str, ...]:
         """Drives silent for more than three heartbeat periods; newly silent ones are logged
