@@ -58,7 +58,9 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _wait_for_mock(link: HostLink, mock: subprocess.Popen[str], timeout_s: float = 120.0) -> None:
+def _wait_for_mock(
+    link: HostLink, mock: subprocess.Popen[str], timeout_s: float = 120.0, settle_s: float = 3.0
+) -> None:
     """Until the mock's drives are heard (a mock starts in about 1 s here, 25 s inside
     user-mode-linux); SystemExit if it exits or stays silent."""
     end = time.monotonic() + timeout_s
@@ -66,7 +68,7 @@ def _wait_for_mock(link: HostLink, mock: subprocess.Popen[str], timeout_s: float
         if mock.poll() is not None or time.monotonic() > end:
             raise SystemExit(f"bench_loop: the mock did not come up: {mock.stderr.read()[-500:]}")
         link.poll(0.1)
-    link.poll(0.2)
+    link.poll(settle_s)
 
 
 def _other_cpu() -> list[str]:

@@ -8,6 +8,7 @@ It lives with the mock, not in :mod:`hdrive_hil.cli`, so that nothing in ``hdriv
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -90,7 +91,8 @@ DEFAULT_RT_SPIN_US = 300.0
     "--rt",
     is_flag=True,
     help="Real-time process: SCHED_FIFO 40 (below the host loop's 50), locked memory, and "
-    f"--spin-us {DEFAULT_RT_SPIN_US:g} unless given (each falls back with a warning).",
+    f"--spin-us {DEFAULT_RT_SPIN_US:g} unless given, on a machine with more than one CPU "
+    "(each falls back with a warning).",
 )
 @click.option(
     "--cpu",
@@ -152,7 +154,9 @@ def mock(
             duration_s=duration_s,
         )
         if spin_us is None:
-            spin_us = DEFAULT_RT_SPIN_US if rt and not lockstep else 0.0
+            # on one CPU a polling mock only takes the time the host and the kernel need
+            multi_cpu = (os.cpu_count() or 1) > 1
+            spin_us = DEFAULT_RT_SPIN_US if rt and multi_cpu and not lockstep else 0.0
         run_mock(
             config,
             quiet=quiet,
