@@ -130,6 +130,8 @@ class ObserverDesign:
         ``[A | B]`` of the folded update ``s+ = A s + B [r, f, y]``.
     p_prior : ndarray
         Steady-state a priori error covariance (SI units).
+    q, r : ndarray
+        Process and measurement noise covariances the gain was designed for (SI units).
     """
 
     x_m: float
@@ -139,6 +141,8 @@ class ObserverDesign:
     gain: FloatArray
     update: FloatArray
     p_prior: FloatArray
+    q: FloatArray
+    r: FloatArray
 
     def spectral_radius(self) -> float:
         """Largest |eigenvalue| of the estimation error's transition (below 1: stable)."""
@@ -306,6 +310,8 @@ def design(
         gain=gain,
         update=np.ascontiguousarray(update),
         p_prior=p_prior,
+        q=q,
+        r=r,
     )
     if not out.spectral_radius() < 1.0:
         raise ModelError(f"observer: the filter at x = {x_m} m is not stable")
