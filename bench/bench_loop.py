@@ -87,12 +87,16 @@ def main() -> int:
     ap.add_argument("--plain-mock", action="store_true")
     ap.add_argument("--mock-spin-us", type=float, default=None)
     ap.add_argument("--answer-spin-us", type=float, default=None)
+    ap.add_argument("--watchdog-ms", type=float, default=None,
+                    help="the mock drives' watchdog (default theirs, 5 ms)")  # fmt: skip
     args = ap.parse_args()
     channel = args.channel or f"bench-loop-{uuid.uuid4().hex[:8]}"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
     if args.mock_spin_us is not None:
         mock_args += ["--spin-us", str(args.mock_spin_us)]
+    if args.watchdog_ms is not None:
+        mock_args += ["--watchdog-ms", str(args.watchdog_ms)]
     mock = subprocess.Popen(
         [sys.executable, "-m", "firmware_mock", "-i", args.interface, "-c", channel, *mock_args],
         env=env,

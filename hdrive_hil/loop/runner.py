@@ -41,6 +41,9 @@ __all__ = ["LoopOptions", "RunInterruptedError", "RunResult", "StartError", "run
 
 #: Time kept free before the spin tail when writing the frame log in a cycle's slack.
 _LOG_MARGIN_S = 100e-6
+#: Longest wait for the answers of one enable/fault-reset cycle in real time: the drives are
+#: not powered yet, so a slow bus (user-mode-linux answers in 1-10 ms) costs nothing there.
+_SEQUENCE_ANSWER_WAIT_S = 0.02
 #: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
 _CURRENT_STEP_A = 1e-3
 
@@ -174,7 +177,7 @@ def run_move(
         # one zero-current cycle first: a fault reset only where an answer shows a fault, and
         # an enable decided by the answers' bits, so a lockstep run always spends the same
         # number of setpoints (plant cycles) before the move
-        wait = timeout if lockstep else None
+        wait = timeout if lockstep else max(3.0 * dt, _SEQUENCE_ANSWER_WAIT_S)
         first = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout or dt)
         try:
             if first.fault.any() or not first.complete:
