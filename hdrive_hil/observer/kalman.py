@@ -19,6 +19,7 @@ place.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -45,6 +46,13 @@ CURRENT_STEP_A = 1e-3
 GRID_STEP_M = 0.01
 #: The grid extends this far beyond the plan's X range (tracking error, overshoot).
 GRID_MARGIN_M = 0.01
+
+
+@functools.lru_cache(maxsize=2048)
+def _cached_design(
+    params: HDriveParams, x_m: float, dt_s: float, tuning: ObserverTuning
+) -> ObserverDesign:
+    return design(params, x_m, dt_s, tuning)
 
 
 class Estimate:
@@ -120,7 +128,6 @@ class Observer:
             cogging=tuning.known_cogging,
             ripple=tuning.known_ripple,
         )
-        self._cache: dict[float, ObserverDesign] = {}
         nm = tuning.n_meas
         self._nm = nm
         self._nz = N_STATES + N_INPUTS + nm
@@ -143,13 +150,9 @@ class Observer:
 
     # -- before the move -------------------------------------------------------------------
     def design_at(self, x_m: float) -> ObserverDesign:
-        """The filter designed at ``x_m`` (cached)."""
-        key = round(float(x_m), 9)
-        d = self._cache.get(key)
-        if d is None:
-            d = design(self.params, key, self.dt_s, self.tuning)
-            self._cache[key] = d
-        return d
+        """The filter designed at ``x_m`` (cached across observers: the designs are pure
+        functions of the parameters, the period, the tuning and ``x_m``)."""
+        return _cached_design(self.params, round(float(x_m), 9), self.dt_s, self.tuning)
 
     def prepare(self, plan: Any) -> None:
         """Design the gains on the X grid over ``plan``'s X range (a
