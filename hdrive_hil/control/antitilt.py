@@ -133,9 +133,13 @@ def _first_order(c: float, k: float, u: FloatArray, t: FloatArray) -> tuple[Floa
     return z, (u - k * z) / c
 
 
-def _current(force_n: FloatArray, pos_m: FloatArray, motor: MotorParams) -> FloatArray:
+def _current(
+    force_n: FloatArray, pos_m: FloatArray, motor: MotorParams, cogging: bool
+) -> FloatArray:
     """Current that makes the motor's thrust ``force_n`` at ``pos_m`` (inverse of the model's
-    thrust law: ripple divides, cogging subtracts)."""
+    thrust law: ripple divides, cogging subtracts; ``cogging=False`` leaves both out)."""
+    if not cogging:
+        return np.asarray(force_n / motor.k_f_n_per_a)
     th = math.pi * pos_m / motor.pole_pitch_m
     cog = motor.cogging_n * np.sin(2.0 * th + motor.cogging_phase_rad)
     ripple = 1.0 + motor.ripple_6th * np.cos(6.0 * (th + motor.phase_offset_rad))
@@ -172,6 +176,7 @@ def antitilt_feedforward(
     lead_s: float,
     oversample: int = 20,
     antitilt: bool = True,
+    cogging: bool = True,
 ) -> Feedforward:
     """The anti-tilt inverse dynamics of ``plan`` (see the module docstring).
 
@@ -230,11 +235,11 @@ def antitilt_feedforward(
         yd = ybd + ed
         ydd = np.gradient(yd, t)
         force = float(m[row][row]) * ydd + f + friction_force(yd, params.friction(axis))
-        currents.append(_current(force, y, params.motor(axis)))
+        currents.append(_current(force, y, params.motor(axis), cogging))
         refs.append(y[: n * oversample : oversample])
         vrefs.append(yd[: n * oversample : oversample])
     force_x = m[5][5] * xdd + m[5][4] * ubdd + friction_force(xd, params.friction("x"))
-    currents.append(_current(np.broadcast_to(force_x, t.shape), x, params.motor_x))
+    currents.append(_current(np.broadcast_to(force_x, t.shape), x, params.motor_x, cogging))
     refs.append(x[: n * oversample : oversample])
     vrefs.append(xd[: n * oversample : oversample])
     cur = np.stack([_window_mean(ci, oversample, n, lead_s, dt) for ci in currents])
