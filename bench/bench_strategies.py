@@ -2,10 +2,12 @@
 
 Offline and deterministic (:func:`hdrive_hil.control.offline.closed_loop`: 10 kHz plant, 1 kHz
 control, one-cycle delay, 1 mA / 1 um quantisation, 1.5 kHz current loops, 4 A).  Prints, per
-strategy and move, the peak true beam yaw, the peak encoder skew |Y1 - Y2|, the RMS tracking
-error of the gantry point and the largest current, for the nominal plant and a plant perturbed
-by ``--perturb`` (seed ``--seed``); then how many of ``--seeds`` perturbed plants x moves each
-strategy keeps stable, and the cost of one ``update`` call (target: a few us per axis).
+strategy (the four baselines and ``observer``) and move, the peak true beam yaw, the peak
+encoder skew |Y1 - Y2|, the RMS tracking error of the gantry point and the largest current, for
+the nominal plant and a plant perturbed by ``--perturb`` (seed ``--seed``); then how many of
+``--seeds`` perturbed plants x moves each strategy keeps stable, and the cost of one ``update``
+call (median and p99; the observer strategy's target: median under 50 us, aim 20) and of its
+``prepare``.
 
     python bench/bench_strategies.py [--perturb 0.1] [--seed 0] [--seeds 10]
 """
@@ -14,6 +16,8 @@ from __future__ import annotations
 
 import argparse
 import time
+
+import numpy as np
 
 from hdrive_hil.control.moves import standard_moves
 from hdrive_hil.control.offline import closed_loop
@@ -71,21 +75,30 @@ def main() -> None:
         )
         print(f"{s:14s} {ok:3d} / {len(plants) * len(moves)}   (target: all)")
 
-    print("\nper-cycle update cost (y_x90 plan, best of 5 passes)")
+    print("\nper-cycle update cost (y_x90 plan, median and p99 of single calls, best of 5 passes)")
     plan = y90.plan(DT_S, SETTLE_S)
     meas = Measurement()
-    for s in STRATEGIES:
-        strat = make_strategy(s)
+    variants = [(s, {}) for s in STRATEGIES] + [("observer", {"observer": False})]
+    for s, opts in variants:
+        strat = make_strategy(s, **opts)
+        t0 = time.perf_counter()
         strat.prepare(plan, params, DT_S)
-        best = float("inf")
+        prep = time.perf_counter() - t0
+        best = (float("inf"), float("inf"))
+        clock = time.perf_counter_ns
         for _ in range(5):
             strat.reset()
             upd = strat.update
-            t0 = time.perf_counter()
+            cost = np.empty(plan.n)
             for k in range(plan.n):
+                t1 = clock()
                 upd(k, meas)
-            best = min(best, (time.perf_counter() - t0) / plan.n)
-        print(f"{s:14s} update {best * 1e6:5.1f} us/cycle   (target: a few us per axis)")
+                cost[k] = clock() - t1
+            best = min(best, (float(np.median(cost)), float(np.percentile(cost, 99))))
+        label = s + ("" if not opts else " (no Kalman)")
+        target = "   (target: median < 50 us, aim 20)" if s == "observer" else ""
+        print(f"{label:24s} update median {best[0] / 1e3:5.1f} us  p99 {best[1] / 1e3:5.1f} us"
+              f"  prepare {prep * 1e3:6.1f} ms{target}")  # fmt: skip
 
 
 if __name__ == "__main__":
