@@ -49,7 +49,7 @@ import numpy as np
 
 from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.trajectory import Plan
-from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, tune
+from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, retune_axis, tune
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import HDriveParams
 
@@ -311,9 +311,32 @@ class CrossCoupled(Independent):
 
 @_register
 class Decoupled(Strategy):
-    """Mean position and skew (yaw times d) as two axes (Aerotech-style), plus X."""
+    """Mean position and skew (yaw times d) as two axes (Aerotech-style), plus X.
+
+    Parameters
+    ----------
+    skew_bandwidth_hz : float
+        Bandwidth of the skew (yaw) axis.  Tuned with the same care as the others: an
+        engineer setting up a decoupled gantry raises the yaw axis as far as it stays robust,
+        because at the shared 30 Hz it is half as stiff against the load split as two
+        independent loops (which give the yaw mode twice the common mode's gain).  50 Hz is
+        the highest that kept all 60 runs of 6 moves x 10 plants perturbed by 0.1 settled
+        (55 Hz lost some); it yaws 16 % less than independent on ``y_x90`` (97.7 against
+        115.8 urad), against twice as much at 30 Hz.
+    """
 
     name = "decoupled"
+
+    def __init__(self, *args: Any, skew_bandwidth_hz: float = 50.0, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.skew_bandwidth_hz = skew_bandwidth_hz
+
+    def tune(self, params: HDriveParams, dt_s: float) -> MachineTuning:
+        """The shared tuning with the skew axis at :attr:`skew_bandwidth_hz`."""
+        shared = super().tune(params, dt_s)
+        return dataclasses.replace(
+            shared, skew=retune_axis(shared.skew, dt_s, self.skew_bandwidth_hz)
+        )
 
     def build(self, tuning: MachineTuning) -> None:
         """Mean axis with the ``y`` tuning, skew axis with ``skew``, X with ``x``."""

@@ -52,6 +52,7 @@ __all__ = [
     "D_FILTER_RATIO",
     "NOTCH_Q",
     "MachineTuning",
+    "retune_axis",
     "structural_resonances",
     "tune",
     "tune_axis",
@@ -109,6 +110,19 @@ def tune_axis(
         d_filter_hz=min(D_FILTER_RATIO * bandwidth_hz, 0.45 * fs),
         i_max_a=i_max_a,
         dt_s=dt_s,
+    )
+
+
+def retune_axis(axis: AxisTuning, dt_s: float, bandwidth_hz: float) -> AxisTuning:
+    """``axis`` tuned by the same rule for another bandwidth (same mass, K_f, notches, limit)."""
+    return tune_axis(
+        axis.name,
+        axis.mass_kg,
+        axis.k_f_n_per_a,
+        dt_s,
+        bandwidth_hz,
+        tuple(f for f, _ in axis.notches),
+        axis.i_max_a,
     )
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hdrive_hil.control.axis import AxisController
-from hdrive_hil.control.moves import standard_moves
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move, standard_moves
 from hdrive_hil.control.offline import OfflineResult, closed_loop
 from hdrive_hil.control.strategies import STRATEGIES, Measurement, make_strategy
 from hdrive_hil.control.tuning import structural_resonances, tune, tune_axis
@@ -148,9 +148,13 @@ def test_independent_yaw_matches_the_reference_figure(nominal, moves) -> None:  
 
 def test_yaw_follows_the_differential_stiffness(nominal) -> None:  # type: ignore[no-untyped-def]
     yaw = {s: nominal[(s, "y_x90")].peak_yaw_rad for s in STRATEGIES}
-    # decoupled tunes the yaw axis for its own (smaller) inertia at the same bandwidth: less
-    # differential stiffness than two independent loops, hence more yaw; the skew loop adds some
-    assert yaw["decoupled"] > 1.5 * yaw["independent"]
+    # decoupled's yaw axis at the shared 30 Hz has half the differential stiffness of two
+    # independent loops, hence twice the yaw; raised to 50 Hz (its default, the fair setting)
+    # it is stiffer than them; the cross-coupled skew loop adds some stiffness
+    plan = load_move(STANDARD_MOVES_DIR / "y_x90.toml", load_params()).plan(DT, SETTLE_S)
+    soft = closed_loop(make_strategy("decoupled", skew_bandwidth_hz=30.0), plan, load_params())
+    assert soft.peak_yaw_rad > 1.5 * yaw["independent"]
+    assert yaw["decoupled"] < yaw["independent"]
     assert yaw["cross-coupled"] < yaw["independent"]
 
 
