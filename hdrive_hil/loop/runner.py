@@ -29,6 +29,7 @@ from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link import sequences
+from hdrive_hil.link.answers import Answers
 from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.realtime import Pacer, prepare_realtime, restore_realtime
@@ -72,6 +73,9 @@ class LoopOptions:
         Ask for SCHED_FIFO, affinity, mlockall and no GC (real time only).
     start_tolerance_m : float
         Largest distance of any axis from the move's start before moving.
+    start_timeout_s : float
+        How long the drives may take to answer a first setpoint (a mock inside
+        user-mode-linux takes seconds to start).
     settle_cycles : int
         Zero-current cycles after enabling, before the move (the first answers).
     limits : SupervisorLimits
@@ -82,6 +86,7 @@ class LoopOptions:
     answer_window: float = 0.8
     realtime_setup: bool = True
     start_tolerance_m: float = 0.002
+    start_timeout_s: float = 10.0
     settle_cycles: int = 3
     limits: SupervisorLimits = field(default_factory=SupervisorLimits)
 
@@ -105,6 +110,28 @@ class RunResult:
 def _quantise(currents: tuple[float, float, float]) -> tuple[float, float, float]:
     q = _CURRENT_STEP_A
     return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
+
+
+def _first_answers(link: HostLink, start_timeout_s: float, wait_s: float) -> Answers:
+    """Zero-current NONE setpoints until all three drives answer one (a mock still starting
+    does not see the first ones; a lockstep mock advances only for those it answers, so the
+    run stays deterministic).
+
+    Raises
+    ------
+    StartError
+        No complete answer within ``start_timeout_s``.
+    """
+    end = time.monotonic() + start_timeout_s
+    while True:
+        answers = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=wait_s)
+        if answers.complete:
+            return answers
+        if time.monotonic() >= end:
+            raise StartError(
+                f"the drives do not answer: {', '.join(answers.missing)} silent for "
+                f"{start_timeout_s:g} s"
+            )
 
 
 def _check_start(meas: Measurement, plan: Plan, tol_m: float) -> None:
@@ -178,9 +205,9 @@ def run_move(
         # an enable decided by the answers' bits, so a lockstep run always spends the same
         # number of setpoints (plant cycles) before the move
         wait = timeout if lockstep else max(3.0 * dt, _SEQUENCE_ANSWER_WAIT_S)
-        first = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout or dt)
+        first = _first_answers(link, options.start_timeout_s, wait if wait is not None else dt)
         try:
-            if first.fault.any() or not first.complete:
+            if first.fault.any():
                 sequences.fault_reset(link, answer_wait_s=wait)
             sequences.enable(link, answer_wait_s=wait)
         except HdriveError as err:

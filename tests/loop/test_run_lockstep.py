@@ -38,7 +38,7 @@ def test_run_lockstep_over_the_bus_equals_simulate(interface: str, unique_channe
         env=env, stderr=subprocess.DEVNULL, cwd=REPO,
     )  # fmt: skip
     try:
-        time.sleep(1.5 if interface == "loopback" else 4.0)
+        time.sleep(1.0)  # run_move then waits up to 10 s for a first complete answer
         bus = run_on_bus(RunSpec(move, "cross-coupled"), interface, channel, lockstep=True)
     finally:
         mock.terminate()

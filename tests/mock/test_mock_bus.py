@@ -405,25 +405,29 @@ def test_bus_down_takes_vcan0_down_and_up(mock_host) -> None:
         "--watchdog-ms", "0", "--faults", "bus-down:t=0.3,for=0.5", interface="socketcan"
     )
     flags = Path("/sys/class/net/vcan0/flags")
+    truth_id = host.proto.codec("Truth_Beam").frame_id
     down_at = up_at = last = None
     gaps = []
-    # plant time runs at most as fast as the wall clock (slower in a loaded one-CPU guest)
+    # plant time runs at most as fast as the wall clock (slower in a loaded one-CPU guest).
+    # Gaps are measured on the frames' kernel receive timestamps (wall clock): this reader is
+    # slower than the frames inside user-mode-linux and drains a backlog from its socket, so
+    # the time it reads a frame says nothing about when the frame was on the bus.
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline and not (up_at and last and last > up_at):
         is_up = bool(int(flags.read_text(), 16) & 0x1)
         if not is_up and down_at is None:
-            down_at = time.monotonic()
+            down_at = time.time()
         if is_up and down_at is not None and up_at is None:
-            up_at = time.monotonic()
+            up_at = time.time()
         try:
-            frame = host.recv(0.01)
+            msg = host.bus.recv(0.01)
         except TransportError:  # reading a downed interface may fail
             time.sleep(0.01)
             continue
-        if frame is not None and frame[1] == "Truth_Beam":
+        if msg is not None and msg.arbitration_id == truth_id:
             if last is not None:
-                gaps.append(frame[0] - last)
-            last = frame[0]
+                gaps.append(msg.timestamp - last)
+            last = msg.timestamp
     assert down_at is not None, "vcan0 never went down"
     assert up_at is not None, "vcan0 never came up again"
     assert last is not None and last > up_at, "no frames after the bus came back"
