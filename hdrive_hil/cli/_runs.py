@@ -32,7 +32,7 @@ def run_options(func: F) -> F:
             ),
             click.option(
                 "--strategy",
-                default="independent",
+                default="observer",
                 show_default=True,
                 metavar="NAME",
                 help="Coupling strategy: independent, master-slave, cross-coupled, decoupled, "

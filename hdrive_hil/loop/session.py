@@ -47,7 +47,7 @@ class RunSpec:
     """
 
     move: Path
-    strategy: str = "independent"
+    strategy: str = "observer"
     params: Path | None = None
     log: Path | None = None
 
