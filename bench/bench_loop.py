@@ -2,17 +2,13 @@
 
 Starts the real-time mock (``hdrive-hil mock``, a separate process) on a fresh loopback bus and
 runs the loop against it at ``--rate`` Hz for ``--seconds`` seconds holding the machine at home
-with the ``independent`` strategy (a hold is the longest "move" the loop can be given; the
-cycle's work is the same as during a move).  Prints one line per figure with its target
-(issue 9): lateness p50/p99/p99.9/max, missed deadlines, answers lost, round trip, compute
-time, and how the run ended.  A run the supervisor stops (two answers of one axis missing in a
-row, a drive's watchdog fault) says so: on a machine with scheduling stalls longer than the
-drives' 5 ms watchdog that is the fail-safe outcome, not a benchmark error.
-
-The mock runs as a real-time process too (``--rt``: SCHED_FIFO 40, below the loop's 50, and
-polling for each setpoint from shortly before it is due) pinned to another CPU than the loop's
-(the loop takes the last one), as a drive's firmware answers in microseconds; ``--plain-mock``
-runs it as an ordinary process that sleeps in its receive (what the bench measured first).
+with ``--strategy`` (default ``observer``, the heaviest cycle: Kalman observer included; a hold
+is the longest "move" the loop can be given, and the cycle's work is the same as in a move).
+Prints one line per figure with its target (issue 9): lateness p50/p99/p99.9/max, missed
+deadlines, answers lost, round trip, compute time, and how the run ended.  A run the
+supervisor stops (two answers of one axis missing in a row, a drive's watchdog fault) says so:
+on a machine with scheduling stalls longer than the drives' 5 ms watchdog that is the
+fail-safe outcome, not a benchmark error.
 
 Options: ``--seconds S`` (default 60), ``--rate HZ`` (default 1000), ``--no-rt`` (the loop on
 SCHED_OTHER), ``--plain-mock``, ``--mock-spin-us US``, ``--answer-spin-us US`` (the loop's
@@ -81,6 +77,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--strategy", default="observer")
     ap.add_argument("--no-rt", action="store_true")
     ap.add_argument("--interface", default="loopback")
     ap.add_argument("--channel", default=None)
@@ -117,7 +114,7 @@ def main() -> int:
             m0 = _cpu_s(mock.pid)
             result = run_move(
                 link,
-                make_strategy("independent"),
+                make_strategy(args.strategy),
                 plan,
                 params,
                 LoopOptions(realtime_setup=not args.no_rt),
