@@ -1,5 +1,6 @@
-"""The baseline table (``python bench/bench_baselines.py``): the four industrial strategies on
-the standard move set, nominal and perturbed, through ``simulate`` and ``run --lockstep``.
+"""The baseline table (``python bench/bench_baselines.py``): the four industrial strategies and
+``observer`` on the standard move set, nominal and perturbed, through ``simulate`` and
+``run --lockstep``.
 
 Every strategy shares one axis tuning (``docs/control.md``), so the rows differ only in the
 coupling.  ``simulate`` runs the loop against the mock's machine in this process;
@@ -9,7 +10,7 @@ waypoint).  The two must give identical records (timing fields aside); the scrip
 they do.
 
 Options: ``--perturb F`` (default 0.1: a second table on that plant, seed ``--seed``),
-``--no-bus`` (only ``simulate``), ``--moves NAME,...``.
+``--no-bus`` (only ``simulate``), ``--moves NAME,...``, ``--strategies NAME,...``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from hdrive_hil.control.moves import STANDARD_MOVES_DIR
 from hdrive_hil.loop.session import RunSpec, run_on_bus, simulate
 
 REPO = Path(__file__).resolve().parents[1]
-STRATEGIES = ("independent", "master-slave", "cross-coupled", "decoupled")
+STRATEGIES = ("independent", "master-slave", "cross-coupled", "decoupled", "observer")
 TIMING = ("missed_deadlines", "lateness_us", "compute_us")
 
 
@@ -65,6 +66,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-bus", action="store_true")
     ap.add_argument("--moves", default="")
+    ap.add_argument("--strategies", default=",".join(STRATEGIES))
     args = ap.parse_args()
     moves = sorted(STANDARD_MOVES_DIR.glob("*.toml"))
     if args.moves:
@@ -77,7 +79,7 @@ def main() -> int:
         print(f"\n{title} (controller tuned on the nominal parameters)")
         print(f"{'strategy':<14} {'move':<11} {'yaw urad':>9} {'skew um':>9} {'rms um':>9} "
               f"{'i_max A':>6}  end")  # fmt: skip
-        for strategy in STRATEGIES:
+        for strategy in args.strategies.split(","):
             for move in moves:
                 rec = simulate(RunSpec(move, strategy), perturb=perturb, seed=seed).record
                 line = _row(move.stem, rec)
