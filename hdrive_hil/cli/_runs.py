@@ -20,7 +20,8 @@ EXIT_INTERRUPTED = 130
 
 
 def run_options(func: F) -> F:
-    """``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``."""
+    """``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``, ``--repeat``,
+    ``--learn``."""
     for decorator in reversed(
         [
             click.option(
@@ -56,10 +57,30 @@ def run_options(func: F) -> F:
             click.option(
                 "--json", "as_json", is_flag=True, help="Print the result record as JSON."
             ),
+            click.option(
+                "--repeat",
+                type=click.IntRange(min=1, max=50),
+                default=1,
+                show_default=True,
+                help="Run the move N times on the same machine (a return move between runs); "
+                "the record's 'repetitions' holds every run's, the rest is the last run's.",
+            ),
+            click.option(
+                "--learn",
+                is_flag=True,
+                help="Identify the motor constants, X carriage mass, friction and cogging from "
+                "the recorded runs between repetitions (needs --repeat 2 or more).",
+            ),
         ]
     ):
         func = decorator(func)
     return func
+
+
+def check_repeat(repeat: int, learn: bool) -> None:
+    """``--learn`` needs more than one run to learn between."""
+    if learn and repeat < 2:
+        raise click.UsageError("--learn needs --repeat 2 or more (it learns between runs)")
 
 
 def report(record: dict[str, Any], as_json: bool) -> None:
@@ -67,6 +88,12 @@ def report(record: dict[str, Any], as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(record, indent=2))
     else:
+        for i, rep in enumerate(record.get("repetitions", [])[:-1], start=1):
+            yaw = rep["peak_yaw_rad"]
+            click.echo(
+                f"run {i}: {'completed' if rep['completed'] else 'STOPPED'}, peak yaw "
+                f"{'-' if yaw is None else f'{yaw * 1e6:.4g} urad'}"
+            )
 
         def num(key: str, scale: float, unit: str) -> str:
             v = record[key]

@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from hdrive_hil.cli._common import FiniteFloat, bus_options, user_errors
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED, report, run_options
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED, check_repeat, report, run_options
 
 
 def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
@@ -44,6 +44,8 @@ def run(
     params_path: Path | None,
     log_path: Path | None,
     as_json: bool,
+    repeat: int,
+    learn: bool,
     rate_hz: float | None,
     lockstep: bool,
     no_rt: bool,
@@ -59,7 +61,8 @@ def run(
 
         if lockstep and rate_hz is not None:
             raise click.UsageError("--rate cannot be used with --lockstep")
-        spec = RunSpec(move_path, strategy, params_path, log_path)
+        check_repeat(repeat, learn)
+        spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
         old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:
             result = run_on_bus(

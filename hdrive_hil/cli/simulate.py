@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from hdrive_hil.cli._common import FiniteFloat, user_errors
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED, report, run_options
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED, check_repeat, report, run_options
 
 
 @click.command("simulate")
@@ -34,6 +34,8 @@ def simulate(
     params_path: Path | None,
     log_path: Path | None,
     as_json: bool,
+    repeat: int,
+    learn: bool,
     perturb: float,
     seed: int,
     faults: str,
@@ -49,7 +51,8 @@ def simulate(
         from hdrive_hil.loop.session import RunSpec
         from hdrive_hil.loop.session import simulate as simulate_run
 
-        spec = RunSpec(move_path, strategy, params_path, log_path)
+        check_repeat(repeat, learn)
+        spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
         try:
             result = simulate_run(spec, perturb=perturb, seed=seed, faults=faults)
         except RunInterruptedError as err:

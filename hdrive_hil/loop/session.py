@@ -1,6 +1,12 @@
 """One run from files and names: what ``simulate`` and ``run`` (and later ``sweep`` and the
 pytest plugin) call.  Loads the parameters and the move, builds the strategy, opens the link
 (to an emulated machine in this process, or to a bus), runs the loop, writes the logs.
+
+With ``repeat > 1`` the same move runs ``repeat`` times on the same machine over the same link;
+between two repetitions a return move (the plan from the move's last waypoint back to its
+start, same strategy, not recorded) brings the machine back where the move starts.  With
+``learn`` the parameters the strategy is prepared with are identified from every recorded
+repetition so far (:func:`hdrive_hil.control.learning.identify`) before the next one.
 """
 
 from __future__ import annotations
@@ -13,8 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from hdrive_hil.control.learning import identify
 from hdrive_hil.control.moves import load_move
-from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.control.strategies import Strategy, make_strategy
+from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.machines import open_machine
@@ -22,10 +30,16 @@ from hdrive_hil.loop.record import SIGNALS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
 from hdrive_hil.model.params import HDriveParams, load_params
 
-__all__ = ["RunSpec", "run_on_bus", "simulate", "write_logs"]
+__all__ = ["MAX_REPEAT", "RunSpec", "return_plan", "run_on_bus", "simulate", "write_logs"]
 
 #: Time after the last waypoint the loop keeps running (the settling is part of the result).
 SETTLE_S = 0.2
+#: Most repetitions of one move.
+MAX_REPEAT = 50
+#: Limits of the return move between repetitions (gentle: it is not measured).
+_RETURN_V_MPS = 0.5
+_RETURN_A_MPS2 = 2.0
+_RETURN_J_MPS3 = 100.0
 
 
 @dataclass(frozen=True)
@@ -43,13 +57,31 @@ class RunSpec:
         them too).
     log : Path or None
         Raw frame log (python-can writer, format from the suffix); the decoded signal log
-        (``<stem>.signals.csv``) and the result record (``<stem>.json``) go beside it.
+        (``<stem>.signals.csv``, of the last repetition) and the result record
+        (``<stem>.json``) go beside it.
+    repeat : int
+        Runs of the move on the same machine (1..:data:`MAX_REPEAT`).
+    learn : bool
+        Identify the strategy's parameters from the recorded runs between repetitions.
+
+    Raises
+    ------
+    HdriveError
+        ``repeat`` outside its range, or ``learn`` with a single run.
     """
 
     move: Path
     strategy: str = "observer"
     params: Path | None = None
     log: Path | None = None
+    repeat: int = 1
+    learn: bool = False
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.repeat <= MAX_REPEAT:
+            raise HdriveError(f"--repeat {self.repeat} is outside 1..{MAX_REPEAT}")
+        if self.learn and self.repeat < 2:
+            raise HdriveError("--learn needs --repeat 2 or more (it learns between repetitions)")
 
 
 def _prepare(spec: RunSpec, dt_s: float) -> tuple[HDriveParams, Any, Any]:
@@ -83,8 +115,8 @@ def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str 
     ):
         if not math.isclose(link.cycle_s, link_dt):
             plan = load_move(spec.move, params).plan(link.cycle_s, settle_s=SETTLE_S)
-        result = _logged(spec, lambda: run_move(link, strategy, plan, params,
-                                                 LoopOptions(lockstep=True)))  # fmt: skip
+        options = LoopOptions(lockstep=True)
+        result = _logged(spec, lambda: _repetitions(spec, link, strategy, plan, params, options))
     return result
 
 
@@ -114,7 +146,58 @@ def run_on_bus(
             link.answer_timeout_s = link.cycle_s
         params, plan, strategy = _prepare(spec, link.cycle_s)
         options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup)
-        result = _logged(spec, lambda: run_move(link, strategy, plan, params, options))
+        result = _logged(spec, lambda: _repetitions(spec, link, strategy, plan, params, options))
+    return result
+
+
+def return_plan(plan: Plan, dt_s: float) -> Plan:
+    """A gentle move from ``plan``'s last sample back to its first (the next repetition's
+    start), sampled every ``dt_s`` with the same settling time."""
+    end = (float(plan.pos_m[2, -1]), float(plan.pos_m[0, -1]))
+    start = Waypoint(float(plan.pos_m[2, 0]), float(plan.pos_m[0, 0]), _RETURN_V_MPS,
+                     _RETURN_A_MPS2, _RETURN_J_MPS3)  # fmt: skip
+    return sample(Trajectory.through([start], home=end, name="return"), dt_s, SETTLE_S)
+
+
+def _repetitions(
+    spec: RunSpec,
+    link: HostLink,
+    strategy: Strategy,
+    plan: Plan,
+    params: HDriveParams,
+    options: LoopOptions,
+) -> RunResult:
+    """Run the move ``spec.repeat`` times (return moves between, learning if asked); the
+    result is the last repetition's, its record gains ``repetitions`` (one result record per
+    run) and, when learning, ``learned`` (the identified values each run was prepared with).
+
+    A repetition that does not complete (a safety stop) ends the series: its result is
+    returned.
+    """
+    result = run_move(link, strategy, plan, params, options)
+    if spec.repeat == 1:
+        return result
+    results = [result]
+    learned: list[dict[str, float] | None] = [None]
+    back = return_plan(plan, link.cycle_s)
+    model = params
+    values: dict[str, float] | None = None
+    while len(results) < spec.repeat and result.completed:
+        if spec.learn:
+            ident = identify([r.rows for r in results], params, link.cycle_s)
+            model, values = ident.params, ident.values
+        homing = run_move(link, strategy, back, model, options)
+        if not homing.completed:
+            result = homing
+            result.record["reason"] = f"return move: {homing.record['reason']}"
+            break
+        result = run_move(link, strategy, plan, model, options)
+        results.append(result)
+        learned.append(values)
+    reps = [dict(r.record) for r in results]
+    result.record["repetitions"] = reps
+    if spec.learn:
+        result.record["learned"] = learned
     return result
 
 
