@@ -1,26 +1,38 @@
 """The ``observer`` strategy: the model's anti-tilt feedforward, the shared axis loops on the
-deflection-corrected carriage references, and yaw damping on the estimated beam yaw.
+deflection-corrected carriage references, a skew axis, yaw damping and the Kalman observer's
+differential disturbance as feedforward.
 
 Per cycle (plain floats: everything else is prepared by :func:`antitilt_feedforward`)::
 
     i_y1 = C_y(ref_y1 - y1) + ff_y1          ref_yi = plan Y + joint deflection e_i
     i_y2 = C_y(ref_y2 - y2) + ff_y2          ff: the inverse dynamics per motor, led
     i_x  = C_x(ref_x - x)   + ff_x
-    u    = g kd_skew d yaw_rate_est           yaw damping, a differential current
+    s    = (ref_y2 - y2 - (ref_y1 - y1)) / 2  deflection-corrected skew error
+    u    = g kd_skew d yaw_rate               yaw damping, a differential current
+         - (C_s(s) - C_y(s))                  skew axis instead of the pair's differential
+         + LP((d_y2 - d_y1) / 2) / K_f        observer's differential disturbance
     (i_y1, i_y2) = clamp(i_y1 + u, i_y2 - u)
 
 ``C_y``, ``C_x`` are the shared tuning's axes (:func:`tune`), unchanged, so the comparison with
-the baselines is fair; ``kd_skew`` is the derivative gain of the shared ``skew`` axis.  Two
-details make the loops agree with the feedforward instead of fighting it: the velocity
-reference passes through the same low-pass the axis applies to the measured velocity (else
-every acceleration reads as a velocity error worth a quarter of the feedforward), and the Y
-encoders are read at the centre of their count (they floor: + half a count), so at rest both
-carriages settle on the same count edge instead of anywhere within a count (the yaw floor).
+the baselines is fair; ``kd_skew`` is the derivative gain of the shared ``skew`` axis.  The
+two Y loops act on the skew with ``C_y``; ``C_s - C_y`` replaces that by ``C_s``, the
+``skew`` axis retuned to ``skew_bandwidth_hz`` (decoupled's 50 Hz, the same rule and notches):
+in mean/skew coordinates the Y pair is then decoupled's two axes, with the model's
+feedforward.  ``d_y1``, ``d_y2`` are the observer's disturbance forces on the Y motor axes
+(what the model does not explain: on a real machine mostly the motor constants' mismatch,
+REFERENCE.md 6), low-passed at ``disturbance_lp_hz`` and fed back differentially: a
+disturbance observer on the yaw.  Two details make the loops agree with the feedforward
+instead of fighting it: the velocity reference passes through the same low-pass the axis
+applies to the measured velocity (else every acceleration reads as a velocity error worth a
+quarter of the feedforward), and the Y encoders are read at the centre of their count (they
+floor: + half a count), so at rest both carriages settle on the same count edge instead of
+anywhere within a count (the yaw floor).
 
 The yaw estimate is the deflection-corrected encoder skew
 ``((y2 - ref_y2) - (y1 - ref_y1)) / 2 d`` and its rate from the encoder velocities; with
 ``observer=True`` (default) the Kalman observer (:mod:`hdrive_hil.observer`) runs beside,
-fed the currents of the previous cycle, and its yaw is what :attr:`yaw_est_rad` reports; with
+fed the currents that acted during the cycle each measurement closes (those returned two
+updates before), and its yaw is what :attr:`yaw_est_rad` reports; with
 ``yaw_from_observer=True`` its yaw rate also drives the damping (docs/control.md: not better).
 """
 
@@ -40,7 +52,7 @@ from hdrive_hil.control.strategies import (
     _register,
 )
 from hdrive_hil.control.trajectory import Plan
-from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning
+from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, retune_axis
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.observer import Observer
@@ -60,7 +72,8 @@ def _filtered(values: list[float], tuning: AxisTuning) -> list[float]:
 
 @_register
 class ObserverStrategy(Strategy):
-    """Anti-tilt feedforward from the model plus yaw damping (see the module docstring).
+    """Anti-tilt feedforward from the model, skew axis, yaw damping, disturbance feedforward
+    (see the module docstring).
 
     Parameters
     ----------
@@ -68,10 +81,19 @@ class ObserverStrategy(Strategy):
         As every strategy (the shared tuning; default lead of the bus path).
     antitilt : bool
         False switches the anti-tilt term off: the feedforward splits a rigid load equally
-        (no differential force, no deflection difference) and there is no yaw damping.
+        (no differential force, no deflection difference), and there is no yaw feedback (no
+        damping, skew axis or disturbance feedforward): the shared loops alone.
     yaw_damping : float
         Differential damping on the estimated yaw rate, in units of the ``skew`` axis's
         derivative gain.
+    skew_bandwidth_hz : float or None
+        Bandwidth of the skew axis that replaces the Y loops' differential action (``None``:
+        keep the pair's ``C_y``).
+    disturbance_ff : float
+        Gain on the observer's low-passed differential disturbance (0: off).  Needs the
+        observer, which then runs whatever ``observer`` says.
+    disturbance_lp_hz : float
+        Corner of the first-order low-pass on that disturbance.
     observer : bool
         Run the Kalman observer beside (its yaw is the recorded estimate).
     yaw_from_observer : bool
@@ -89,6 +111,14 @@ class ObserverStrategy(Strategy):
     #: Yaw damping: the largest of 0.3, 0.5, 0.7, 1.0 that kept every standard move stable on
     #: the nominal plant and six 10 % perturbed ones (docs/control.md).
     DEFAULT_YAW_DAMPING = 1.0
+    #: Skew axis: decoupled's bandwidth (50 Hz, the highest its own yaw axis keeps robust).
+    DEFAULT_SKEW_BANDWIDTH_HZ = 50.0
+    #: Disturbance feedforward: full compensation, 20 Hz.  Both settled all 180 runs of
+    #: 6 moves x 30 plants perturbed by 0.1, and so did gain 1.5 (yaw up to 40 urad against
+    #: 26.5): gain 1 is the best with margin; a 10 Hz low-pass lags the jerk phase, 40 Hz
+    #: passes more noise for no gain (docs/control.md).
+    DEFAULT_DISTURBANCE_FF = 1.0
+    DEFAULT_DISTURBANCE_LP_HZ = 20.0
 
     def __init__(
         self,
@@ -102,24 +132,42 @@ class ObserverStrategy(Strategy):
         cogging: bool = True,
         encoder_count_m: float = ENCODER_COUNT_M,
         oversample: int = 20,
+        skew_bandwidth_hz: float | None = DEFAULT_SKEW_BANDWIDTH_HZ,
+        disturbance_ff: float = DEFAULT_DISTURBANCE_FF,
+        disturbance_lp_hz: float = DEFAULT_DISTURBANCE_LP_HZ,
     ) -> None:
         super().__init__(bandwidth_hz, ff_lead_s)
         if not (math.isfinite(yaw_damping) and yaw_damping >= 0):
             raise ControlError(f"observer: yaw_damping must be >= 0, got {yaw_damping}")
+        if not (math.isfinite(disturbance_ff) and disturbance_ff >= 0):
+            raise ControlError(f"observer: disturbance_ff must be >= 0, got {disturbance_ff}")
+        for what, hz in (("skew_bandwidth_hz", skew_bandwidth_hz),
+                         ("disturbance_lp_hz", disturbance_lp_hz)):  # fmt: skip
+            if hz is not None and not (math.isfinite(hz) and hz > 0):
+                raise ControlError(f"observer: {what} must be > 0, got {hz}")
         if not (math.isfinite(encoder_count_m) and encoder_count_m >= 0):
             raise ControlError(f"observer: encoder_count_m must be >= 0, got {encoder_count_m}")
         self.antitilt = antitilt
         self.yaw_damping = yaw_damping if antitilt else 0.0
-        self.use_observer = observer or yaw_from_observer
+        self.skew_bandwidth_hz = skew_bandwidth_hz if antitilt else None
+        self.disturbance_ff = disturbance_ff if antitilt else 0.0
+        self.disturbance_lp_hz = disturbance_lp_hz
+        self.use_observer = observer or yaw_from_observer or self.disturbance_ff > 0.0
         self.yaw_from_observer = yaw_from_observer
         self.cogging = cogging
         self.half_count_m = 0.5 * encoder_count_m
         self.oversample = oversample
+        #: the skew axis C_s and C_y on the skew (taken back out), or None
+        self.skew: tuple[AxisController, AxisController] | None = None
+        self.dlp: Biquad | None = None  # low-pass of the differential disturbance
+        self.dist_scale = 0.0
+        self.vskew_mps: list[float] = []
         self.ff: Feedforward | None = None
         self.ff_a: list[list[float]] = []
         self.vdef_mps: list[list[float]] = []
         self.observer: Observer | None = None
-        self._applied = [0.0, 0.0, 0.0]
+        self._applied = [0.0, 0.0, 0.0]  # what update(k - 2) returned: acted before meas k
+        self._last: Currents = (0.0, 0.0, 0.0)  # what update(k - 1) returned
         self._started = False
 
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
@@ -146,6 +194,11 @@ class ObserverStrategy(Strategy):
             for row, c in zip(self.vdef_mps, (self.c1, self.c2, self.cx), strict=True)
         ]
         self.ff_a = ff.current_a.tolist()
+        if self.skew is not None:
+            vd = self.vdef_mps
+            self.vskew_mps = _filtered(
+                [0.5 * (b - a) for a, b in zip(vd[0], vd[1], strict=True)], self.skew[0].tuning
+            )
         self.observer = None
         if self.use_observer:
             self.observer = Observer(params, dt_s)
@@ -153,25 +206,41 @@ class ObserverStrategy(Strategy):
         self.reset()
 
     def build(self, tuning: MachineTuning) -> None:
-        """Y1, Y2 with the ``y`` axis, X with ``x``; the yaw damping from ``skew``."""
+        """Y1, Y2 with the ``y`` axis, X with ``x``; the yaw damping from ``skew``, the skew
+        axis retuned from it, the disturbance low-pass."""
         self.c1 = AxisController(tuning.y)
         self.c2 = AxisController(tuning.y)
         self.cx = AxisController(tuning.x)
         self.lim = tuning.y.i_max_a
         self.half_span = 1.0 / (2.0 * tuning.joint_offset_m)
         self.damp = self.yaw_damping * tuning.skew.kd_a_s_per_m * tuning.joint_offset_m
+        self.skew = None
+        if self.skew_bandwidth_hz is not None:
+            c_s = AxisController(retune_axis(tuning.skew, tuning.dt_s, self.skew_bandwidth_hz))
+            self.skew = (c_s, AxisController(tuning.y))
+        self.dlp = None
+        if self.disturbance_ff > 0.0:
+            self.dlp = Biquad(first_order_lowpass(self.disturbance_lp_hz, 1.0 / tuning.dt_s))
+            self.dist_scale = self.disturbance_ff / tuning.y.k_f_n_per_a
 
     def reset(self) -> None:
         """Zero every controller; the observer restarts at the next measurement."""
         self.c1.reset()
         self.c2.reset()
         self.cx.reset()
+        if self.skew is not None:
+            self.skew[0].reset()
+            self.skew[1].reset()
+        if self.dlp is not None:
+            self.dlp.reset()
         self.yaw_est_rad = 0.0
         self._applied[:] = (0.0, 0.0, 0.0)
+        self._last = (0.0, 0.0, 0.0)
         self._started = False
 
     def update(self, k: int, meas: Measurement) -> Currents:
-        """Axis loops on the corrected references, feedforward, yaw damping."""
+        """Axis loops on the corrected references, feedforward, then the differential
+        current: yaw damping, skew axis, disturbance feedforward."""
         i = self._index(k)
         r, v, f = self.ref_m, self.vref_mps, self.ff_a
         pm, pv = meas.pos_m, meas.vel_mps
@@ -196,7 +265,17 @@ class ObserverStrategy(Strategy):
         else:
             self.yaw_est_rad = ((p1 - r2) - (p0 - r1)) * hs
         u = self.damp * yaw_rate
+        skew = self.skew
+        if skew is not None:
+            sr, sm, svm = 0.5 * (r2 - r1), 0.5 * (p1 - p0), 0.5 * (pv[1] - pv[0])
+            u -= skew[0].update(sr, self.vskew_mps[i], 0.0, sm, svm)
+            u += skew[1].update(sr, 0.5 * (v[1][i] - v[0][i]), 0.0, sm, svm)
+        dlp = self.dlp
+        if dlp is not None and obs is not None:
+            dn = obs.estimate.disturbance_n
+            u += self.dist_scale * dlp.update(0.5 * (dn[1] - dn[0]))
         lim = self.lim
         out = (_clamp(i1 + u, lim), _clamp(i2 - u, lim), ix)
-        self._applied[:] = out
+        self._applied[:] = self._last
+        self._last = out
         return out

@@ -24,8 +24,10 @@ MOVES = sorted(p.stem for p in STANDARD_MOVES_DIR.glob("*.toml"))
 OFF_CENTRE = [m for m in MOVES if m != "y_x0"]
 #: Required peak-yaw ratio to ``independent`` on the nominal plant (the issue's target).
 MIN_RATIO = 20.0
-#: Seeds of the 10 % perturbed plant on which the observer must beat every baseline.
-PERTURB_SEEDS = (0, 1)
+#: Seeds of the 10 % perturbed plant on which the observer must beat every baseline: 0, 1 and
+#: 4 and 5, the largest Y motor-constant mismatches of seeds 0-5 (all six pass; four keep the
+#: file under 90 s).
+PERTURB_SEEDS = (0, 1, 4, 5)
 
 
 def _run(move: str, strategy: str, perturb: float = 0.0, seed: int = 0) -> dict[str, object]:
@@ -44,8 +46,16 @@ def test_registered_with_its_options() -> None:
     assert "observer" in STRATEGIES
     s = make_strategy("observer", antitilt=False)
     assert s.antitilt is False and s.yaw_damping == 0.0
+    assert s.skew_bandwidth_hz is None and s.disturbance_ff == 0.0
+    on = make_strategy("observer", observer=False)
+    assert on.skew_bandwidth_hz == 50.0 and on.disturbance_ff == 1.0
+    assert on.use_observer  # the disturbance feedforward needs it
     with pytest.raises(ControlError, match="yaw_damping"):
         make_strategy("observer", yaw_damping=-1.0)
+    with pytest.raises(ControlError, match="disturbance_ff"):
+        make_strategy("observer", disturbance_ff=math.nan)
+    with pytest.raises(ControlError, match="skew_bandwidth_hz"):
+        make_strategy("observer", skew_bandwidth_hz=0.0)
 
 
 @pytest.mark.parametrize("move", OFF_CENTRE)
@@ -73,12 +83,12 @@ def test_nominal_skew_and_current_limits(nominal, move: str) -> None:  # type: i
     assert float(rec["rms_tracking_error_m"]) < 30e-6
 
 
-#: (seed, move, baseline) where a baseline yaws less on the perturbed plant, known and open
-#: (issue 10): with X at the centre the perturbed plant's yaw comes from the two Y motor
-#: constants' mismatch, not the load split, and the fairly tuned decoupled baseline (its yaw
-#: axis at 50 Hz) resists it more stiffly than the observer strategy's yaw damping.  The test
-#: is strict: a loss not listed fails, and so does a listed one that is gone.
-KNOWN_LOSSES: frozenset[tuple[int, str, str]] = frozenset({(0, "y_x0", "decoupled")})
+#: (seed, move, baseline) where a baseline yaws less on the perturbed plant.  None since the
+#: skew axis and the observer's differential disturbance feedforward (issue 10: the yaw from
+#: the Y motor constants' mismatch; before them decoupled won y_x0 on seed 0 and y_x0, y_x50,
+#: diagonal on seeds 4 and 5).  The test is strict: a loss not listed fails, and so does a
+#: listed one that is gone.
+KNOWN_LOSSES: frozenset[tuple[int, str, str]] = frozenset()
 
 
 @pytest.mark.parametrize("seed", PERTURB_SEEDS)
