@@ -78,7 +78,9 @@ def main() -> None:
     print("\nper-cycle update cost (y_x90 plan, median and p99 of single calls, best of 5 passes)")
     plan = y90.plan(DT_S, SETTLE_S)
     meas = Measurement()
-    variants = [(s, {}) for s in STRATEGIES] + [("observer", {"observer": False})]
+    variants = [(s, {}) for s in STRATEGIES] + [
+        ("observer", {"observer": False, "disturbance_ff": 0.0})  # the Kalman filter's share
+    ]
     for s, opts in variants:
         strat = make_strategy(s, **opts)
         t0 = time.perf_counter()
