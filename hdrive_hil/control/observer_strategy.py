@@ -170,6 +170,13 @@ class ObserverStrategy(Strategy):
         self._last: Currents = (0.0, 0.0, 0.0)  # what update(k - 1) returned
         self._started = False
 
+    def use_identified_model(self) -> None:
+        """With identified parameters the disturbance feedforward is dropped: the model now
+        carries the forces it estimated, and what is left of it is its estimation noise and
+        lag, which sets a floor of its own (measured, 5 learned repetitions with --perturb
+        0.1: peak yaw 14 urad with it, 7.5 without, on y_x90 seed 0 and diagonal seed 1)."""
+        self.disturbance_ff = 0.0
+
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
         """The shared tuning, the anti-tilt inverse of ``plan``, the observer's gains."""
         super().prepare(plan, params, dt_s)

@@ -136,6 +136,12 @@ class Strategy(ABC):
         self.build(self.tuning)
         self.reset()
 
+    def use_identified_model(self) -> None:
+        """The parameters of the next :meth:`prepare` were identified on this machine (a
+        learning session calls this): a strategy may drop what only made up for a wrong
+        model.  The baselines use no model: nothing changes for them."""
+        return None
+
     def tune(self, params: HDriveParams, dt_s: float) -> MachineTuning:
         """The shared tuning (a strategy of the next issue may refine it)."""
         return tune(params, dt_s, self.bandwidth_hz)

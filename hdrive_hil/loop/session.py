@@ -186,6 +186,7 @@ def _repetitions(
         if spec.learn:
             ident = identify([r.rows for r in results], params, link.cycle_s)
             model, values = ident.params, ident.values
+            strategy.use_identified_model()
         homing = run_move(link, strategy, back, model, options)
         if not homing.completed:
             result = homing

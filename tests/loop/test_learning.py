@@ -86,12 +86,15 @@ def test_learned_observer_10x_below_independent(
     learned: dict[tuple[str, int], RunResult], move: str, seed: int
 ) -> None:
     """After 5 learned repetitions the observer's peak yaw is at least 10x below independent's
-    (repeated, not learning) on the same perturbed plant; the first run is not."""
+    (repeated, not learning) on the same perturbed plant, and well below its own first run."""
     ind = simulate(RunSpec(_move(move), "independent", repeat=2), perturb=PERTURB, seed=seed)
     reps = learned[(move, seed)].record["repetitions"]
     assert len(reps) == REPEAT and all(r["completed"] for r in reps)
     yaw_ind = ind.record["peak_yaw_rad"]
-    assert yaw_ind / reps[0]["peak_yaw_rad"] < 10.0  # without learning the target is missed
+    # learning matters: the identified model (and the disturbance feedforward it makes
+    # unnecessary, ObserverStrategy.use_identified_model) brings the yaw well below the first
+    # run's, which the observer's disturbance feedforward alone holds at 12-20 urad
+    assert reps[-1]["peak_yaw_rad"] < 0.7 * reps[0]["peak_yaw_rad"]
     assert yaw_ind / reps[-1]["peak_yaw_rad"] >= 10.0
     for r in reps:
         assert r["max_current_a"] < 4.0 and r["peak_skew_m"] < 1e-3
