@@ -20,12 +20,10 @@ from typing import Any
 
 from firmware_mock.config import MockConfig
 from firmware_mock.emulator import Emulator, EmulatorStats, StopFlag
-from firmware_mock.faults import parse_faults
 from firmware_mock.plant import build_machine
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.model.dynamics import rest_state
 from hdrive_hil.protocol import load_protocol
-from hdrive_hil.protocol.enums import FaultCode
 from hdrive_hil.transport import open_transport
 
 __all__ = ["InProcessMock"]
@@ -72,7 +70,6 @@ class InProcessMock:
         faults: str = "",
         watchdog_s: float = 1.0,
         channel: str | None = None,
-        **_ignored: Any,
     ) -> None:
         self.channel = channel or f"hdrive-sim-{uuid.uuid4().hex[:12]}"
         self.config = MockConfig(
@@ -100,7 +97,6 @@ class InProcessMock:
         machine = build_machine(config.plant_params, config.perturb, config.seed, config.plant_dt_s)
         y0, x0 = self.start_m
         machine.plant.reset(rest_state(machine.params, y0, x0))
-        parse_faults(config.faults, {c.name: int(c) for c in FaultCode})  # before the bus
         self._transport = open_transport("virtual", self.channel)
         try:
             emulator = Emulator(config, proto, self._transport, machine=machine)

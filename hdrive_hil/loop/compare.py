@@ -13,8 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hdrive_hil.control.moves import load_move
+from hdrive_hil.control.strategies import STRATEGIES, make_strategy
 from hdrive_hil.loop.runner import RunResult
 from hdrive_hil.loop.session import RunSpec, simulate
+from hdrive_hil.model.params import load_params
 
 __all__ = ["BASELINE", "Comparison", "compare", "default_strategies"]
 
@@ -24,8 +27,6 @@ BASELINE = "independent"
 
 def default_strategies() -> list[str]:
     """Every registered strategy, the baseline first."""
-    from hdrive_hil.control.strategies import STRATEGIES
-
     names = sorted(STRATEGIES)
     return [BASELINE, *[n for n in names if n != BASELINE]]
 
@@ -79,10 +80,6 @@ def compare(
 
     Every name and move file is checked before the first run (one-line errors).
     """
-    from hdrive_hil.control.moves import load_move
-    from hdrive_hil.control.strategies import make_strategy
-    from hdrive_hil.model.params import load_params
-
     names = list(dict.fromkeys(strategies)) if strategies else default_strategies()
     if BASELINE not in names:
         names.insert(0, BASELINE)

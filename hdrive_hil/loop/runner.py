@@ -204,8 +204,8 @@ def run_move(
         # one zero-current cycle first: a fault reset only where an answer shows a fault, and
         # an enable decided by the answers' bits, so a lockstep run always spends the same
         # number of setpoints (plant cycles) before the move
-        wait = timeout if lockstep else max(3.0 * dt, _SEQUENCE_ANSWER_WAIT_S)
-        first = _first_answers(link, options.start_timeout_s, wait if wait is not None else dt)
+        wait = options.lockstep_timeout_s if lockstep else max(3.0 * dt, _SEQUENCE_ANSWER_WAIT_S)
+        first = _first_answers(link, options.start_timeout_s, wait)
         try:
             if first.fault.any():
                 sequences.fault_reset(link, answer_wait_s=wait)
@@ -227,7 +227,11 @@ def run_move(
         currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
         pos, vel = meas.pos_m, meas.vel_mps
         lost0 = link.stats.missing
-        t0 = pacer.start(clock() + dt) if not lockstep else clock()
+        # what depends on k alone is recorded once, not in the cycle (rows.n says how far)
+        rows.t_s[:] = plan.t_s
+        rows.ref_m[:] = plan.pos_m.T
+        if not lockstep:
+            pacer.start(clock() + dt)
         try:
             for k in range(n):
                 if lockstep:
@@ -240,8 +244,6 @@ def run_move(
                 # the row first (with the answers as they came), so that the cycle that
                 # makes the supervisor stop is in the record too
                 rows.current_a[k] = currents
-                rows.t_s[k] = k * dt
-                rows.ref_m[k] = plan.pos_m[:, k]
                 rows.pos_m[k] = answers.pos_m
                 rows.vel_mps[k] = answers.vel_mps
                 rows.arrived[k] = answers.arrived
@@ -264,7 +266,6 @@ def run_move(
             completed = True
         finally:
             stats.missed_deadlines = pacer.missed
-            del t0
     except SafetyStopError as err:
         reason = str(err)
     except KeyboardInterrupt as err:

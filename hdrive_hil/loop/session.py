@@ -29,6 +29,8 @@ from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.record import SIGNALS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
 from hdrive_hil.model.params import HDriveParams, load_params
+from hdrive_hil.protocol import load_protocol
+from hdrive_hil.protocol.timing import cycle_time_s
 
 __all__ = ["MAX_REPEAT", "RunSpec", "return_plan", "run_on_bus", "simulate", "write_logs"]
 
@@ -99,8 +101,8 @@ def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str 
     ``perturb`` with ``seed``) serving an in-process virtual bus, so the record equals that of
     ``run --lockstep`` against the mock process with the same options, timing fields aside.
     """
-    link_dt = 1e-3
-    params, plan, strategy = _prepare(spec, link_dt)
+    proto = load_protocol()
+    params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
     start = (float(plan.pos_m[0, 0]), float(plan.pos_m[2, 0]))
     with (
         open_machine(
@@ -111,10 +113,8 @@ def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str 
             start_m=start,
             faults=faults,
         ) as machine,
-        HostLink.open(machine.interface, machine.channel, log_path=spec.log) as link,
+        HostLink.open(machine.interface, machine.channel, proto=proto, log_path=spec.log) as link,
     ):
-        if not math.isclose(link.cycle_s, link_dt):
-            plan = load_move(spec.move, params).plan(link.cycle_s, settle_s=SETTLE_S)
         options = LoopOptions(lockstep=True)
         result = _logged(spec, lambda: _repetitions(spec, link, strategy, plan, params, options))
     return result
