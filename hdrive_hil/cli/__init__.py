@@ -21,10 +21,17 @@ from hdrive_hil.cli._common import OneLineErrors
 COMMANDS: dict[str, str] = {
     "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
     "compare": "hdrive_hil.cli.compare:compare",
+    "config": "hdrive_hil.cli.config:config",
+    "demo": "hdrive_hil.cli.demo:demo",
     "dump": "hdrive_hil.cli.dump:dump",
     "frf": "hdrive_hil.cli.frf:frf",
+    "identify": "hdrive_hil.cli.identify:identify",
+    "kemf": "hdrive_hil.cli.kemf:kemf",
+    "plot": "hdrive_hil.cli.plot:plot",
+    "replay": "hdrive_hil.cli.replay:replay",
     "run": "hdrive_hil.cli.run:run",
     "simulate": "hdrive_hil.cli.simulate:simulate",
+    "sweep": "hdrive_hil.cli.sweep:sweep",
 }
 
 #: Entry-point group through which installed packages add commands ("name = module:attr"):
