@@ -1,0 +1,93 @@
+"""``hdrive-hil demo`` end to end over CAN against the mock process (loopback emulation here),
+and the mock process's lifetime on every way out."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import can
+import pytest
+from click.testing import CliRunner
+
+from hdrive_hil.cli import cli
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR
+from hdrive_hil.demo.run import pick_bus, run_demo
+from hdrive_hil.loop.mockproc import MockProcess, MockStartError
+from hdrive_hil.loop.session import RunSpec, simulate
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_runs_the_moves_over_can_and_writes_summary_plots_and_logs(
+    tmp_path: Path, unique_channel: str
+) -> None:
+    moves = [STANDARD_MOVES_DIR / "y_x90.toml", STANDARD_MOVES_DIR / "y_x0.toml"]
+    result = run_demo(
+        tmp_path / "out", moves=moves, realtime=False, kemf_axis=None,
+        bus=("loopback", unique_channel),
+    )  # fmt: skip
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    rows = {r["move"]: r for r in summary["moves"]}
+    # X at 90 % of its half stroke: the observer must yaw far less than independent
+    assert rows["y_x90"]["completed"]
+    assert rows["y_x90"]["yaw_ratio"] >= 20.0
+    # X centred: the baseline itself is at the resolution, so no ratio is claimed
+    assert rows["y_x0"]["yaw_independent_rad"] < 1e-8
+    assert rows["y_x0"]["yaw_ratio"] is None
+    # over CAN against the mock process, the record is the one simulate gives in-process
+    offline = simulate(RunSpec(moves[0], "observer"))
+    bus = result.run("y_x90", "observer").record
+    for key in ("cycles", "peak_yaw_rad", "peak_skew_m", "rms_tracking_error_m", "max_current_a"):
+        assert bus[key] == offline.record[key], key
+    # a plot per move, PNG; a raw log per run that python-can reads, with its record beside it
+    assert [Path(p).name for p in summary["plots"]] == ["y_x90.png", "y_x0.png"]
+    for p in summary["plots"]:
+        assert Path(p).read_bytes()[:8] == PNG
+    for run in summary["runs"]:
+        log = Path(run["log"])
+        ids = {m.arbitration_id for m in can.LogReader(log)}
+        assert {0x010, 0x011, 0x012, 0x013} <= ids  # setpoints and the three encoders
+        assert json.loads(log.with_suffix(".json").read_text())["cycles"] == run["cycles"]
+
+
+def test_demo_refuses_a_folder_that_holds_a_demo(tmp_path: Path) -> None:
+    (tmp_path / "summary.json").write_text("{}")
+    res = CliRunner().invoke(cli, ["demo", "--out", str(tmp_path), "--no-realtime", "--no-kemf"])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1].startswith("hdrive-hil: error: ")
+    assert "already holds a demo" in res.output
+
+
+def test_demo_stops_the_mock_when_interrupted(tmp_path: Path, unique_channel: str) -> None:
+    """Ctrl-C after the first run: the mock process is stopped (the leak checker fails the
+    test if any child process is left) and what was written stays."""
+    seen: list[str] = []
+
+    def progress(msg: str) -> None:
+        seen.append(msg)
+        if msg.startswith("[1/"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(
+            tmp_path, moves=[STANDARD_MOVES_DIR / "y_x50.toml"], realtime=False,
+            kemf_axis=None, bus=("loopback", unique_channel), progress=progress,
+        )  # fmt: skip
+    assert (tmp_path / "logs" / "y_x50_independent.blf").stat().st_size > 0
+
+
+def test_mock_process_that_cannot_start_is_a_one_line_error(unique_channel: str) -> None:
+    with pytest.raises(MockStartError, match="exited with code 2 while starting: .*--perturb"):
+        MockProcess("loopback", unique_channel, perturb=5.0).start()
+
+
+def test_pick_bus_prefers_an_up_vcan0(tmp_path: Path) -> None:
+    assert pick_bus(tmp_path)[0] == "loopback"
+    (tmp_path / "vcan0").mkdir()
+    (tmp_path / "vcan0" / "operstate").write_text("unknown\n")
+    (tmp_path / "vcan0" / "flags").write_text("0x41\n")
+    assert pick_bus(tmp_path) == ("socketcan", "vcan0")
+    (tmp_path / "vcan0" / "operstate").write_text("down\n")
+    (tmp_path / "vcan0" / "flags").write_text("0x40\n")
+    assert pick_bus(tmp_path)[0] == "loopback"
