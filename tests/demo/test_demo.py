@@ -78,7 +78,7 @@ def test_demo_stops_the_mock_when_interrupted(tmp_path: Path, unique_channel: st
 
 
 def test_mock_process_that_cannot_start_is_a_one_line_error(unique_channel: str) -> None:
-    with pytest.raises(MockStartError, match="exited with code 2 while starting: .*--perturb"):
+    with pytest.raises(MockStartError, match=r"exited with code 2 while starting: .*--perturb"):
         MockProcess("loopback", unique_channel, perturb=5.0).start()
 
 
