@@ -1,0 +1,132 @@
+"""One run of a campaign: the same code as ``hdrive-hil simulate``.
+
+A campaign is every (move, strategy, seed) combination; seed ``k`` is ``simulate --perturb F
+--seed k``.  :func:`run_task` is what a Dask worker executes: it calls
+:func:`hdrive_hil.loop.session.simulate` and returns the result record with the move, strategy
+and seed in front, so a sweep's row is exactly ``simulate``'s record (the reproducibility the
+campaign rests on).  Pure data in and out: a :class:`RunTask` pickles to a few hundred bytes,
+and the worker loads the move and parameters itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hdrive_hil.control.moves import load_move
+from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.errors import HdriveError
+from hdrive_hil.loop.session import RunSpec, simulate
+from hdrive_hil.model.params import load_params
+
+__all__ = ["BASELINE", "MAX_SEEDS", "RunTask", "make_tasks", "run_task", "strategy_names"]
+
+#: The strategy every ratio is taken against (always part of a campaign).
+BASELINE = "independent"
+#: Most seeds per (move, strategy).
+MAX_SEEDS = 100_000
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One run: a move file, a strategy, a plant perturbation and its seed.
+
+    Attributes
+    ----------
+    move : str
+        Move file path (a string: the worker may run in another process or on another host
+        that shares the file system).
+    strategy : str
+        Strategy name.
+    seed : int
+        Seed of the perturbation (``simulate --seed``).
+    perturb : float
+        Relative perturbation of the plant (``simulate --perturb``).
+    params : str or None
+        Machine parameter file (default: the shipped one).
+    """
+
+    move: str
+    strategy: str
+    seed: int
+    perturb: float
+    params: str | None = None
+
+    @property
+    def move_name(self) -> str:
+        """The move's name in the tables (its file stem, as ``compare`` names it)."""
+        return Path(self.move).stem
+
+    def label(self) -> str:
+        """``move / strategy / seed k``: how a failure is reported."""
+        return f"{self.move_name} / {self.strategy} / seed {self.seed}"
+
+
+def run_task(task: RunTask) -> dict[str, Any]:
+    """Run ``task`` through :func:`simulate` and return its row.
+
+    Returns
+    -------
+    dict
+        ``move`` (the file stem), ``strategy``, ``seed``, then every field of the result
+        record, unchanged.
+    """
+    spec = RunSpec(Path(task.move), task.strategy, Path(task.params) if task.params else None)
+    result = simulate(spec, perturb=task.perturb, seed=task.seed)
+    record = dict(result.record)
+    record.pop("strategy", None)
+    return {"move": task.move_name, "strategy": task.strategy, "seed": task.seed, **record}
+
+
+def strategy_names(strategies: Sequence[str]) -> list[str]:
+    """The requested strategies in order, without repeats, the baseline first if missing
+    (every ratio needs it on the same seeds)."""
+    names = list(dict.fromkeys(strategies))
+    if BASELINE not in names:
+        names.insert(0, BASELINE)
+    return names
+
+
+def make_tasks(
+    moves: Sequence[Path],
+    strategies: Sequence[str],
+    *,
+    perturb: float,
+    seeds: int,
+    params: Path | None = None,
+) -> list[RunTask]:
+    """Every (move, strategy, seed) combination, after checking every input once.
+
+    Every strategy name, the parameter file and every move file (against the stroke and
+    limits) are checked here, before anything is submitted, so bad input fails as one line
+    and not as thousands of failed tasks.
+
+    Raises
+    ------
+    HdriveError
+        An unknown strategy, an unreadable or invalid move or parameter file, ``seeds``
+        outside 1..:data:`MAX_SEEDS`, or no move.
+    """
+    if not moves:
+        raise HdriveError("a sweep needs at least one --move")
+    if not 1 <= seeds <= MAX_SEEDS:
+        raise HdriveError(f"--seeds {seeds} is outside 1..{MAX_SEEDS}")
+    names = strategy_names(strategies)
+    for name in names:
+        make_strategy(name)
+    nominal = load_params(params)
+    unique_moves = list(dict.fromkeys(Path(m) for m in moves))
+    stems = [m.stem for m in unique_moves]
+    if len(set(stems)) != len(stems):
+        raise HdriveError("two move files share a name; the tables name moves by file stem")
+    for move in unique_moves:
+        load_move(move, nominal)
+    param_str = str(params) if params is not None else None
+    return [
+        RunTask(str(move), name, seed, perturb, param_str)
+        for move in unique_moves
+        for name in names
+        for seed in range(seeds)
+    ]
