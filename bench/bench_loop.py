@@ -24,6 +24,8 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,7 @@ import numpy as np
 from hdrive_hil.control.strategies import make_strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.link import HostLink
-from hdrive_hil.loop.runner import LoopOptions, run_move
+from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
 from hdrive_hil.model.params import load_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,7 +64,8 @@ def _wait_for_mock(
     end = time.monotonic() + timeout_s
     while link.stats.heartbeats + link.stats.status == 0:
         if mock.poll() is not None or time.monotonic() > end:
-            raise SystemExit(f"bench_loop: the mock did not come up: {mock.stderr.read()[-500:]}")
+            tail = mock.stderr.read()[-500:] if mock.stderr else ""
+            raise SystemExit(f"bench_loop: the mock did not come up: {tail}")
         link.poll(0.1)
     link.poll(settle_s)
 
@@ -73,9 +76,8 @@ def _other_cpu() -> list[str]:
     return ["--cpu", str(allowed[0])] if len(allowed) > 1 else []
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0)
+def add_loop_options(ap: argparse.ArgumentParser) -> None:
+    """The options bench_loop and bench_soak share (how the loop and the mock run)."""
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--strategy", default="observer")
     ap.add_argument("--no-rt", action="store_true")
@@ -86,7 +88,28 @@ def main() -> int:
     ap.add_argument("--answer-spin-us", type=float, default=None)
     ap.add_argument("--watchdog-ms", type=float, default=None,
                     help="the mock drives' watchdog (default theirs, 5 ms)")  # fmt: skip
-    args = ap.parse_args()
+
+
+@dataclass
+class HoldRun:
+    """What :func:`run_hold` measured."""
+
+    result: RunResult
+    plan: Plan
+    mock_args: list[str]
+    cpu: float  # host CPU over the run, fraction of one core
+    mock_cpu: float
+    mock_stderr: str
+    mock_pid: int
+    t_start_s: float  # monotonic, just before run_move
+    t_end_s: float
+
+
+def run_hold(
+    args: argparse.Namespace, seconds: float, on_mock: Callable[[int], None] | None = None
+) -> HoldRun:
+    """Start the mock, hold the machine at home for ``seconds`` through the real-time loop,
+    stop the mock.  ``on_mock(pid)`` is called once the mock answers (e.g. to sample it)."""
     channel = args.channel or f"bench-loop-{uuid.uuid4().hex[:8]}"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
@@ -104,11 +127,13 @@ def main() -> int:
         params = load_params(None)
         with HostLink.open(args.interface, channel) as link:
             _wait_for_mock(link, mock)
+            if on_mock is not None:
+                on_mock(mock.pid)
             link.cycle_s = 1.0 / args.rate
             link.answer_timeout_s = link.cycle_s
             if args.answer_spin_us is not None:
                 link.answer_spin_s = args.answer_spin_us * 1e-6
-            plan = hold_plan(args.seconds, link.cycle_s)
+            plan = hold_plan(seconds, link.cycle_s)
             t0 = time.process_time()
             w0 = time.monotonic()
             m0 = _cpu_s(mock.pid)
@@ -119,9 +144,9 @@ def main() -> int:
                 params,
                 LoopOptions(realtime_setup=not args.no_rt),
             )
-            wall = time.monotonic() - w0
-            cpu = (time.process_time() - t0) / wall
-            mock_cpu = (_cpu_s(mock.pid) - m0) / wall
+            w1 = time.monotonic()
+            cpu = (time.process_time() - t0) / (w1 - w0)
+            mock_cpu = (_cpu_s(mock.pid) - m0) / (w1 - w0)
     finally:
         mock.terminate()
         try:
@@ -129,11 +154,17 @@ def main() -> int:
         except subprocess.TimeoutExpired:
             mock.kill()
             _, err = mock.communicate()
+    return HoldRun(result, plan, mock_args, cpu, mock_cpu, err, mock.pid, w0, w1)
+
+
+def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") -> None:
+    """The lines of bench_loop: lateness, deadlines, answers, round trip, compute, the mock."""
+    result, plan, err = run.result, run.plan, run.mock_stderr
     r = result.record
     lat, comp = r["lateness_us"], r["compute_us"]
     rt = "SCHED_OTHER" if args.no_rt else "SCHED_FIFO if permitted"
-    rt += ", plain mock" if args.plain_mock else f", mock {' '.join(mock_args)}"
-    print(f"loop on {args.interface}: {args.rate:g} Hz, {r['cycles']} cycles of "
+    rt += ", plain mock" if args.plain_mock else f", mock {' '.join(run.mock_args)}"
+    print(f"{name} on {args.interface}: {args.rate:g} Hz, {r['cycles']} cycles of "
           f"{plan.n} ({r['cycles'] / args.rate:.1f} s), {rt}; ended: {r['reason']}")  # fmt: skip
     print(f"lateness : p50 {lat['p50']} us, p99 {lat['p99']} us (target < 50), "
           f"p99.9 {lat['p999']} us, max {lat['max']} us")  # fmt: skip
@@ -145,13 +176,21 @@ def main() -> int:
         t = result.timing.round_trip_us
         print(f"round trip: p50 {t['p50']} us, p99 {t['p99']} us, max {t['max']} us")
     print(f"compute  : p50 {comp['p50']} us (target < 50, aim 20), p99 {comp['p99']} us; "
-          f"CPU of one core: host {cpu:.2f}, mock {mock_cpu:.2f}")  # fmt: skip
+          f"CPU of one core: host {run.cpu:.2f}, mock {run.mock_cpu:.2f}")  # fmt: skip
     for line in err.splitlines():
         if "warning" in line and "falling behind" not in line:
             print(f"mock     : {line[:300]}")
     tail = [line for line in err.splitlines() if "stopped" in line]
     if tail:
         print(f"mock     : {tail[-1][:600]}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    add_loop_options(ap)
+    args = ap.parse_args()
+    print_figures(args, run_hold(args, args.seconds))
     return 0
 
 
