@@ -182,6 +182,7 @@ def record_bemf(
     stop: Callable[[], bool] | None = None,
     paced: bool = True,
     pole_pitch_m: float = 0.012,
+    start_timeout_s: float = 10.0,
 ) -> BemfRecording:
     """Record encoder position and line voltage of one axis in back-EMF measurement mode.
 
@@ -211,6 +212,9 @@ def record_bemf(
         run at its own pace).
     pole_pitch_m : float
         Nominal pole pitch, only for :attr:`BemfProgress.pitches`.
+    start_timeout_s : float
+        How long to wait for a first complete answer of the three drives (a drive still
+        starting does not see the first setpoints); not part of ``duration_s``.
 
     Returns
     -------
@@ -220,7 +224,7 @@ def record_bemf(
     Raises
     ------
     KemfError
-        Bad axis or duration.
+        Bad axis or duration; the drives do not answer within ``start_timeout_s``.
     TransportError
         A send or receive failed.
     """
@@ -236,6 +240,7 @@ def record_bemf(
     report_every = max(1, round(PROGRESS_EVERY_S / cycle_s))
     link.add_listener(message, collector)
     try:
+        _first_answers(link, mode, start_timeout_s)
         t_next = time.monotonic()
         for k in range(n_cycles):
             if stop is not None and stop():
@@ -264,6 +269,18 @@ def record_bemf(
     if progress is not None:
         progress(_progress(collector, pole_pitch_m))
     return collector.recording(name)
+
+
+def _first_answers(link: HostLink, mode: int, timeout_s: float) -> None:
+    end = time.monotonic() + timeout_s
+    while True:
+        answers = link.cycle(link.make_setpoint(control=Control.DISABLE, mode=mode),
+                             timeout_s=0.1)  # fmt: skip
+        if answers.complete:
+            return
+        if time.monotonic() >= end:
+            raise KemfError(f"the drives do not answer: {', '.join(answers.missing)} silent "
+                            f"for {timeout_s:g} s")  # fmt: skip
 
 
 def _progress(c: _Collector, pole_pitch_m: float) -> BemfProgress:
