@@ -1,0 +1,138 @@
+"""``replay`` rebuilds the result record from the raw frames alone (plus the plan), for every
+log format, over the in-process bus and over the loopback emulation against the mock
+process; ``plot`` draws a run; the logs open in cantools and python-can."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+from click.testing import CliRunner
+
+from hdrive_hil.cli.plot import plot
+from hdrive_hil.cli.replay import replay as replay_cmd
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR
+from hdrive_hil.loop.replay import FRAME_FIELDS, SIGNALS_REL_TOL, ReplayError, replay
+from hdrive_hil.loop.session import RunSpec, run_on_bus, simulate
+
+REPO = Path(__file__).resolve().parents[2]
+MOVE = STANDARD_MOVES_DIR / "y_x90.toml"
+
+
+def _frame_fields(record: dict) -> dict:
+    return {k: record[k] for k in FRAME_FIELDS}
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
+def test_replay_of_a_simulated_run_equals_its_record(tmp_path: Path, suffix: str) -> None:
+    log = tmp_path / f"run{suffix}"
+    result = simulate(RunSpec(MOVE, "independent", log=log))
+    assert result.completed
+    again = replay(log, move=MOVE)
+    # exact: the same decoded floats go through the same result_record
+    assert _frame_fields(again.record) == _frame_fields(result.record)
+    assert again.record["strategy"] == "independent"  # from run.json beside the log
+    assert again.record["peak_yaw_est_rad"] is None  # not on the bus
+    assert again.differences() == {}
+    assert again.record["peak_yaw_rad"] > 5e-5  # independent yaws: a real number, not 0
+    # without the move: the signal log's 9-digit reference, within SIGNALS_REL_TOL
+    approx = replay(log)
+    rms, rms0 = approx.record["rms_tracking_error_m"], result.record["rms_tracking_error_m"]
+    assert rms == pytest.approx(rms0, rel=SIGNALS_REL_TOL)
+    assert approx.differences() == {}
+
+
+def test_replay_reproduces_a_safety_stop(tmp_path: Path) -> None:
+    log = tmp_path / "stop.blf"
+    result = simulate(RunSpec(MOVE, "observer", log=log),
+                      faults="encoder-jump:axis=Y1,um=40000,t=0.5")  # fmt: skip
+    assert not result.completed and "SKEW" in result.record["reason"].upper()
+    again = replay(log, move=MOVE)
+    assert again.record["completed"] is False
+    assert again.record["reason"] == result.record["reason"]
+    assert _frame_fields(again.record) == _frame_fields(result.record)
+    assert again.record["cycles"] < 1000  # stopped at 0.5 s, not the whole move
+
+
+def test_replay_over_the_bus_against_the_mock_process(tmp_path: Path, unique_channel: str) -> None:
+    """run --lockstep over loopback against the mock process, logged as candump .log: the
+    replay equals the record, cantools decodes the file, can.LogReader reads it."""
+    log = tmp_path / "bus.log"
+    env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    mock = subprocess.Popen(
+        [sys.executable, "-m", "firmware_mock", "-i", "loopback", "-c", unique_channel,
+         "--lockstep", "--watchdog-ms", "2000"],
+        env=env, stderr=subprocess.DEVNULL, cwd=REPO,
+    )  # fmt: skip
+    try:
+        time.sleep(1.0)
+        result = run_on_bus(RunSpec(MOVE, "observer", log=log), "loopback", unique_channel,
+                            lockstep=True)  # fmt: skip
+    finally:
+        mock.terminate()
+        mock.wait(timeout=10)
+    assert result.completed
+    again = replay(log, move=MOVE)
+    assert _frame_fields(again.record) == _frame_fields(result.record)
+
+    with can.LogReader(log) as reader:
+        ids = [msg.arbitration_id for msg in reader]
+    assert len(ids) == again.frames
+    assert ids.count(0x010) > result.record["cycles"]  # one Setpoint per cycle, plus the sequences
+    decoded = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", str(REPO / "dbc" / "hdrive.dbc")],
+        stdin=log.open("rb"), capture_output=True, timeout=120, check=True,
+    ).stdout.decode()  # fmt: skip
+    assert decoded.count("Setpoint(") == ids.count(0x010)
+    assert "Truth_Beam(" in decoded and "Encoder_Y1(" in decoded
+
+
+def test_replay_cli_compares_with_the_logged_record(tmp_path: Path) -> None:
+    log = tmp_path / "cli.blf"
+    simulate(RunSpec(MOVE, "independent", log=log))
+    runner = CliRunner()
+    ok = runner.invoke(replay_cmd, [str(log), "--move", str(MOVE), "--json"])
+    assert ok.exit_code == 0, ok.output
+    logged = json.loads((tmp_path / "cli.json").read_text())
+    assert _frame_fields(json.loads(ok.output)) == _frame_fields(logged)
+    logged["max_current_a"] = 3.999  # a record that the frames contradict
+    (tmp_path / "cli.json").write_text(json.dumps(logged))
+    bad = runner.invoke(replay_cmd, [str(log), "--move", str(MOVE)])
+    assert bad.exit_code == 1
+    assert "max_current_a" in bad.output and "3.999" in bad.output
+    missing = runner.invoke(replay_cmd, [str(tmp_path / "none.blf")])
+    assert missing.exit_code == 2 and "does not exist" in missing.output
+
+
+def test_replay_rejects_a_corrupted_setpoint(tmp_path: Path) -> None:
+    log = tmp_path / "c.log"
+    simulate(RunSpec(MOVE, "independent", log=log))
+    lines = log.read_text().splitlines()
+    i = next(i for i, line in enumerate(lines) if " 010#" in line)
+    head, data = lines[i].split("#", 1)
+    lines[i] = f"{head}#{int(data[:2], 16) ^ 0xFF:02X}{data[2:]}"  # break the CRC byte
+    log.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ReplayError, match="E2E"):
+        replay(log, move=MOVE)
+
+
+def test_plot_writes_a_png_of_the_run(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    log = tmp_path / "p.blf"
+    simulate(RunSpec(MOVE, "observer", log=log))
+    out = tmp_path / "p.png"
+    res = CliRunner().invoke(plot, [str(log), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    png = out.read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+    assert (width, height) == (990, 1045)  # 9 x 9.5 in at 110 dpi: four panels
+    (tmp_path / "p.signals.csv").unlink()  # from the frames alone
+    res = CliRunner().invoke(plot, [str(log), "--out", str(tmp_path / "q.png")])
+    assert res.exit_code == 0 and "wrote" in res.output
