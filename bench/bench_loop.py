@@ -34,6 +34,7 @@ from hdrive_hil.control.strategies import make_strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.link import HostLink
 from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
+from hdrive_hil.loop.supervisor import SupervisorLimits
 from hdrive_hil.model.params import load_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,6 +89,9 @@ def add_loop_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--answer-spin-us", type=float, default=None)
     ap.add_argument("--watchdog-ms", type=float, default=None,
                     help="the mock drives' watchdog (default theirs, 5 ms)")  # fmt: skip
+    ap.add_argument("--max-missing", type=int, default=None,
+                    help="answers of one axis missing in a row that stop the run (default "
+                         "the supervisor's, 2)")  # fmt: skip
 
 
 @dataclass
@@ -103,6 +107,13 @@ class HoldRun:
     mock_pid: int
     t_start_s: float  # monotonic, just before run_move
     t_end_s: float
+
+
+def _loop_options(args: argparse.Namespace) -> LoopOptions:
+    if args.max_missing is None:
+        return LoopOptions(realtime_setup=not args.no_rt)
+    limits = SupervisorLimits(max_missing_in_row=args.max_missing)
+    return LoopOptions(realtime_setup=not args.no_rt, limits=limits)
 
 
 def run_hold(
@@ -142,7 +153,7 @@ def run_hold(
                 make_strategy(args.strategy),
                 plan,
                 params,
-                LoopOptions(realtime_setup=not args.no_rt),
+                _loop_options(args),
             )
             w1 = time.monotonic()
             cpu = (time.process_time() - t0) / (w1 - w0)

@@ -13,7 +13,9 @@ the record and the plan are allocated) and at the end, and the growth (target < 
 The project's VMs stall for 1-7 ms now and then; the mock's 5 ms setpoint watchdog then ends
 the run in a safety stop, which is the fail-safe outcome, not a benchmark error: the figures
 cover the cycles run and the first line says how the run ended.  ``--watchdog-ms 50`` gives
-the drives a longer watchdog, to measure the loop over the whole duration; its lines say so.
+the drives a longer watchdog and ``--max-missing 20`` the supervisor a longer patience for
+answers missing in a row (the machine holds still at home), to measure the loop over the whole
+duration; every line of such a run says so.
 """
 
 from __future__ import annotations
@@ -93,7 +95,12 @@ def main() -> int:
     args = ap.parse_args()
     seconds = args.minutes * 60.0
     warmup_s = args.warmup_s if args.warmup_s is not None else min(10.0, seconds / 10)
-    label = "" if args.watchdog_ms is None else f" (mock watchdog {args.watchdog_ms:g} ms)"
+    relaxed = []
+    if args.watchdog_ms is not None:
+        relaxed.append(f"mock watchdog {args.watchdog_ms:g} ms")
+    if args.max_missing is not None:
+        relaxed.append(f"stop after {args.max_missing} missing answers")
+    label = f" ({', '.join(relaxed)})" if relaxed else ""
     sampler: list[subprocess.Popen[str]] = []
 
     def start_sampler(mock_pid: int) -> None:
