@@ -51,7 +51,7 @@ MIN_FIT_QUALITY = 0.99
 #: Bootstrap replicas of the confidence interval.
 BOOTSTRAP_N = 400
 #: Points of the decimated copy used by the coarse pole-pitch search.
-_GRID_POINTS = 3000
+_GRID_POINTS = 2000
 _SQRT3 = math.sqrt(3.0)
 
 
@@ -236,10 +236,16 @@ def _harmonics(pos_m: np.ndarray, tau_m: float, fifth: bool) -> np.ndarray:
 
 
 def _solve(a: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least squares with column scaling; coefficients and residual sum of squares."""
-    scale = np.linalg.norm(a, axis=0)
+    """Least squares through the normal equations of the unit-norm columns (fast for tall
+    matrices; the columns here are few and far from collinear); coefficients and residual
+    sum of squares."""
+    scale = np.sqrt(np.einsum("ij,ij->j", a, a))
     scale[scale == 0.0] = 1.0
-    coef, *_ = np.linalg.lstsq(a / scale, y, rcond=None)
+    a_s = a / scale
+    try:
+        coef = np.linalg.solve(a_s.T @ a_s, a_s.T @ y)
+    except np.linalg.LinAlgError:
+        coef = np.linalg.lstsq(a_s, y, rcond=None)[0]
     coef = coef / scale
     r = y - a @ coef
     return coef, float(r @ r)
@@ -289,24 +295,30 @@ def _tau_column(pos: np.ndarray, tau: float, h: np.ndarray) -> np.ndarray:
     return d_th * (-th / tau)
 
 
-def _refine_pitch(pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray, tau: float) -> float:
-    """Gauss-Newton on ``tau`` with the linear parameters re-solved (variable projection)."""
+def _refine_pitch(
+    pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray, tau: float
+) -> tuple[float, np.ndarray]:
+    """Gauss-Newton on ``tau`` and the linear parameters together; ``(tau, coefficients)``.
+
+    Each step solves ``flux ~ A(tau) c + J(tau) d_tau`` with ``J`` from the previous step's
+    harmonic coefficients: the linear part comes out re-solved, the last coefficient is the
+    step in ``tau``.
+    """
     p = nuisance.shape[1]
+    coef, _ = _solve(np.hstack([nuisance, _harmonics(pos, tau, fifth=True)]), flux)
     for _ in range(20):
         a = np.hstack([nuisance, _harmonics(pos, tau, fifth=True)])
-        coef, _ = _solve(a, flux)
-        r = flux - a @ coef
         j = _tau_column(pos, tau, coef[p:])
-        step, _ = _solve(np.hstack([a, j[:, None]]), r)
+        step, _ = _solve(np.hstack([a, j[:, None]]), flux)
         tau_new = tau + float(step[-1])
         if not (0.5 * tau < tau_new < 2.0 * tau):
             raise KemfError("the pole-pitch fit does not converge (is the recording a back-EMF "
                             "measurement?)")  # fmt: skip
-        done = abs(tau_new - tau) < 1e-10 * tau
-        tau = tau_new
+        done = abs(tau_new - tau) < 1e-9 * tau
+        tau, coef = tau_new, step[:-1]
         if done:
             break
-    return tau
+    return tau, coef
 
 
 # -- strokes and the bootstrap -------------------------------------------------------------------
@@ -316,12 +328,9 @@ def _strokes(vel: np.ndarray, nuisance: np.ndarray, n_seg: int) -> np.ndarray:
     sign = np.zeros(len(vel))
     moving = np.abs(vel) > 0.2 * vmax
     sign[moving] = np.sign(vel[moving])
-    last = 0.0
-    for i in range(len(sign)):  # hold the direction through slow parts and pauses
-        if sign[i] == 0.0:
-            sign[i] = last
-        else:
-            last = sign[i]
+    # hold the direction through slow parts and pauses (forward fill of the last sign)
+    held = np.maximum.accumulate(np.where(sign != 0.0, np.arange(len(sign)), 0))
+    sign = sign[held]
     seg = np.argmax(nuisance[:, :n_seg], axis=1)
     change = np.concatenate([[False], (np.diff(sign) != 0.0) | (np.diff(seg) != 0)])
     labels = np.cumsum(change)
@@ -349,7 +358,10 @@ def _bootstrap_k(
     ks = []
     for w in counts:
         m = np.tensordot(w, ata, axes=1)
-        coef = np.linalg.lstsq(m, w @ aty, rcond=None)[0] / scale
+        try:
+            coef = np.linalg.solve(m, w @ aty) / scale
+        except np.linalg.LinAlgError:  # a piece whose strokes were all left out
+            coef = np.linalg.lstsq(m, w @ aty, rcond=None)[0] / scale
         tau_b = tau + (coef[-1] if fitted else 0.0)
         ks.append(math.pi * math.hypot(coef[p], coef[p + 1]) / (_SQRT3 * tau_b))
     lo, hi = np.percentile(ks, [2.5, 97.5])
@@ -414,7 +426,8 @@ def analyze(t_s: Any, pos_m: Any, u_ab_v: Any, *, pole_pitch_m: float | None = N
         raise KemfError("the position never changes: nothing moved the translator")
     fitted = pole_pitch_m is None
     tau = _coarse_pitch(x, flux, nz) if pole_pitch_m is None else float(pole_pitch_m)
-    k_v, ci_v, snr = _velocity_regression(x, vel, u, tau)
+    thin = slice(None, None, max(1, len(x) // (4 * _GRID_POINTS)))
+    _, _, snr = _velocity_regression(x[thin], vel[thin], u[thin], tau)
     if snr < MIN_SNR:
         raise KemfError(
             f"too slow to give a usable voltage: EMF {snr:.1f} x the noise (at least "
@@ -425,12 +438,15 @@ def analyze(t_s: Any, pos_m: Any, u_ab_v: Any, *, pole_pitch_m: float | None = N
             f"covers {span * 1e3:.2f} mm: less than one electrical period (2 x pole pitch = "
             f"{2e3 * tau:.2f} mm)"
         )
-    if fitted:
-        tau = _refine_pitch(x, flux, nz, tau)
-        k_v, ci_v, snr = _velocity_regression(x, vel, u, tau)
     p = nz.shape[1]
+    if fitted:
+        tau, coef = _refine_pitch(x, flux, nz, tau)
     a = np.hstack([nz, _harmonics(x, tau, fifth=True)])
-    coef, rss = _solve(a, flux)
+    if not fitted:
+        coef, _ = _solve(a, flux)
+    k_v, ci_v, snr = _velocity_regression(x, vel, u, tau)
+    residual = flux - a @ coef
+    rss = float(residual @ residual)
     corrected = flux - nz @ coef[:p]
     model = a[:, p:] @ coef[p:]
     quality = 1.0 - rss / float(np.sum((corrected - corrected.mean()) ** 2))

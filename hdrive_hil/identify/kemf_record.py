@@ -300,7 +300,7 @@ def write_csv(path: str | Path, rec: BemfRecording) -> None:
         writer = csv.writer(f)
         writer.writerow(header)
         for row in zip(*cols, strict=True):
-            writer.writerow([f"{row[0]:.6f}", f"{row[1]:.7g}"] + [f"{v:.6g}" for v in row[2:]])
+            writer.writerow([f"{row[0]:.7f}", f"{row[1]:.9g}"] + [f"{v:.6g}" for v in row[2:]])
 
 
 def read_csv(path: str | Path) -> BemfRecording:
