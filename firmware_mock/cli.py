@@ -13,7 +13,15 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, OneLineErrors, UserError, bus_options, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    OneLineErrors,
+    UserError,
+    bus_options,
+    config_option,
+    example,
+    user_errors,
+)
 
 __all__ = ["mock"]
 
@@ -24,7 +32,15 @@ RT_PRIORITY = 40
 DEFAULT_RT_SPIN_US = 300.0
 
 
-@click.command("mock", cls=OneLineErrors)
+@click.command(
+    "mock",
+    cls=OneLineErrors,
+    epilog=example(
+        "hdrive-hil mock -i loopback -c bench --lockstep",
+        "hdrive-hil mock -i socketcan -c vcan0 --rt --faults 'drop:p=0.01' --duration 60",
+    ),
+)
+@config_option
 @bus_options
 @click.option(
     "--lockstep",

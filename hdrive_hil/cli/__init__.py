@@ -15,7 +15,7 @@ from typing import Any
 import click
 
 from hdrive_hil import __version__
-from hdrive_hil.cli._common import OneLineErrors
+from hdrive_hil.cli._common import EXIT_CODES_HELP, OneLineErrors, verbosity_options
 
 #: command name -> "module:attribute" of its click command.
 COMMANDS: dict[str, str] = {
@@ -67,8 +67,11 @@ class LazyGroup(OneLineErrors, click.Group):
         return command
 
 
-@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(
+    cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_CODES_HELP
+)
 @click.version_option(__version__, prog_name="hdrive-hil")
+@verbosity_options
 def cli() -> None:
     """Hardware-in-the-loop harness for an H-drive gantry over CAN."""
 

@@ -10,14 +10,23 @@ never a traceback and never click's four-line usage block.
   ``--help`` is untouched.
 * Numbers are taken with :class:`FiniteFloat`, which refuses ``nan`` and ``inf`` besides values
   outside the option's range.
+
+Besides: the exit codes every command uses (:data:`EXIT_CODES_HELP`), ``--config`` of every
+command (:func:`config_option`), the global ``--quiet``/``--verbose`` (:func:`verbosity_options`),
+progress that ``--quiet`` hides (:func:`progress_enabled`), and arming (``--arm``, in
+:mod:`hdrive_hil.cli._arming`, re-exported here).
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import io
+import logging
 import math
+import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -26,7 +35,22 @@ from hdrive_hil.errors import HdriveError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+#: The exit codes of every command.
+EXIT_OK = 0
+EXIT_FAILED = 1
 EXIT_USER_ERROR = 2
+EXIT_SAFETY_STOP = 3
+EXIT_INTERRUPTED = 130
+#: Their list in the top-level ``--help`` (``\b``: click keeps the lines as they are).
+EXIT_CODES_HELP = (
+    "\b\n"
+    "Exit codes (every command):\n"
+    f"  {EXIT_OK}    ok\n"
+    f"  {EXIT_FAILED}    a test or criterion failed (e.g. bus-budget above 100 %)\n"
+    f"  {EXIT_USER_ERROR}    usage or input error, before anything moved (one line on stderr)\n"
+    f"  {EXIT_SAFETY_STOP}    safety stop: the drives were stopped (zero current, disabled)\n"
+    f"  {EXIT_INTERRUPTED}  interrupted (SIGINT/SIGTERM); the drives were stopped"
+)
 #: Start of every error line.
 ERROR_PREFIX = "hdrive-hil: error:"
 
@@ -171,3 +195,196 @@ def bus_options(func: F) -> F:
         help="Bus backend: auto (vcan0 if up, else the loopback emulation), socketcan, loopback.",
     )(func)
     return func
+
+
+def example(*lines: str) -> str:
+    """A command's help epilog: ``Example:`` and the command lines as written (not rewrapped)."""
+    return "\b\nExample:\n" + "\n".join(f"  $ {line}" for line in lines)
+
+
+# -- --config: a machine configuration fills the other options' defaults ---------------------
+
+#: ``ctx.meta`` key of the loaded :class:`~hdrive_hil.config.MachineConfig`.
+CONFIG_META_KEY = "hdrive_hil.config"
+
+
+def _apply_config(ctx: click.Context, _param: click.Parameter, value: Path | None) -> None:
+    """Eager callback of ``--config``: the file's values become the command's defaults.
+
+    click takes a default from ``ctx.default_map`` only for an option not given on the command
+    line, so explicit options win.  Only the command's own options are filled.
+    """
+    if value is None:
+        return
+    from hdrive_hil.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(value)
+    except ConfigError as err:
+        raise UserError(str(err)) from err
+    names = {p.name for p in ctx.command.params}
+    defaults = {k: v for k, v in cfg.option_defaults().items() if k in names}
+    ctx.default_map = {**(ctx.default_map or {}), **defaults}
+    ctx.meta[CONFIG_META_KEY] = cfg
+
+
+def config_option(func: F) -> F:
+    """Add ``--config FILE`` (see :mod:`hdrive_hil.config`) to a command."""
+    return click.option(
+        "--config",
+        "config_path",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        is_eager=True,
+        expose_value=False,
+        callback=_apply_config,
+        help="Machine configuration (TOML, e.g. configs/hdrive.toml): its values are this "
+        "command's defaults; options given on the command line win.",
+    )(func)
+
+
+def current_config() -> Any:
+    """The :class:`~hdrive_hil.config.MachineConfig` of ``--config``, or None."""
+    ctx = click.get_current_context(silent=True)
+    return None if ctx is None else ctx.meta.get(CONFIG_META_KEY)
+
+
+def check_moves(moves: list[Path], params_path: Path | None) -> None:
+    """Load every move against the machine's limits, tightened by ``--config``'s ``[limits]``.
+
+    Done before anything runs (the run loads its move again): a bad move is one line, exit 2,
+    before any progress line.  Raises :class:`UserError` naming the move and, when the
+    configuration's limits refused it, the configuration.
+    """
+    from hdrive_hil.control.moves import load_move
+    from hdrive_hil.model.params import load_params
+
+    cfg = current_config()
+    with user_errors():
+        params = load_params(params_path)
+        for move in moves:
+            load_move(move, params)
+        if cfg is None or not cfg.limits.as_dict():
+            return
+        tight = cfg.limits.apply(params)
+        for move in moves:
+            try:
+                load_move(move, tight)
+            except HdriveError as err:
+                raise UserError(f"{err} (limits of {cfg.source})") from err
+
+
+# -- --quiet / --verbose: logging levels and progress, set in one place ----------------------
+
+#: ``ctx.meta`` key: True when ``--quiet`` hides progress.
+QUIET_META_KEY = "hdrive_hil.quiet"
+#: Loggers of the distribution that the verbosity options set.
+_LOGGERS = ("hdrive_hil", "firmware_mock")
+
+
+class _StderrHandler(logging.Handler):
+    """Writes to whatever ``sys.stderr`` is at the time (click's test runner swaps it)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.setFormatter(logging.Formatter("hdrive-hil: %(levelname)s: %(message)s"))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        with contextlib.suppress(OSError, ValueError):  # stderr closed: nothing to tell
+            sys.stderr.write(self.format(record) + "\n")
+
+
+def configure_logging(quiet: bool, verbose: int) -> int:
+    """Set the level of the package's loggers: ``--quiet`` errors only, default warnings,
+    ``-v`` info, ``-vv`` debug; return the level.
+
+    Records go to stderr through one handler on the root logger, added only when the root has
+    none (a host program's or pytest's own handlers are left to do their job).
+    """
+    level = logging.ERROR if quiet else max(logging.DEBUG, logging.WARNING - 10 * verbose)
+    for name in _LOGGERS:
+        logging.getLogger(name).setLevel(level)
+    root = logging.getLogger()
+    if not root.handlers:
+        root.addHandler(_StderrHandler())
+    return level
+
+
+def verbosity_options(func: F) -> F:
+    """``--quiet``/``-q`` and ``--verbose``/``-v`` of the top-level group (one place)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, quiet: bool, verbose: int, **kwargs: Any) -> Any:
+        if quiet and verbose:
+            raise click.UsageError("--quiet and --verbose exclude each other")
+        configure_logging(quiet, verbose)
+        click.get_current_context().meta[QUIET_META_KEY] = quiet
+        return func(*args, **kwargs)
+
+    wrapper = click.option(
+        "--verbose", "-v", count=True, help="More log output (-v info, -vv debug)."
+    )(wrapper)
+    wrapper = click.option(
+        "--quiet", "-q", is_flag=True, help="Errors only: no warnings, no progress."
+    )(wrapper)
+    return wrapper  # type: ignore[return-value]
+
+
+def progress_enabled() -> bool:
+    """Whether to show progress: on a terminal (stderr), and not under ``--quiet``.
+
+    Progress is for a person watching; a pipe or a test's captured stderr keeps exactly the
+    lines the command means (one error line, or none).
+    """
+    ctx = click.get_current_context(silent=True)
+    if ctx is not None and ctx.meta.get(QUIET_META_KEY, False):
+        return False
+    return bool(getattr(sys.stderr, "isatty", lambda: False)())
+
+
+def progress_bar(length: int, label: str) -> Any:
+    """A progress bar on stderr (click's), shown when :func:`progress_enabled`."""
+    return click.progressbar(
+        length=length,
+        label=label,
+        file=sys.stderr if progress_enabled() else io.StringIO(),
+        show_pos=True,
+    )
+
+
+def progress_note(text: str) -> None:
+    """One progress line on stderr (for a step whose length is not known), unless quiet."""
+    if progress_enabled():
+        click.echo(text, err=True)
+
+
+from hdrive_hil.cli._arming import arm_option, is_emulated_bus, require_arm  # noqa: E402
+
+__all__ = [
+    "CONFIG_META_KEY",
+    "ERROR_PREFIX",
+    "EXIT_CODES_HELP",
+    "EXIT_FAILED",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "EXIT_SAFETY_STOP",
+    "EXIT_USER_ERROR",
+    "FiniteFloat",
+    "OneLineErrors",
+    "UserError",
+    "arm_option",
+    "bus_options",
+    "check_moves",
+    "config_option",
+    "configure_logging",
+    "current_config",
+    "dbc_option",
+    "example",
+    "is_emulated_bus",
+    "progress_bar",
+    "progress_enabled",
+    "progress_note",
+    "require_arm",
+    "user_errors",
+    "verbosity_options",
+]

@@ -13,17 +13,32 @@ from typing import Any, TypeVar
 
 import click
 
+from hdrive_hil.cli._common import (
+    EXIT_INTERRUPTED,
+    EXIT_SAFETY_STOP,
+    check_moves,
+    config_option,
+    progress_note,
+)
+
 F = TypeVar("F", bound=Callable[..., Any])
 
-EXIT_SAFETY_STOP = 3
-EXIT_INTERRUPTED = 130
+__all__ = [
+    "EXIT_INTERRUPTED",
+    "EXIT_SAFETY_STOP",
+    "announce",
+    "check_repeat",
+    "report",
+    "run_options",
+]
 
 
 def run_options(func: F) -> F:
-    """``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``, ``--repeat``,
-    ``--learn``."""
+    """``--config``, ``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``,
+    ``--repeat``, ``--learn``."""
     for decorator in reversed(
         [
+            config_option,
             click.option(
                 "--move",
                 "move_path",
@@ -81,6 +96,14 @@ def check_repeat(repeat: int, learn: bool) -> None:
     """``--learn`` needs more than one run to learn between."""
     if learn and repeat < 2:
         raise click.UsageError("--learn needs --repeat 2 or more (it learns between runs)")
+
+
+def announce(move: Path, strategy: str, repeat: int, params_path: Path | None, where: str) -> None:
+    """Check the move (against ``--config``'s limits too), then say on stderr what starts
+    (a run takes seconds; shown on a terminal, not under ``--quiet``)."""
+    check_moves([move], params_path)
+    runs = f", {repeat} repetitions" if repeat > 1 else ""
+    progress_note(f"hdrive-hil: running {move.name} with {strategy}{runs} {where} ...")
 
 
 def report(record: dict[str, Any], as_json: bool) -> None:

@@ -6,7 +6,15 @@ import json
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, UserError, dbc_option, user_errors
+from hdrive_hil.cli._common import (
+    EXIT_FAILED,
+    FiniteFloat,
+    UserError,
+    config_option,
+    dbc_option,
+    example,
+    user_errors,
+)
 
 #: Highest nominal (arbitration) bit rate of CAN and CAN FD (ISO 11898-1/-2).
 MAX_NOMINAL_BITRATE = 1_000_000
@@ -14,7 +22,14 @@ MAX_NOMINAL_BITRATE = 1_000_000
 MAX_DATA_BITRATE = 8_000_000
 
 
-@click.command("bus-budget")
+@click.command(
+    "bus-budget",
+    epilog=example(
+        "hdrive-hil bus-budget --rate 1000 --json",
+        "hdrive-hil bus-budget --rate 2000 --fd --data-bitrate 5000000",
+    ),
+)
+@config_option
 @click.option(
     "--rate",
     "rate_hz",
@@ -100,5 +115,5 @@ def bus_budget(
         error = UserError(
             f"bus overloaded: worst-case load {result.load_worst_case:.1%} at {rate_hz:g} Hz"
         )
-        error.exit_code = 1  # a valid question with a bad answer, not a usage error
+        error.exit_code = EXIT_FAILED  # a valid question with a bad answer, not a usage error
         raise error

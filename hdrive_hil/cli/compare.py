@@ -7,14 +7,29 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    check_moves,
+    config_option,
+    example,
+    progress_bar,
+    user_errors,
+)
 
 
 def _fmt(v: float | None, scale: float = 1.0, spec: str = ".1f") -> str:
     return "-" if v is None else format(v * scale, spec)
 
 
-@click.command("compare")
+@click.command(
+    "compare",
+    epilog=example(
+        "hdrive-hil compare --move moves/y_x90.toml",
+        "hdrive-hil compare --move moves/y_x0.toml --move moves/y_x90.toml --strategy observer "
+        "--perturb 0.2 --seed 1 --plot yaw.png",
+    ),
+)
+@config_option
 @click.option(
     "--move",
     "moves",
@@ -50,16 +65,24 @@ def compare(
     """Run every strategy on each move (simulate: in-process, lockstep) and print peak yaw,
     peak skew, RMS tracking error, max current and the ratios to independent."""
     with user_errors():
+        from hdrive_hil.loop.compare import BASELINE, default_strategies
         from hdrive_hil.loop.compare import compare as run_compare
 
-        def progress(what: str) -> None:
-            if not as_json:
-                click.echo(f"  running {what} ...", err=True)
+        check_moves(list(moves), params_path)
+        names = set(strategies or default_strategies()) | {BASELINE}
+        with progress_bar(len(moves) * len(names), "compare") as bar:
+            done = [-1]  # runs finished: the callback comes as each run starts
 
-        result = run_compare(
-            list(moves), list(strategies) or None, perturb=perturb, seed=seed,
-            params=params_path, progress=progress,
-        )  # fmt: skip
+            def progress(what: str) -> None:
+                done[0] += 1
+                bar.label = f"compare {what}"
+                bar.update(1 if done[0] else 0)
+
+            result = run_compare(
+                list(moves), list(strategies) or None, perturb=perturb, seed=seed,
+                params=params_path, progress=progress,
+            )  # fmt: skip
+            bar.update(1)
         rows = result.table()
         if plot_path:
             from hdrive_hil.loop.plotting import plot_comparison

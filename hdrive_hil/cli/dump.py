@@ -8,13 +8,27 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, bus_options, dbc_option, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    bus_options,
+    config_option,
+    dbc_option,
+    example,
+    user_errors,
+)
 
 if TYPE_CHECKING:
     from hdrive_hil.protocol import MessageCodec, Protocol
 
 
-@click.command("dump")
+@click.command(
+    "dump",
+    epilog=example(
+        "hdrive-hil dump -i loopback -c bench -n 20",
+        "hdrive-hil dump -i socketcan -c vcan0 --duration 5 --log traffic.blf --json",
+    ),
+)
+@config_option
 @bus_options
 @click.option(
     "--count", "-n", type=click.IntRange(min=1), default=None, help="Stop after this many frames."

@@ -6,10 +6,17 @@ import json
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, user_errors
+from hdrive_hil.cli._common import FiniteFloat, config_option, example, user_errors
 
 
-@click.command("frf")
+@click.command(
+    "frf",
+    epilog=example(
+        "hdrive-hil frf",
+        "hdrive-hil frf --x 0 --x 0.2 --json --plot frf.png",
+    ),
+)
+@config_option
 @click.option(
     "--x",
     "x_positions",

@@ -8,16 +8,32 @@ from typing import Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, bus_options, user_errors
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED, check_repeat, report, run_options
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    arm_option,
+    bus_options,
+    example,
+    require_arm,
+    user_errors,
+)
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED, announce, check_repeat, report, run_options
+from hdrive_hil.protocol.enums import AXES
 
 
 def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-@click.command("run")
+@click.command(
+    "run",
+    epilog=example(
+        "hdrive-hil mock -i loopback -c bench --lockstep &",
+        "hdrive-hil run -i loopback -c bench --lockstep --move moves/y_x90.toml",
+        "hdrive-hil run -i socketcan -c can0 --arm --move moves/y_x0.toml --log run.blf",
+    ),
+)
 @bus_options
+@arm_option
 @run_options
 @click.option(
     "--rate",
@@ -39,6 +55,7 @@ def run(
     interface: str,
     channel: str | None,
     fd: bool,
+    arm: bool,
     move_path: Path,
     strategy: str,
     params_path: Path | None,
@@ -54,6 +71,7 @@ def run(
 
     Enables the drives, runs the move, and stops them (zero current, disabled) on every way
     out: end of the move, safety stop (exit 3, one line why), Ctrl-C or SIGTERM (exit 130).
+    On a hardware interface it needs --arm (vcan, loopback and virtual do not).
     """
     with user_errors():
         from hdrive_hil.loop.runner import RunInterruptedError
@@ -62,6 +80,9 @@ def run(
         if lockstep and rate_hz is not None:
             raise click.UsageError("--rate cannot be used with --lockstep")
         check_repeat(repeat, learn)
+        action = f"enable the drives {', '.join(AXES)} and run {move_path} with {strategy}"
+        require_arm(interface, channel, arm, action)
+        announce(move_path, strategy, repeat, params_path, "on the bus")
         spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
         old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:

@@ -6,11 +6,17 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, user_errors
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED, check_repeat, report, run_options
+from hdrive_hil.cli._common import FiniteFloat, example, user_errors
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED, announce, check_repeat, report, run_options
 
 
-@click.command("simulate")
+@click.command(
+    "simulate",
+    epilog=example(
+        "hdrive-hil simulate --move moves/y_x90.toml",
+        "hdrive-hil simulate --move moves/y_x90.toml --perturb 0.2 --seed 1 --repeat 5 --learn",
+    ),
+)
 @run_options
 @click.option(
     "--perturb",
@@ -52,6 +58,7 @@ def simulate(
         from hdrive_hil.loop.session import simulate as simulate_run
 
         check_repeat(repeat, learn)
+        announce(move_path, strategy, repeat, params_path, "against the emulated machine")
         spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
         try:
             result = simulate_run(spec, perturb=perturb, seed=seed, faults=faults)
