@@ -44,6 +44,7 @@ __all__ = [
     "FrfEstimate",
     "IdentifyError",
     "MassLineFit",
+    "accelerance",
     "controller_frf",
     "estimate_frf",
     "first_resonance",
