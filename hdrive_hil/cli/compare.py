@@ -15,6 +15,7 @@ from hdrive_hil.cli._common import (
     progress_bar,
     user_errors,
 )
+from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 
 def _fmt(v: float | None, scale: float = 1.0, spec: str = ".1f") -> str:
@@ -68,6 +69,7 @@ def compare(
         from hdrive_hil.loop.compare import BASELINE, default_strategies
         from hdrive_hil.loop.compare import compare as run_compare
 
+        check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
         check_moves(list(moves), params_path)
         names = set(strategies or default_strategies()) | {BASELINE}
         with progress_bar(len(moves) * len(names), "compare") as bar:

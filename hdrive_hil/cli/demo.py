@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from hdrive_hil.cli._common import FiniteFloat, user_errors
+from hdrive_hil.cli._outputs import check_output_dir
 
 
 def _um(v: float | None, scale: float = 1e6) -> str:
@@ -61,6 +62,7 @@ def demo(
         from hdrive_hil.demo.run import run_demo
 
         out = out_dir or _default_out()
+        check_output_dir(out, "--out")
 
         def progress(msg: str) -> None:
             click.echo(f"  {msg}", err=True)

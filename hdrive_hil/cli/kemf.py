@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from hdrive_hil.cli._common import FiniteFloat, OneLineErrors, bus_options, user_errors
+from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 if TYPE_CHECKING:
     from hdrive_hil.identify.kemf import KemfResult
@@ -78,6 +79,7 @@ def analyze(
     csv_path: Path, pole_pitch_m: float | None, as_json: bool, plot_path: Path | None
 ) -> None:
     """Analyse a recording: CSV with a header row t,x,u_ab[,u_bc] (s, m, V)."""
+    check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
     with user_errors():
         from hdrive_hil.identify.kemf_record import analyze_recording, read_csv
 
@@ -159,6 +161,8 @@ def measure(
     The drive's power stage is off (zero current), the others are disabled.  Progress on
     stderr: time, distance travelled, pole pitches passed, samples.
     """
+    check_output_file(out_path, "--out")
+    check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
     with user_errors():
         from hdrive_hil.identify.kemf import KemfError
         from hdrive_hil.identify.kemf_record import analyze_recording, record_bemf, write_csv

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from hdrive_hil.cli._common import user_errors
+from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 
 @click.command("plot")
@@ -29,6 +30,7 @@ def plot(log: Path, out_path: Path | None) -> None:
     Example: hdrive-hil simulate --move moves/y_x90.toml --log run.blf &&
     hdrive-hil plot run.blf --out run.png
     """
+    check_output_file(out_path, "--out", PLOT_SUFFIXES)
     with user_errors():
         from hdrive_hil.loop.run_plot import plot_run
 

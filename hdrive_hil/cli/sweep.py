@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from hdrive_hil.cli._common import FiniteFloat, UserError, user_errors
+from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_dir, check_output_file
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED
 
 #: Exit code when some runs failed twice (they are listed; the rest is written).
@@ -147,6 +148,8 @@ def sweep(
         raise UserError("--workers sizes the local cluster; the scheduler's workers are its own")
     if scheduler is not None and not scheduler.strip():
         raise UserError("--scheduler needs an address such as tcp://127.0.0.1:8786")
+    check_output_dir(out_dir, "--out")
+    check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
     try:
         with user_errors():
             from hdrive_hil.campaign.engine import run_campaign
