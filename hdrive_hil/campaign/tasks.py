@@ -123,9 +123,10 @@ def make_tasks(
         raise HdriveError("two move files share a name; the tables name moves by file stem")
     for move in unique_moves:
         load_move(move, nominal)
-    param_str = str(params) if params is not None else None
+    # Absolute paths: a worker of a scheduler may run in another directory.
+    param_str = str(Path(params).resolve()) if params is not None else None
     return [
-        RunTask(str(move), name, seed, perturb, param_str)
+        RunTask(str(move.resolve()), name, seed, perturb, param_str)
         for move in unique_moves
         for name in names
         for seed in range(seeds)
