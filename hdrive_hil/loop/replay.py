@@ -34,6 +34,8 @@ import copy
 import csv
 import json
 import math
+import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -150,12 +152,12 @@ class _LogDispatcher(FrameDispatcher):
 def _frames(path: Path) -> Iterator[can.Message]:
     try:
         reader = can.LogReader(path)
-    except (OSError, ValueError, can.CanError) as err:
+    except (OSError, ValueError, can.CanError, struct.error, zlib.error) as err:
         raise ReplayError(f"cannot read frame log {path}: {err}") from err
     with reader:
         try:
             yield from reader
-        except (OSError, ValueError, can.CanError, IndexError) as err:
+        except (OSError, ValueError, can.CanError, IndexError, struct.error, zlib.error) as err:
             raise ReplayError(f"frame log {path} is unreadable: {err}") from err
 
 
