@@ -19,6 +19,7 @@ import click
 
 from hdrive_hil.cli._common import FiniteFloat, OneLineErrors, bus_options, user_errors
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
+from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 if TYPE_CHECKING:
     from hdrive_hil.identify.kemf import KemfResult

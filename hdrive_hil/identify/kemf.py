@@ -263,7 +263,10 @@ def _coarse_pitch(pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray) -> fl
     q, _ = np.linalg.qr(nz / np.maximum(np.linalg.norm(nz, axis=0), 1e-300))
     y_r = y - q @ (q.T @ y)
     span = float(np.ptp(pos))
-    hop = float(np.max(np.abs(np.diff(x)))) if len(x) > 1 else 0.0
+    # largest move between decimated samples of one piece (a gap's jump does not alias)
+    same_piece = np.all(nz[1:, :-1] == nz[:-1, :-1], axis=1)
+    moves = np.abs(np.diff(x))[same_piece]
+    hop = float(np.max(moves)) if len(moves) else 0.0
     tau, tau_hi = max(1e-3, 4.0 * hop), max(span, 2e-3)
     grid = []
     while tau <= tau_hi:

@@ -240,7 +240,7 @@ def record_bemf(
     report_every = max(1, round(PROGRESS_EVERY_S / cycle_s))
     link.add_listener(message, collector)
     try:
-        _first_answers(link, mode, start_timeout_s)
+        _first_answers(link, start_timeout_s)
         t_next = time.monotonic()
         for k in range(n_cycles):
             if stop is not None and stop():
@@ -271,10 +271,11 @@ def record_bemf(
     return collector.recording(name)
 
 
-def _first_answers(link: HostLink, mode: int, timeout_s: float) -> None:
+def _first_answers(link: HostLink, timeout_s: float) -> None:
+    """DISABLE setpoints in current mode until the three drives answer one."""
     end = time.monotonic() + timeout_s
     while True:
-        answers = link.cycle(link.make_setpoint(control=Control.DISABLE, mode=mode),
+        answers = link.cycle(link.make_setpoint(control=Control.DISABLE, mode=int(Mode.CURRENT)),
                              timeout_s=0.1)  # fmt: skip
         if answers.complete:
             return
