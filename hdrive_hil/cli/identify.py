@@ -10,7 +10,15 @@ from typing import Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, bus_options, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    arm_option,
+    bus_options,
+    config_option,
+    example,
+    require_arm,
+    user_errors,
+)
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED, EXIT_SAFETY_STOP
 
 
@@ -18,8 +26,16 @@ def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-@click.command("identify")
+@click.command(
+    "identify",
+    epilog=example(
+        "hdrive-hil mock -i loopback -c bench --lockstep &",
+        "hdrive-hil identify -i loopback -c bench --lockstep --axis x --plot x_fit.png",
+    ),
+)
+@config_option
 @bus_options
+@arm_option
 @click.option(
     "--axis", required=True, type=click.Choice(["y", "x"]),
     help="x: the X motor; y: both Y motors together (the gantry, the same noise on both).",
@@ -59,6 +75,7 @@ def identify(
     interface: str,
     channel: str | None,
     fd: bool,
+    arm: bool,
     axis: str,
     jog_mps: float,
     noise_a: float | None,
@@ -84,6 +101,7 @@ def identify(
         from hdrive_hil.model.params import load_params
 
         config = JogConfig(axis, jog_mps=jog_mps, noise_a=noise_a, seed=seed)
+        require_arm(interface, channel, arm, f"enable the drives and jog the {axis} axis")
         params = load_params(params_path)
         options = LoopOptions(lockstep=lockstep, realtime_setup=not no_rt)
         old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
