@@ -259,16 +259,29 @@ def record_bemf(
                 link.cycle(link.make_setpoint(control=Control.DISABLE, mode=mode))
             if progress is not None and (k + 1) % report_every == 0:
                 progress(_progress(collector, pole_pitch_m))
-        link.poll(2 * cycle_s)  # the samples of the last cycles still on their way
     finally:
         try:
             for _ in range(_LEAVE_CYCLES):
                 link.cycle(link.make_setpoint(control=Control.DISABLE, mode=int(Mode.CURRENT)))
+            _drain(link, collector)  # no new samples now: the last ones still on their way
         finally:
             link.remove_listener(message, collector)
     if progress is not None:
         progress(_progress(collector, pole_pitch_m))
     return collector.recording(name)
+
+
+def _drain(
+    link: HostLink, collector: _Collector, quiet_s: float = 0.02, most_s: float = 1.0
+) -> None:
+    """Collect the samples of the last cycles still on their way (a loaded machine delays
+    them): until none came for ``quiet_s``, at most ``most_s``."""
+    end = time.monotonic() + most_s
+    while time.monotonic() < end:
+        before = len(collector.n)
+        link.poll(quiet_s)
+        if len(collector.n) == before:
+            return
 
 
 def _first_answers(link: HostLink, timeout_s: float) -> None:

@@ -36,14 +36,13 @@ K_TOL = 0.005  # the issue's target; these runs reach ~0.03 %
 PITCH_TOL = 0.005
 
 
-def true_motor(axis: str, seed: int):  # noqa: ANN201 - a MotorParams
+def true_motor(axis: str, seed: int):
     return load_params().perturbed(PERTURB, seed).motor(axis.lower())
 
 
 @pytest.fixture(scope="module")
 def mock_recordings() -> dict[str, BemfRecording]:
     from firmware_mock.inprocess import InProcessMock
-
     from hdrive_hil.link import HostLink
 
     out = {}
@@ -132,7 +131,7 @@ GENERATED = [
         ),
         2,
         id="tau25.4mm-K85",
-    ),  # fmt: skip
+    ),
 ]
 
 
