@@ -1,7 +1,9 @@
 """Project-wide test fixtures and options.
 
 * ``--hil-interface`` (default ``loopback``) and ``--hil-channel`` select the bus the contract
-  suite (``-m contract``) runs on, e.g. ``--hil-interface socketcan --hil-channel vcan0``.
+  suite (``-m contract``) runs on, e.g. ``--hil-interface socketcan --hil-channel vcan0``;
+  they are the ``hdrive_hil`` pytest plugin's options (hdrive_hil/testing/plugin.py, entry
+  point ``pytest11``), with ``--hil-mock`` and ``--hil-lockstep``.
 * Every test is checked for leaks (autouse :func:`_no_leaks`): a
   :class:`~hdrive_hil.transport.base.Transport` or python-can bus opened during the test and not
   shut down, or a child process started during the test and still running at its end, fails the
@@ -65,20 +67,6 @@ class _UnclosedBusCounter(logging.Handler):
 
 
 _UNCLOSED = _UnclosedBusCounter()
-
-
-def pytest_addoption(parser: pytest.Parser) -> None:
-    group = parser.getgroup("hdrive-hil")
-    group.addoption(
-        "--hil-interface",
-        default="loopback",
-        help="bus backend for the contract suite: loopback (default), socketcan, virtual, auto",
-    )
-    group.addoption(
-        "--hil-channel",
-        default=None,
-        help="channel for the contract suite (e.g. vcan0); default: a fresh loopback bus name",
-    )
 
 
 def pytest_configure(config: pytest.Config) -> None:
