@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,7 @@ DT_S = 1e-3
 SETTLE_S = 0.3
 
 
-def _table(title: str, plant, nominal, moves) -> None:  # type: ignore[no-untyped-def]
+def _table(title: str, plant: Any, nominal: Any, moves: list[Any]) -> None:
     print(f"\n{title}")
     print(f"{'strategy':14s} {'move':11s} {'yaw_urad':>9s} {'skew_um':>8s} {'rms_um':>7s} "
           f"{'max_um':>7s} {'i_max_A':>7s} {'stable':>6s}")  # fmt: skip
@@ -43,16 +44,8 @@ def _table(title: str, plant, nominal, moves) -> None:  # type: ignore[no-untype
             )
 
 
-def main() -> None:
-    """Print the tables (see the module docstring)."""
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--perturb", type=float, default=0.1)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--seeds", type=int, default=10)
-    args = ap.parse_args()
-    params = load_params()
-    moves = standard_moves(params)
-    y90 = next(m for m in moves if m.name == "y_x90")
+def _result_tables(args: argparse.Namespace, params: Any, moves: list[Any], y90: Any) -> None:
+    """The yaw tables (nominal, perturbed), the independent reference and the stable runs."""
     a = y90.waypoints[-1].a_max_mps2
     x = y90.waypoints[-1].x_m
     _table("nominal plant", params, params, moves)
@@ -75,10 +68,25 @@ def main() -> None:
         )
         print(f"{s:14s} {ok:3d} / {len(plants) * len(moves)}   (target: all)")
 
+
+def main() -> None:
+    """Print the tables (see the module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--perturb", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--cost-only", action="store_true", help="only the per-cycle cost table")
+    args = ap.parse_args()
+    params = load_params()
+    moves = standard_moves(params)
+    y90 = next(m for m in moves if m.name == "y_x90")
+    if not args.cost_only:
+        _result_tables(args, params, moves, y90)
+
     print("\nper-cycle update cost (y_x90 plan, median and p99 of single calls, best of 5 passes)")
     plan = y90.plan(DT_S, SETTLE_S)
     meas = Measurement()
-    variants = [(s, {}) for s in STRATEGIES] + [
+    variants: list[tuple[str, dict[str, Any]]] = [(s, {}) for s in STRATEGIES] + [
         ("observer", {"observer": False, "disturbance_ff": 0.0})  # the Kalman filter's share
     ]
     for s, opts in variants:
