@@ -22,6 +22,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -102,22 +104,54 @@ def default_workers() -> int:
 
 
 @contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while worker processes start (from the main thread only).
+
+    A terminal's Ctrl-C goes to every process of the foreground group; a worker that ignored
+    SIGINT when it was started keeps ignoring it, so the interrupt reaches only this process,
+    which cancels the tasks and closes the cluster in order (instead of every worker dying
+    with a traceback).  A Ctrl-C during the few seconds of start-up is lost.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def _quiet_distributed() -> Iterator[None]:
+    """Keep Dask's own INFO and WARNING lines (cluster start, close, comms) off stderr."""
+    logger = logging.getLogger("distributed")
+    previous = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(previous)
+
+
+@contextlib.contextmanager
 def _client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, int, str]]:
     """A connected :class:`distributed.Client` (and its local cluster), closed on exit."""
     from distributed import Client, LocalCluster
 
     if scheduler is None:
         try:
-            cluster = LocalCluster(
-                n_workers=workers,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                # No dashboard; the scheduler's bare HTTP routes on a free loopback port.
-                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                silence_logs=logging.ERROR,
-            )
+            with _sigint_ignored():  # the workers inherit it: Ctrl-C is the client's alone
+                cluster = LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    # No dashboard; the scheduler's bare HTTP routes on a free loopback port.
+                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                    silence_logs=logging.ERROR,
+                )
         except Exception as err:
             raise CampaignError(f"cannot start a local Dask cluster: {err}") from err
         try:
@@ -192,7 +226,7 @@ def run_campaign(
     out = CampaignOutcome()
     results: dict[int, dict[str, Any]] = {}
     failed: dict[int, dict[str, Any]] = {}
-    with _client(workers or 1, scheduler) as (client, n_workers, where):
+    with _quiet_distributed(), _client(workers or 1, scheduler) as (client, n_workers, where):
         out.workers, out.scheduler = n_workers, where
         t0 = time.monotonic()
         futures = [

@@ -23,14 +23,21 @@ class _ProgressLine:
     def __init__(self) -> None:
         self.tty = sys.stderr.isatty()
         self.last_tenth = -1
+        self.open_line = False
+
+    def close(self) -> None:
+        """End a rewritten line left open (an interrupted campaign)."""
+        if self.open_line:
+            click.echo("", err=True)
+            self.open_line = False
 
     def __call__(self, p: Any) -> None:
         text = f"sweep: {p.done + p.failed}/{p.total} runs, {p.failed} failed, {p.elapsed_s:.0f} s"
         if self.tty:
-            end = "\n" if p.done + p.failed == p.total else ""
             click.echo(f"\r{text}", err=True, nl=False)
-            if end:
-                click.echo("", err=True)
+            self.open_line = True
+            if p.done + p.failed == p.total:
+                self.close()
             return
         tenth = (10 * (p.done + p.failed)) // max(p.total, 1)
         if tenth != self.last_tenth:
@@ -157,9 +164,13 @@ def sweep(
             from hdrive_hil.campaign.tasks import make_tasks
 
             tasks = make_tasks(list(moves), list(strategies), perturb=perturb, seeds=seeds)
-            outcome = run_campaign(
-                tasks, workers=workers, scheduler=scheduler, progress=_ProgressLine()
-            )
+            progress = _ProgressLine()
+            try:
+                outcome = run_campaign(
+                    tasks, workers=workers, scheduler=scheduler, progress=progress
+                )
+            finally:
+                progress.close()
             doc = document(
                 outcome.rows, workers=outcome.workers, scheduler=outcome.scheduler,
                 perturb=perturb, seeds=seeds, failures=outcome.failures,
