@@ -70,7 +70,8 @@ __all__ = [
 JOG_AXES = ("x", "y")
 #: Crossover of the weak jog controller: low enough that the sensitivity is near 1 over the
 #: fit band (the noise reaches the plant), high enough to hold the jog speed against friction
-#: and cogging; without notches the 110 Hz joint mode keeps a gain margin of about 3 there.
+#: and cogging.  Without notches the open loop stays below 0.37 at the 110 Hz Y joint mode and
+#: 0.06 at the 161 Hz X mode on the nominal model (gain margins 2.7 and 17).
 WEAK_BANDWIDTH_HZ = 5.0
 #: Noise RMS per axis (A in each motor): both give the same acceleration RMS (~1.8 m/s^2).
 DEFAULT_NOISE_A = {"x": 0.25, "y": 0.5}
@@ -182,7 +183,7 @@ def jog_plan(params: HDriveParams, config: JogConfig, dt_s: float) -> JogPlan:
     home = 0.0
     stops = [home]
     ends = [hi, lo] if hi - home >= home - lo else [lo, hi]
-    stops += [e for e in ends if abs(e - stops[-1]) > 1e-9]
+    stops += [e for e in ends if abs(e - home) > 1e-9]  # Y: home is the lower end
     stops.append(home)
     dwell = np.zeros(round(DWELL_S / dt_s))
     vel_parts, acc_parts = [dwell], [dwell]

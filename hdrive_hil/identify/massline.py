@@ -276,16 +276,19 @@ def first_resonance(
     FRF scatters by about a dB; a lightly damped mode stands 20-30 dB); the frequency is refined
     by a parabola through the three points around the maximum.
     """
-    from scipy.signal import find_peaks
+    from scipy.signal import find_peaks, peak_prominences
 
     f = np.asarray(freqs_hz, dtype=float)
     acc_db = 20.0 * np.log10(accelerance(f, plant, dt_s) + 1e-300)
     df = float(f[1] - f[0]) if len(f) > 1 else 1.0
-    wlen = 2 * max(1, round(band_hz[0] * (RESONANCE_WINDOW - 1.0) / df)) + 1
-    idx, _ = find_peaks(acc_db, prominence=prominence_db, wlen=wlen)
+    idx, _ = find_peaks(acc_db)
     for i in idx:
         fi = float(f[i])
         if not (band_hz[0] <= fi <= band_hz[1]):
+            continue
+        # the window grows with the frequency (the grid is linear, a mode's width is not)
+        wlen = 2 * max(1, round(fi * (RESONANCE_WINDOW - 1.0) / df)) + 1
+        if peak_prominences(acc_db, [i], wlen=wlen)[0][0] < prominence_db:
             continue
         y0, y1, y2 = acc_db[i - 1 : i + 2]
         den = y0 - 2.0 * y1 + y2
