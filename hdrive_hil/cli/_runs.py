@@ -6,8 +6,9 @@ drives were stopped: zero current, disabled; one line says why); 130 interrupted
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -18,6 +19,7 @@ from hdrive_hil.cli._common import (
     EXIT_SAFETY_STOP,
     check_moves,
     config_option,
+    progress_bar,
     progress_note,
 )
 
@@ -28,6 +30,7 @@ __all__ = [
     "EXIT_SAFETY_STOP",
     "announce",
     "check_repeat",
+    "repetition_progress",
     "report",
     "run_options",
 ]
@@ -104,6 +107,25 @@ def announce(move: Path, strategy: str, repeat: int, params_path: Path | None, w
     check_moves([move], params_path)
     runs = f", {repeat} repetitions" if repeat > 1 else ""
     progress_note(f"hdrive-hil: running {move.name} with {strategy}{runs} {where} ...")
+
+
+@contextlib.contextmanager
+def repetition_progress(repeat: int) -> Iterator[Callable[[int, int], None] | None]:
+    """A progress bar over ``--repeat`` runs (None for a single run: the start line says it).
+
+    Yields the ``progress(done, total)`` callback that the session calls between runs.
+    """
+    if repeat < 2:
+        yield None
+        return
+    with progress_bar(repeat, "repetitions") as bar:
+        shown = [0]
+
+        def progress(done: int, _total: int) -> None:
+            bar.update(done - shown[0])
+            shown[0] = done
+
+        yield progress
 
 
 def report(record: dict[str, Any], as_json: bool) -> None:

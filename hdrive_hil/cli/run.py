@@ -16,7 +16,14 @@ from hdrive_hil.cli._common import (
     require_arm,
     user_errors,
 )
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED, announce, check_repeat, report, run_options
+from hdrive_hil.cli._runs import (
+    EXIT_INTERRUPTED,
+    announce,
+    check_repeat,
+    repetition_progress,
+    report,
+    run_options,
+)
 from hdrive_hil.protocol.enums import AXES
 
 
@@ -86,10 +93,11 @@ def run(
         spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
         old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:
-            result = run_on_bus(
-                spec, interface, channel, lockstep=lockstep, rate_hz=rate_hz, fd=fd,
-                realtime_setup=not no_rt,
-            )  # fmt: skip
+            with repetition_progress(repeat) as progress:
+                result = run_on_bus(
+                    spec, interface, channel, lockstep=lockstep, rate_hz=rate_hz, fd=fd,
+                    realtime_setup=not no_rt, progress=progress,
+                )  # fmt: skip
         except RunInterruptedError as err:
             click.echo(f"hdrive-hil: {err}", err=True)
             raise SystemExit(EXIT_INTERRUPTED) from err

@@ -7,7 +7,14 @@ from pathlib import Path
 import click
 
 from hdrive_hil.cli._common import FiniteFloat, example, user_errors
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED, announce, check_repeat, report, run_options
+from hdrive_hil.cli._runs import (
+    EXIT_INTERRUPTED,
+    announce,
+    check_repeat,
+    repetition_progress,
+    report,
+    run_options,
+)
 
 
 @click.command(
@@ -61,7 +68,10 @@ def simulate(
         announce(move_path, strategy, repeat, params_path, "against the emulated machine")
         spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
         try:
-            result = simulate_run(spec, perturb=perturb, seed=seed, faults=faults)
+            with repetition_progress(repeat) as progress:
+                result = simulate_run(
+                    spec, perturb=perturb, seed=seed, faults=faults, progress=progress
+                )
         except RunInterruptedError as err:
             click.echo(f"hdrive-hil: {err}", err=True)
             raise SystemExit(EXIT_INTERRUPTED) from err

@@ -43,6 +43,9 @@ _RETURN_V_MPS = 0.5
 _RETURN_A_MPS2 = 2.0
 _RETURN_J_MPS3 = 100.0
 
+#: ``progress(done, total)``: repetitions done of the total, called between runs.
+Progress = Callable[[int, int], None]
+
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -94,12 +97,20 @@ def _prepare(spec: RunSpec, dt_s: float) -> tuple[HDriveParams, Any, Any]:
     return params, plan, strategy
 
 
-def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str = "") -> RunResult:
+def simulate(
+    spec: RunSpec,
+    *,
+    perturb: float = 0.0,
+    seed: int = 0,
+    faults: str = "",
+    progress: Progress | None = None,
+) -> RunResult:
     """Run ``spec`` against the emulated machine in this process, in lockstep.
 
     The machine is the mock's (drive firmware, drive emulation, plant; perturbed by
     ``perturb`` with ``seed``) serving an in-process virtual bus, so the record equals that of
     ``run --lockstep`` against the mock process with the same options, timing fields aside.
+    ``progress(done, total)`` is called after each repetition (for a progress bar).
     """
     proto = load_protocol()
     params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
@@ -116,7 +127,9 @@ def simulate(spec: RunSpec, *, perturb: float = 0.0, seed: int = 0, faults: str 
         HostLink.open(machine.interface, machine.channel, proto=proto, log_path=spec.log) as link,
     ):
         options = LoopOptions(lockstep=True)
-        result = _logged(spec, lambda: _repetitions(spec, link, strategy, plan, params, options))
+        result = _logged(
+            spec, lambda: _repetitions(spec, link, strategy, plan, params, options, progress)
+        )
     return result
 
 
@@ -129,6 +142,7 @@ def run_on_bus(
     rate_hz: float | None = None,
     fd: bool = False,
     realtime_setup: bool = True,
+    progress: Progress | None = None,
 ) -> RunResult:
     """Run ``spec`` on a bus (a real machine, the mock process, vcan).
 
@@ -137,6 +151,8 @@ def run_on_bus(
     rate_hz : float, optional
         Loop rate (default: the DBC's Setpoint cycle).  Lockstep runs use the DBC's cycle:
         the mock advances one DBC cycle per setpoint.
+    progress : callable, optional
+        ``progress(done, total)`` after each repetition (between runs, never inside one).
     """
     with HostLink.open(interface, channel, fd=fd, log_path=spec.log) as link:
         if rate_hz is not None and not lockstep:
@@ -146,7 +162,9 @@ def run_on_bus(
             link.answer_timeout_s = link.cycle_s
         params, plan, strategy = _prepare(spec, link.cycle_s)
         options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup)
-        result = _logged(spec, lambda: _repetitions(spec, link, strategy, plan, params, options))
+        result = _logged(
+            spec, lambda: _repetitions(spec, link, strategy, plan, params, options, progress)
+        )
     return result
 
 
@@ -166,6 +184,7 @@ def _repetitions(
     plan: Plan,
     params: HDriveParams,
     options: LoopOptions,
+    progress: Progress | None = None,
 ) -> RunResult:
     """Run the move ``spec.repeat`` times (return moves between, learning if asked); the
     result is the last repetition's, its record gains ``repetitions`` (one result record per
@@ -175,6 +194,8 @@ def _repetitions(
     returned.
     """
     result = run_move(link, strategy, plan, params, options)
+    if progress is not None:
+        progress(1, spec.repeat)
     if spec.repeat == 1:
         return result
     results = [result]
@@ -195,6 +216,8 @@ def _repetitions(
         result = run_move(link, strategy, plan, model, options)
         results.append(result)
         learned.append(values)
+        if progress is not None:
+            progress(len(results), spec.repeat)
     reps = [dict(r.record) for r in results]
     result.record["repetitions"] = reps
     if spec.learn:
