@@ -223,7 +223,63 @@ BENCHES = [
             Figure("link.cycle with the lockstep mock, missing", r"missing " + NUM, "", "0", zero),
         ],
     ),
-    Bench("kemf", "bench_kemf.py", [], [], [], passthrough=r"target"),
+    Bench(
+        "kemf",
+        "bench_kemf.py",
+        [],
+        ["--repeat", "3"],
+        [
+            Figure(
+                "back-EMF analysis, pole pitch fitted (10 s at 10 kHz)",
+                r"^analysis, pole pitch fitted, .*?: " + NUM + " s wall",
+                "s",
+                "< 0.5 s",
+                below(0.5),
+            ),
+            Figure(
+                "back-EMF analysis, pole pitch given",
+                r"^analysis, pole pitch given, .*?: " + NUM + " s wall",
+                "s",
+                "< 0.5 s",
+                below(0.5),
+            ),
+            Figure(
+                "back-EMF K_phase error",
+                r"^K_phase error: \+?" + NUM + "%",
+                "%",
+                "within 0.5 %",
+                lambda v: abs(v) <= 0.5,
+            ),
+            Figure(
+                "back-EMF pole pitch error",
+                r"^pole pitch error: \+?" + NUM + "%",
+                "%",
+                "within 0.5 %",
+                lambda v: abs(v) <= 0.5,
+            ),
+        ],
+    ),
+    Bench(
+        "flood",
+        "bench_flood.py",
+        [],
+        ["--seconds", "3"],
+        [
+            fig
+            for run in ("quiet", "flood, no filter", "flood, filter")
+            for fig in (
+                Figure(
+                    f"{run}: lateness p99",
+                    rf"^{run}\s+lateness  : p50 .*? us, p99 " + NUM,
+                    "us",
+                    "< 50 us",
+                    below(50),
+                ),
+                Figure(f"{run}: missed deadlines", rf"^{run}\s+deadlines : " + NUM, "", "0", zero),
+                Figure(f"{run}: host CPU", rf"^{run}\s+host CPU  : " + NUM, "of a core"),
+            )
+        ],
+    ),
     Bench(
         "fuzz",
         "bench_fuzz.py",
