@@ -8,7 +8,7 @@ value, the unit, the target as text and the check of the value against it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 #: A number in a benchmark's output.
 NUM = r"(-?[\d,]+(?:\.\d+)?)"
@@ -40,7 +40,6 @@ class Bench:
     figures: list[Figure]
     timeout_s: float = 1200.0
     passthrough: str | None = None  # lines matching this are figures as printed (OK/MISS)
-    extra: list[str] = field(default_factory=list)
 
 
 def below(limit: float) -> Callable[[float], bool]:
