@@ -228,11 +228,13 @@ def _pieces(t_s: np.ndarray, pos_m: np.ndarray, u_v: np.ndarray) -> dict[str, An
 
 
 def _harmonics(pos_m: np.ndarray, tau_m: float, fifth: bool) -> np.ndarray:
-    th = (math.pi / tau_m) * pos_m
-    cols = [np.cos(th), np.sin(th)]
-    if fifth:
-        cols += [np.cos(5.0 * th), np.sin(5.0 * th)]
-    return np.column_stack(cols)
+    """Columns ``cos th, sin th[, cos 5th, sin 5th]`` (the 5th from powers of ``exp(i th)``)."""
+    z = np.exp((1j * math.pi / tau_m) * pos_m)
+    if not fifth:
+        return np.column_stack([z.real, z.imag])
+    z2 = z * z
+    z5 = z2 * z2 * z
+    return np.column_stack([z.real, z.imag, z5.real, z5.imag])
 
 
 def _solve(a: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
@@ -288,18 +290,16 @@ def _coarse_pitch(pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray) -> fl
     return float(taus[int(np.argmax(gain))])
 
 
-def _tau_column(pos: np.ndarray, tau: float, h: np.ndarray) -> np.ndarray:
-    """Derivative of the harmonic part with respect to ``tau`` (``h`` = a, b, a5, b5)."""
-    th = (math.pi / tau) * pos
-    d_th = (
-        -h[0] * np.sin(th) + h[1] * np.cos(th)
-        + 5.0 * (-h[2] * np.sin(5.0 * th) + h[3] * np.cos(5.0 * th))
-    )  # fmt: skip
-    return d_th * (-th / tau)
+def _tau_column(pos: np.ndarray, tau: float, h: np.ndarray, harm: np.ndarray) -> np.ndarray:
+    """Derivative of the harmonic part with respect to ``tau`` (``h`` = a, b, a5, b5;
+    ``harm`` = the columns of :func:`_harmonics` at ``tau``)."""
+    c1, s1, c5, s5 = harm.T
+    d_th = -h[0] * s1 + h[1] * c1 + 5.0 * (-h[2] * s5 + h[3] * c5)
+    return d_th * (-(math.pi / (tau * tau)) * pos)
 
 
-def _refine_pitch(
-    pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray, tau: float
+def _gauss_newton(
+    pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray, tau: float, tol: float, most: int
 ) -> tuple[float, np.ndarray]:
     """Gauss-Newton on ``tau`` and the linear parameters together; ``(tau, coefficients)``.
 
@@ -309,19 +309,30 @@ def _refine_pitch(
     """
     p = nuisance.shape[1]
     coef, _ = _solve(np.hstack([nuisance, _harmonics(pos, tau, fifth=True)]), flux)
-    for _ in range(20):
-        a = np.hstack([nuisance, _harmonics(pos, tau, fifth=True)])
-        j = _tau_column(pos, tau, coef[p:])
-        step, _ = _solve(np.hstack([a, j[:, None]]), flux)
+    for _ in range(most):
+        harm = _harmonics(pos, tau, fifth=True)
+        j = _tau_column(pos, tau, coef[p:], harm)
+        step, _ = _solve(np.hstack([nuisance, harm, j[:, None]]), flux)
         tau_new = tau + float(step[-1])
         if not (0.5 * tau < tau_new < 2.0 * tau):
             raise KemfError("the pole-pitch fit does not converge (is the recording a back-EMF "
                             "measurement?)")  # fmt: skip
-        done = abs(tau_new - tau) < 1e-9 * tau
+        done = abs(tau_new - tau) < tol * tau
         tau, coef = tau_new, step[:-1]
         if done:
             break
     return tau, coef
+
+
+def _refine_pitch(
+    pos: np.ndarray, flux: np.ndarray, nuisance: np.ndarray, tau: float
+) -> tuple[float, np.ndarray]:
+    """Gauss-Newton to convergence on a decimated copy, then on every sample (two steps)."""
+    step = max(1, len(pos) // (4 * _GRID_POINTS))
+    if step > 1:
+        thin = slice(None, None, step)
+        tau, _ = _gauss_newton(pos[thin], flux[thin], nuisance[thin], tau, 1e-7, 20)
+    return _gauss_newton(pos, flux, nuisance, tau, 1e-9, 2 if step > 1 else 20)
 
 
 # -- strokes and the bootstrap -------------------------------------------------------------------
@@ -461,7 +472,7 @@ def analyze(t_s: Any, pos_m: Any, u_ab_v: Any, *, pole_pitch_m: float | None = N
     amp = math.hypot(coef[p], coef[p + 1])
     k_phase = math.pi * amp / (_SQRT3 * tau)
     labels = _strokes(vel, nz, pieces["n_seg"])
-    boot_a = np.hstack([a, _tau_column(x, tau, coef[p:])[:, None]]) if fitted else a
+    boot_a = np.hstack([a, _tau_column(x, tau, coef[p:], a[:, p:])[:, None]]) if fitted else a
     ci = _bootstrap_k(boot_a, flux, labels, p, tau, fitted)
     # line flux lambda_ab = sqrt(3) Lambda cos(th + p + pi/6) = a cos th + b sin th
     phase = math.atan2(-coef[p + 1], coef[p]) - math.pi / 6.0
