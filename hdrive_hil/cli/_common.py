@@ -65,10 +65,12 @@ class UserError(click.ClickException):
 
 
 class OneLineUsageError(click.UsageError):
-    """A click usage error shown as one line (no usage block, no "Try --help" hint)."""
+    """A click usage error shown as one line (no usage block, no "Try --help" hint; a message
+    click spreads over lines, such as a choice's list, joined into one)."""
 
     def show(self, file: Any = None) -> None:
-        click.echo(f"{ERROR_PREFIX} {self.format_message()}", err=True)
+        message = " ".join(self.format_message().split())
+        click.echo(f"{ERROR_PREFIX} {message}", err=True)
 
 
 @contextlib.contextmanager

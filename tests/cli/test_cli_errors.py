@@ -71,6 +71,7 @@ def test_a_data_bitrate_equal_to_the_nominal_one_is_accepted() -> None:
         (["bus-budget", "--rate", "fast"], "'fast' is not a valid finite float"),
         (["dump", "-n", "0"], "'--count' / '-n': 0 is not in the range x>=1"),
         (["frf", "extra"], "unexpected extra argument"),
+        (["identify"], "Missing option '--axis'. Choose from: y, x"),  # click spreads it
     ],
 )
 def test_click_usage_errors_are_one_line(args: list[str], message: str) -> None:
@@ -99,7 +100,10 @@ def _bus_commands() -> list[str]:
 BUS_COMMANDS = _bus_commands()
 
 #: What a bus command needs besides the bus to get as far as opening it.
-REQUIRED_ARGS: dict[str, list[str]] = {"run": ["--move", "moves/y_x0.toml"]}
+REQUIRED_ARGS: dict[str, list[str]] = {
+    "run": ["--move", "moves/y_x0.toml"],
+    "identify": ["--axis", "x"],
+}
 
 
 def test_the_channel_rule_is_checked_on_real_commands() -> None:
