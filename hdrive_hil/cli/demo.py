@@ -111,9 +111,10 @@ def _print_summary(s: dict[str, Any]) -> None:
         )
     k = s["kemf"]
     if k is not None:
+        lo, hi = k["k_phase_ci95_n_per_a"]
         click.echo(
             f"back-EMF {k['axis']}: K_phase {k['k_phase_n_per_a']:.4f} N/A "
-            f"(95 % CI {k['k_phase_ci95_n_per_a']}), true {k['true_k_phase_n_per_a']:.4f} "
+            f"(95 % CI {lo:.4f}-{hi:.4f}), true {k['true_k_phase_n_per_a']:.4f} "
             f"({k['k_phase_error'] * 100:+.3f} %), pole pitch {k['pole_pitch_m'] * 1e3:.3f} mm"
         )
     click.echo(f"plots: {', '.join(s['plots'])}")

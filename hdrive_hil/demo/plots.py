@@ -88,7 +88,7 @@ def _ratio_text(runs: Sequence[DemoRun]) -> str:
 
 def plot_kemf(fit: Any, path: Path) -> Path:
     """The back-EMF fit: flux against position with the fit, and the residuals."""
-    from hdrive_hil.identify.kemf_plot import plot_fit
+    from hdrive_hil.identify.kemf_plot import plot_kemf as plot
 
-    plot_fit(fit, path)
+    plot(fit, path, title="back-EMF, hand-moved")
     return path

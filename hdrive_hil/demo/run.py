@@ -260,20 +260,21 @@ def _kemf(
 ) -> dict[str, Any]:
     """A back-EMF measurement on ``axis`` (the mock's hand moves the translator), analysed,
     against the mock plant's true K_phase."""
-    from hdrive_hil.identify.kemf import analyze
-    from hdrive_hil.identify.kemf_record import record_bemf, write_csv
+    from hdrive_hil.identify.kemf_record import analyze_recording, record_bemf, write_csv
     from hdrive_hil.link.hostlink import HostLink
     from hdrive_hil.model.params import load_params
 
-    say(f"back-EMF: {axis}, {duration_s:g} s of hand motion ...")
+    say(f"back-EMF: {axis}, {duration_s:g} s of hand motion (lockstep) ...")
+    # Lockstep: the hand moves in plant time, one cycle per setpoint, so a stalled machine
+    # cannot trip a watchdog halfway; the recording is the one a real-time mock would give.
     with (
-        MockProcess(interface, channel, lockstep=False, perturb=perturb, seed=seed),
+        MockProcess(interface, channel, lockstep=True, perturb=perturb, seed=seed),
         HostLink.open(interface, channel) as link,
     ):
-        recording = record_bemf(link, axis, duration_s)
+        recording = record_bemf(link, axis, duration_s, paced=False)
     csv = out_dir / f"kemf_{axis}.csv"
     write_csv(csv, recording)
-    fit = analyze(recording)
+    fit = analyze_recording(recording)
     params = load_params()
     if perturb:
         params = params.perturbed(perturb, seed)

@@ -24,7 +24,7 @@ def test_demo_runs_the_moves_over_can_and_writes_summary_plots_and_logs(
 ) -> None:
     moves = [STANDARD_MOVES_DIR / "y_x90.toml", STANDARD_MOVES_DIR / "y_x0.toml"]
     result = run_demo(
-        tmp_path / "out", moves=moves, realtime=False, kemf_axis=None,
+        tmp_path / "out", moves=moves, realtime=False, kemf_axis="x", kemf_duration_s=3.0,
         bus=("loopback", unique_channel),
     )  # fmt: skip
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
@@ -40,8 +40,18 @@ def test_demo_runs_the_moves_over_can_and_writes_summary_plots_and_logs(
     bus = result.run("y_x90", "observer").record
     for key in ("cycles", "peak_yaw_rad", "peak_skew_m", "rms_tracking_error_m", "max_current_a"):
         assert bus[key] == offline.record[key], key
-    # a plot per move, PNG; a raw log per run that python-can reads, with its record beside it
-    assert [Path(p).name for p in summary["plots"]] == ["y_x90.png", "y_x0.png"]
+    # the back-EMF constant of the mock's X motor, measured over CAN, within 0.5 %
+    kemf = summary["kemf"]
+    assert abs(kemf["k_phase_n_per_a"] / kemf["true_k_phase_n_per_a"] - 1) < 0.005
+    assert (
+        kemf["k_phase_ci95_n_per_a"][0]
+        <= kemf["k_phase_n_per_a"]
+        <= kemf["k_phase_ci95_n_per_a"][1]
+    )
+    assert Path(kemf["csv"]).read_text().startswith("t,x,u_ab")
+    # a plot per move and the back-EMF fit, PNG; a raw log per run that python-can reads,
+    # with its record beside it
+    assert [Path(p).name for p in summary["plots"]] == ["y_x90.png", "y_x0.png", "kemf_x.png"]
     for p in summary["plots"]:
         assert Path(p).read_bytes()[:8] == PNG
     for run in summary["runs"]:
