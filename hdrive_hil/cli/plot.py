@@ -6,11 +6,18 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import user_errors
+from hdrive_hil.cli._common import config_option, example, user_errors
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 
-@click.command("plot")
+@click.command(
+    "plot",
+    epilog=example(
+        "hdrive-hil simulate --move moves/y_x90.toml --log run.blf",
+        "hdrive-hil plot run.blf --out run.png",
+    ),
+)
+@config_option
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--out",
@@ -26,9 +33,6 @@ def plot(log: Path, out_path: Path | None) -> None:
     LOG is the raw frame log (its <stem>.signals.csv is used when present, else the frames
     are decoded again, without the estimate) or the signal log itself.  Needs matplotlib
     (pip install 'hdrive-hil[plot]').
-
-    Example: hdrive-hil simulate --move moves/y_x90.toml --log run.blf &&
-    hdrive-hil plot run.blf --out run.png
     """
     check_output_file(out_path, "--out", PLOT_SUFFIXES)
     with user_errors():

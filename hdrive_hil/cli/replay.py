@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import user_errors
+from hdrive_hil.cli._common import config_option, example, user_errors
 
 #: Exit code when a frame-determined field differs from the record logged beside the log.
 EXIT_DIFFERS = 1
@@ -17,7 +17,14 @@ def _fmt(value: object) -> str:
     return "-" if value is None else str(value)
 
 
-@click.command("replay")
+@click.command(
+    "replay",
+    epilog=example(
+        "hdrive-hil simulate --move moves/y_x90.toml --log run.blf",
+        "hdrive-hil replay run.blf --move moves/y_x90.toml",
+    ),
+)
+@config_option
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--move",
@@ -45,9 +52,6 @@ def replay(log: Path, move_path: Path | None, params_path: Path | None, as_json:
     from <stem>.json; the observer's estimate and the timing are not on the bus (null).
     When <stem>.json is beside the log, every frame-determined field is compared with it:
     exit 1 if one differs (each named on stderr).
-
-    Example: hdrive-hil simulate --move moves/y_x90.toml --log run.blf &&
-    hdrive-hil replay run.blf --move moves/y_x90.toml
     """
     with user_errors():
         from hdrive_hil.loop.replay import replay as replay_log

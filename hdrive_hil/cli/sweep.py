@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, UserError, user_errors
+from hdrive_hil.cli._common import FiniteFloat, UserError, config_option, example, user_errors
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_dir, check_output_file
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED
 
@@ -76,7 +76,14 @@ def _print_summary(doc: dict[str, Any]) -> None:
         )
 
 
-@click.command("sweep")
+@click.command(
+    "sweep",
+    epilog=example(
+        "hdrive-hil sweep --move moves/y_x90.toml --strategy observer --perturb 0.1 "
+        "--seeds 20 --out sweep1"
+    ),
+)
+@config_option
 @click.option(
     "--move",
     "moves",
