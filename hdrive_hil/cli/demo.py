@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, user_errors
+from hdrive_hil.cli._common import FiniteFloat, config_option, example, user_errors
 from hdrive_hil.cli._outputs import check_output_dir
 
 
@@ -34,8 +34,9 @@ def _default_out() -> Path:
 
 @click.command(
     "demo",
-    epilog="Example: hdrive-hil demo --out demo1   (then open demo1/plots/*.png)",
+    epilog=example("hdrive-hil demo --out demo1      # then open demo1/plots/*.png"),
 )
+@config_option
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder for the logs, plots and summary (default: a new hdrive-demo-<time> "
               "folder under the current one).")  # fmt: skip
