@@ -17,7 +17,16 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, OneLineErrors, bus_options, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    OneLineErrors,
+    arm_option,
+    bus_options,
+    config_option,
+    example,
+    require_arm,
+    user_errors,
+)
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
@@ -39,7 +48,11 @@ class _Group(OneLineErrors, click.Group):
     """The ``kemf`` group, with one-line usage errors."""
 
 
-@click.group("kemf", cls=_Group)
+_MEASURE_EXAMPLE = "hdrive-hil kemf measure -i loopback -c bench --axis x --out x.csv"
+_ANALYZE_EXAMPLE = "hdrive-hil kemf analyze x.csv --plot x_fit.png"
+
+
+@click.group("kemf", cls=_Group, epilog=example(_MEASURE_EXAMPLE, _ANALYZE_EXAMPLE))
 def kemf() -> None:
     """The motor constant K_phase (and K_f = 1.5 K_phase) from the induced voltage."""
 
@@ -65,7 +78,8 @@ def _report(result: KemfResult, as_json: bool, plot_path: Path | None, title: st
     )
 
 
-@kemf.command("analyze")
+@kemf.command("analyze", epilog=example(_ANALYZE_EXAMPLE))
+@config_option
 @click.argument("csv_path", metavar="FILE.csv", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--pole-pitch",
@@ -122,8 +136,10 @@ def _show_progress(p: BemfProgress) -> None:
     sys.stderr.flush()
 
 
-@kemf.command("measure")
+@kemf.command("measure", epilog=example(_MEASURE_EXAMPLE))
+@config_option
 @bus_options
+@arm_option
 @click.option(
     "--axis",
     type=click.Choice(["y1", "y2", "x"], case_sensitive=False),
@@ -151,6 +167,7 @@ def measure(
     interface: str,
     channel: str | None,
     fd: bool,
+    arm: bool,
     axis: str,
     duration_s: float,
     out_path: Path | None,
@@ -170,6 +187,7 @@ def measure(
         from hdrive_hil.link import HostLink
         from hdrive_hil.model.params import load_params
 
+        require_arm(interface, channel, arm, f"put drive {axis.upper()} into back-EMF mode")
         pitch = load_params().motor(axis.lower()).pole_pitch_m
         show = _show_progress
         with HostLink.open(interface, channel, fd=fd) as link, _Interrupt() as interrupt:
