@@ -95,7 +95,8 @@ def identify(
     zero current and DISABLE on every way out.
     """
     with user_errors():
-        from hdrive_hil.identify.jog import JogConfig, run_jog
+        from hdrive_hil.identify.jog import run_jog
+        from hdrive_hil.identify.jog_plan import JogConfig
         from hdrive_hil.link.hostlink import HostLink
         from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError
         from hdrive_hil.model.params import load_params

@@ -1,12 +1,13 @@
 """The App. B experiment over a host link: jog one axis under a weak controller with noise on
 its current setpoint, record, and analyse (:mod:`hdrive_hil.identify.massline`).
 
-The plan (:func:`jog_plan`): from home along the axis out to one end of a stroke, across to the
-other, back home, each leg at the jog speed with raised-cosine acceleration ramps and a dwell
-between legs; the other axes hold home.  Only the constant-speed part of each leg, after a
-settling time, is analysed: jogging keeps friction on one side of its zero-velocity step and
-moves the motor over many pole pitches so that cogging and ripple average out (the thesis's
-reason).
+The plan (:mod:`hdrive_hil.identify.jog_plan`): from where the machine stands (read from the
+encoders first: an unpowered LiMMS rests in a cogging detent, not exactly at home) along the
+axis out to one end of a stroke, across to the other, back to the start, at the jog speed with
+raised-cosine acceleration ramps and a dwell between legs; the other axes hold their start.
+Only the constant-speed part of each leg, after a settling time, is analysed: jogging keeps
+friction on one side of its zero-velocity step and moves the motor over many pole pitches so
+that cogging and ripple average out (the thesis's reason).
 
 The controller (:class:`JogStrategy`): the loop's axis controller
 (:class:`~hdrive_hil.control.axis.AxisController`) tuned by the project's rule
@@ -30,8 +31,7 @@ second joint mode and make each motor's sensitivity depend on the other motor's 
 from __future__ import annotations
 
 import dataclasses
-import itertools
-import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,9 +39,15 @@ import numpy as np
 
 from hdrive_hil.control.axis import AxisController, AxisTuning
 from hdrive_hil.control.strategies import Currents, Measurement, Strategy
-from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.control.tuning import MachineTuning, tune, tune_axis
-from hdrive_hil.errors import HdriveError
+from hdrive_hil.identify.jog_plan import (
+    WEAK_BANDWIDTH_HZ,
+    JogConfig,
+    JogPlan,
+    jog_plan,
+    jogged_axes,
+    make_noise,
+)
 from hdrive_hil.identify.massline import (
     FrfEstimate,
     MassLineFit,
@@ -49,176 +55,19 @@ from hdrive_hil.identify.massline import (
     first_resonance,
     fit_mass_line,
 )
+from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
-from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
+from hdrive_hil.loop.runner import LoopOptions, RunResult, StartError, run_move
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.protocol.enums import Y1, Y2, X
 
 __all__ = [
-    "JOG_AXES",
-    "WEAK_BANDWIDTH_HZ",
-    "JogConfig",
-    "JogPlan",
     "JogResult",
     "JogStrategy",
     "analyse",
-    "jog_plan",
-    "make_noise",
+    "read_start",
     "run_jog",
 ]
-
-JOG_AXES = ("x", "y")
-#: Crossover of the weak jog controller: low enough that the sensitivity is near 1 over the
-#: fit band (the noise reaches the plant), high enough to hold the jog speed against friction
-#: and cogging.  Without notches the open loop stays below 0.37 at the 110 Hz Y joint mode and
-#: 0.06 at the 161 Hz X mode on the nominal model (gain margins 2.7 and 17).
-WEAK_BANDWIDTH_HZ = 5.0
-#: Noise RMS per axis (A in each motor): both give the same acceleration RMS (~1.8 m/s^2).
-DEFAULT_NOISE_A = {"x": 0.25, "y": 0.5}
-#: Settling after each acceleration ramp before the analysed window starts.
-SETTLE_S = 0.3
-#: Dwell between legs.
-DWELL_S = 0.2
-#: Distance kept from each end of the travel.
-STROKE_MARGIN_M = 0.05
-
-
-@dataclass(frozen=True)
-class JogConfig:
-    """What to jog and how.
-
-    Attributes
-    ----------
-    axis : str
-        ``"x"`` (the X motor) or ``"y"`` (both Y motors together, the gantry).
-    jog_mps : float
-        Jog speed.
-    accel_mps2 : float
-        Peak acceleration of the ramps.
-    noise_a : float or None
-        Noise RMS in each jogged motor (default :data:`DEFAULT_NOISE_A`).
-    seed : int
-        Seed of the noise.
-    bandwidth_hz : float
-        Crossover of the weak jog controller.
-    nperseg : int
-        Welch segment length (cycles).
-    """
-
-    axis: str
-    jog_mps: float = 0.1
-    accel_mps2: float = 1.0
-    noise_a: float | None = None
-    seed: int = 0
-    bandwidth_hz: float = WEAK_BANDWIDTH_HZ
-    nperseg: int = 1000
-
-    def __post_init__(self) -> None:
-        if self.axis not in JOG_AXES:
-            raise HdriveError(f"identify: axis must be one of {', '.join(JOG_AXES)}")
-        for name in ("jog_mps", "accel_mps2", "bandwidth_hz"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise HdriveError(f"identify: {name} must be positive, got {v}")
-        if self.noise_a is not None and not (math.isfinite(self.noise_a) and self.noise_a > 0):
-            raise HdriveError(f"identify: noise must be positive, got {self.noise_a}")
-
-    @property
-    def noise_rms_a(self) -> float:
-        """The noise RMS used."""
-        return DEFAULT_NOISE_A[self.axis] if self.noise_a is None else self.noise_a
-
-
-@dataclass(frozen=True)
-class JogPlan:
-    """The sampled jog and the row ranges at constant speed that are analysed."""
-
-    plan: Plan
-    windows: tuple[tuple[int, int], ...]
-    stroke_m: tuple[float, float]
-
-
-def _leg(d_m: float, v: float, a_max: float, dt: float) -> tuple[Any, Any, tuple[int, int]]:
-    """Velocity and acceleration samples of one leg of signed length ``d_m``: raised-cosine
-    ramps (``a = a_max sin^2``, ramp time ``2 v / a_max``), cruise, ramp down; and the sample
-    range of the cruise."""
-    sign = 1.0 if d_m >= 0 else -1.0
-    dist = abs(d_m)
-    t_r = 2.0 * v / a_max
-    if dist < v * t_r:  # too short to reach the speed: lower it
-        v = math.sqrt(dist * a_max / 2.0)
-        t_r = 2.0 * v / a_max
-    t_c = dist / v - t_r
-    n_r = max(1, round(t_r / dt))
-    n_c = max(0, round(t_c / dt))
-    tr = (np.arange(n_r) + 0.5) / n_r
-    ramp_v = v * (tr - np.sin(2.0 * np.pi * tr) / (2.0 * np.pi))
-    ramp_a = (v / (n_r * dt)) * (1.0 - np.cos(2.0 * np.pi * tr))
-    vel = np.concatenate([ramp_v, np.full(n_c, v), ramp_v[::-1]])
-    acc = np.concatenate([ramp_a, np.zeros(n_c), -ramp_a])
-    # scale the cruise so the leg covers exactly its length after rounding to samples
-    covered = float(np.sum(vel) * dt)
-    if covered > 0:
-        vel = vel * (dist / covered)
-        acc = acc * (dist / covered)
-    return sign * vel, sign * acc, (n_r, n_r + n_c)
-
-
-def jog_plan(params: HDriveParams, config: JogConfig, dt_s: float) -> JogPlan:
-    """The jog of ``config.axis``: home -> one end of the stroke -> the other end -> home.
-
-    Stroke: the axis's travel less :data:`STROKE_MARGIN_M` at each end.  The analysed windows
-    are each leg's cruise after :data:`SETTLE_S`.
-
-    Raises
-    ------
-    HdriveError
-        The travel is too short for a jog.
-    """
-    lim = params.limits
-    lo, hi = (lim.x_min_m, lim.x_max_m) if config.axis == "x" else (lim.y_min_m, lim.y_max_m)
-    lo, hi = lo + STROKE_MARGIN_M, hi - STROKE_MARGIN_M
-    if not lo < hi:
-        raise HdriveError(f"identify: the {config.axis} travel is too short to jog")
-    home = 0.0
-    stops = [home]
-    ends = [hi, lo] if hi - home >= home - lo else [lo, hi]
-    stops += [e for e in ends if abs(e - home) > 1e-9]  # Y: home is the lower end
-    stops.append(home)
-    dwell = np.zeros(round(DWELL_S / dt_s))
-    vel_parts, acc_parts = [dwell], [dwell]
-    windows = []
-    settle = round(SETTLE_S / dt_s)
-    k = len(dwell)
-    for p0, p1 in itertools.pairwise(stops):
-        v, a, (c0, c1) = _leg(p1 - p0, config.jog_mps, config.accel_mps2, dt_s)
-        if c1 - c0 > settle:
-            windows.append((k + c0 + settle, k + c1))
-        vel_parts += [v, dwell]
-        acc_parts += [a, dwell]
-        k += len(v) + len(dwell)
-    vel = np.concatenate(vel_parts)
-    acc = np.concatenate(acc_parts)
-    pos = home + np.concatenate([[0.0], np.cumsum(vel[:-1]) * dt_s])
-    rows = np.zeros((3, len(vel)))
-    pos3, vel3, acc3 = rows.copy(), rows.copy(), rows.copy()
-    jogged = (X,) if config.axis == "x" else (Y1, Y2)
-    for ax in jogged:
-        pos3[ax], vel3[ax], acc3[ax] = pos, vel, acc
-    for arr in (pos3, vel3, acc3):
-        arr.setflags(write=False)
-    jerk = np.zeros_like(pos3)
-    jerk.setflags(write=False)
-    plan = Plan(dt_s, pos3, vel3, acc3, jerk, motion_end_s=len(vel) * dt_s, name="jog")
-    return JogPlan(plan=plan, windows=tuple(windows), stroke_m=(min(stops), max(stops)))
-
-
-def make_noise(n: int, rms_a: float, seed: int, step_a: float = 1e-3) -> Any:
-    """Seeded Gaussian noise: ``n`` samples of RMS ``rms_a`` before clipping at 3 sigma,
-    rounded to ``step_a`` (the setpoint's resolution)."""
-    rng = np.random.default_rng(seed)
-    raw = np.clip(rng.standard_normal(n) * rms_a, -3.0 * rms_a, 3.0 * rms_a)
-    return np.round(raw / step_a) * step_a
 
 
 class JogStrategy(Strategy):
@@ -358,10 +207,6 @@ def _band_coh(res: JogResult) -> float:
     return float(np.mean(res.frf.coherence[(f >= lo) & (f <= hi)]))
 
 
-def _jogged(axis: str) -> tuple[int, ...]:
-    return (X,) if axis == "x" else (Y1, Y2)
-
-
 def analyse(
     noise_rows: Any, current_a: Any, pos_m: Any, jog: JogPlan, weak: AxisTuning, nperseg: int
 ) -> tuple[FrfEstimate, float | None, MassLineFit]:
@@ -371,6 +216,28 @@ def analyse(
     frf = estimate_frf(noise_rows, current_a, pos_m, jog.windows, dt, weak, nperseg)
     f_res = first_resonance(frf.freqs_hz, frf.plant, dt)
     return frf, f_res, fit_mass_line(frf, dt, f_res)
+
+
+def read_start(link: HostLink, options: LoopOptions) -> tuple[float, float, float]:
+    """Encoder positions Y1, Y2, X from zero-current setpoints (no control word: the drives
+    stay as they are) until all three answer one.
+
+    Raises
+    ------
+    StartError
+        No complete answer within the loop's ``start_timeout_s``.
+    """
+    wait = options.lockstep_timeout_s if options.lockstep else max(3.0 * link.cycle_s, 0.02)
+    end = time.monotonic() + options.start_timeout_s
+    while True:
+        answers = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=wait)
+        if answers.complete:
+            return (float(answers.pos_m[Y1]), float(answers.pos_m[Y2]), float(answers.pos_m[X]))
+        if time.monotonic() >= end:
+            raise StartError(
+                f"the drives do not answer: {', '.join(answers.missing)} silent for "
+                f"{options.start_timeout_s:g} s"
+            )
 
 
 def run_jog(
@@ -388,19 +255,20 @@ def run_jog(
     Raises
     ------
     StartError
-        The machine is not at home or the drives cannot be enabled.
+        The drives do not answer, or cannot be enabled.
     RunInterruptedError
         Interrupted (the drives were stopped first).
     IdentifyError
         The record is too short for the analysis.
     """
-    jog = jog_plan(params, config, link.cycle_s)
+    options = options or LoopOptions()
+    jog = jog_plan(params, config, link.cycle_s, read_start(link, options))
     n = jog.plan.n
     noise = make_noise(n, config.noise_rms_a, config.seed)
     strategy = JogStrategy(config.axis, noise, config.bandwidth_hz)
-    result = run_move(link, strategy, jog.plan, params, options or LoopOptions())
+    result = run_move(link, strategy, jog.plan, params, options)
     assert strategy.weak is not None
-    axes = _jogged(config.axis)
+    axes = jogged_axes(config.axis)
     rows = result.rows
     m = rows.n
     # update(k) returns the current sent in cycle k + 1: row k + 1 carries noise[k]

@@ -8,16 +8,14 @@ import pytest
 
 from hdrive_hil.control.strategies import Measurement
 from hdrive_hil.errors import HdriveError
-from hdrive_hil.identify.jog import (
+from hdrive_hil.identify.jog import JogResult, JogStrategy, run_jog
+from hdrive_hil.identify.jog_plan import (
     DWELL_S,
     SETTLE_S,
     STROKE_MARGIN_M,
     JogConfig,
-    JogResult,
-    JogStrategy,
     jog_plan,
     make_noise,
-    run_jog,
 )
 from hdrive_hil.identify.massline import controller_frf
 from hdrive_hil.link.hostlink import HostLink
@@ -67,6 +65,24 @@ def test_jog_plan_runs_home_end_end_home_at_constant_speed(params: HDriveParams,
         assert np.all(np.abs(v[k0 - round(SETTLE_S / DT) : k1]) > 0.099)
     # the dwell at the start holds the machine at home
     assert np.all(v[: round(DWELL_S / DT)] == 0.0)
+
+
+def test_jog_plan_starts_where_the_machine_stands(params: HDriveParams) -> None:
+    """An unpowered machine rests in a cogging detent, mm from home: the plan starts there
+    (run_move checks every axis against the plan's first sample), each Y carriage from its
+    own position, and the held axis stays put."""
+    start = (-0.0021, -0.0013, 0.0032)
+    jp = jog_plan(params, JogConfig("y"), DT, start)
+    pos = jp.plan.pos_m
+    assert tuple(pos[:, 0]) == start
+    assert np.allclose(pos[:, -1], start, atol=1e-9)
+    assert np.all(pos[2] == start[2])
+    assert np.allclose(pos[1] - pos[0], start[1] - start[0], atol=1e-12)  # skew held
+    # the lower end (0.0) is closer than MIN_LEG_M: out to the far end and back only
+    assert len(jp.windows) == 2
+    assert jp.stroke_m == (pytest.approx(-0.0017), pytest.approx(0.6))
+    with pytest.raises(HdriveError, match="outside its travel"):
+        jog_plan(params, JogConfig("x"), DT, (0.0, 0.0, 0.5))
 
 
 def test_bad_jog_configurations_are_refused() -> None:

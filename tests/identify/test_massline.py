@@ -12,7 +12,7 @@ from scipy.signal import cont2discrete
 
 from hdrive_hil.control.axis import AxisController, AxisTuning
 from hdrive_hil.control.tuning import tune_axis
-from hdrive_hil.identify.jog import make_noise
+from hdrive_hil.identify.jog_plan import make_noise
 from hdrive_hil.identify.massline import (
     FrfEstimate,
     IdentifyError,
