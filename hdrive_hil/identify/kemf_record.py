@@ -120,13 +120,15 @@ class _Collector:
         self.u_ab: list[float] = []
         self.u_bc: list[float] = []
         self.distance_m = 0.0
-        #: Setpoint cycles sent so far (the drive samples once per cycle).
+        #: Setpoint cycles sent so far (a drive that keeps up samples once per cycle).
         self.cycles = 0
+        #: Monotonic receive time of the last sample.
+        self.last_rx_s = math.nan
         self._last_idx = -1
         self._last_cycle = 0
         self._count = 0
 
-    def __call__(self, _codec: Any, fields: tuple[Any, ...], _t_rx_s: float) -> None:
+    def __call__(self, _codec: Any, fields: tuple[Any, ...], t_rx_s: float) -> None:
         idx = int(fields[self.i_idx])
         if self._last_idx < 0:
             count = 0
@@ -134,24 +136,38 @@ class _Collector:
             step = (idx - self._last_idx) % 256
             if step == 0:
                 return  # a repeated sample
-            # more than 255 lost samples would alias: the cycles sent meanwhile tell the wraps
-            # (the drive samples once per cycle; wall-clock stalls of the host do not count)
-            wraps = max(0, round((self.cycles - self._last_cycle - step) / 256.0))
+            # more than 255 lost samples alias: count a wrap only if both the cycles sent
+            # and the time passed since the last sample say so (a stalled host passes time
+            # but no cycles; a lockstep drive that falls behind passes cycles but no time)
+            by_cycles = (self.cycles - self._last_cycle - step) / 256.0
+            by_time = ((t_rx_s - self.last_rx_s) / self.sample_s - step) / 256.0
+            wraps = max(0, round(min(by_cycles, by_time)))
             count = self._count + step + 256 * wraps
         pos = float(fields[self.i_pos])
         if self.pos:
             self.distance_m += abs(pos - self.pos[-1])
         self._last_idx, self._last_cycle, self._count = idx, self.cycles, count
+        self.last_rx_s = t_rx_s
         self.n.append(count)
         self.pos.append(pos)
         self.u_ab.append(float(fields[self.i_ab]))
         self.u_bc.append(float(fields[self.i_bc]))
 
     @property
+    def span(self) -> int:
+        """Sample periods from the first sample to the last, plus one."""
+        return (self.n[-1] - self.n[0] + 1) if self.n else 0
+
+    @property
     def lost(self) -> int:
         return (self.n[-1] - self.n[0] + 1 - len(self.n)) if self.n else 0
 
-    def recording(self, axis: str) -> BemfRecording:
+    def recording(self, axis: str, most: int | None = None) -> BemfRecording:
+        """The samples as a recording; with ``most``, only those within ``most`` sample
+        periods of the first (setpoints still in flight at the end make a few more)."""
+        if most is not None and self.n:
+            keep = int(np.searchsorted(np.asarray(self.n), self.n[0] + most))
+            del self.n[keep:], self.pos[keep:], self.u_ab[keep:], self.u_bc[keep:]
         n = np.asarray(self.n, dtype=float)
         return BemfRecording(
             t_s=(n - (n[0] if len(n) else 0.0)) * self.sample_s,
@@ -183,6 +199,7 @@ def record_bemf(
     paced: bool = True,
     pole_pitch_m: float = 0.012,
     start_timeout_s: float = 10.0,
+    silence_s: float = 2.0,
 ) -> BemfRecording:
     """Record encoder position and line voltage of one axis in back-EMF measurement mode.
 
@@ -198,10 +215,11 @@ def record_bemf(
     axis : str or int
         ``"y1"``, ``"y2"``, ``"x"`` (any case) or the index in :data:`AXES`.
     duration_s : float
-        Length of the recording in cycles of the Setpoint's cycle time (plant time); must be
-        positive and finite.
+        Length of the recording in the drive's time: it ends when the samples span this long
+        (a lockstep mock that cannot keep up with the paced setpoints takes longer in wall
+        time; lost samples count as recorded time).  Positive and finite.
     progress : callable, optional
-        Called with a :class:`BemfProgress` every :data:`PROGRESS_EVERY_S` of recorded time.
+        Called with a :class:`BemfProgress` every :data:`PROGRESS_EVERY_S` of wall time.
     stop : callable, optional
         Polled once per cycle; ``True`` ends the recording early (e.g. set by a SIGINT
         handler), and what was recorded is returned.
@@ -215,6 +233,8 @@ def record_bemf(
     start_timeout_s : float
         How long to wait for a first complete answer of the three drives (a drive still
         starting does not see the first setpoints); not part of ``duration_s``.
+    silence_s : float
+        End the recording when no sample came for this long (wall clock).
 
     Returns
     -------
@@ -236,16 +256,18 @@ def record_bemf(
     collector = _Collector(proto.codec(message), cycle_time_s(proto, message, "kemf"))
     mode = int(Mode[f"BEMF_{name}"])
     cycle_s = link.cycle_s
-    n_cycles = max(1, round(duration_s / cycle_s))
-    report_every = max(1, round(PROGRESS_EVERY_S / cycle_s))
+    n_samples = max(1, round(duration_s / collector.sample_s))
     link.add_listener(message, collector)
     try:
         _first_answers(link, start_timeout_s)
-        t_next = time.monotonic()
-        for k in range(n_cycles):
+        now = time.monotonic()
+        t_next, t_report, t_heard = now, now + PROGRESS_EVERY_S, now
+        k = 0
+        while collector.span < n_samples:
             if stop is not None and stop():
                 break
-            collector.cycles = k + 1
+            k += 1
+            collector.cycles = k
             if paced:
                 t_next += cycle_s
                 link.cycle(link.make_setpoint(control=Control.DISABLE, mode=mode),
@@ -257,7 +279,13 @@ def record_bemf(
                     t_next = time.monotonic()
             else:
                 link.cycle(link.make_setpoint(control=Control.DISABLE, mode=mode))
-            if progress is not None and (k + 1) % report_every == 0:
+            now = time.monotonic()
+            if collector.n and collector.last_rx_s > t_heard:
+                t_heard = collector.last_rx_s
+            elif now - t_heard > silence_s:
+                break  # the drive stopped streaming (or never started): keep what came
+            if progress is not None and now >= t_report:
+                t_report = now + PROGRESS_EVERY_S
                 progress(_progress(collector, pole_pitch_m))
     finally:
         try:
@@ -266,9 +294,10 @@ def record_bemf(
             _drain(link, collector)  # no new samples now: the last ones still on their way
         finally:
             link.remove_listener(message, collector)
+    rec = collector.recording(name, n_samples)
     if progress is not None:
         progress(_progress(collector, pole_pitch_m))
-    return collector.recording(name)
+    return rec
 
 
 def _drain(

@@ -172,12 +172,27 @@ def test_sample_index_is_unwrapped_with_gaps() -> None:
     for n in counts:
         c.cycles = n
         fields[i_idx] = n % 256
-        c(codec, tuple(fields), 0.0)
+        c(codec, tuple(fields), n * 1e-3)
         if n == 10:
-            c(codec, tuple(fields), 0.0)  # a repeated sample is dropped
+            c(codec, tuple(fields), n * 1e-3)  # a repeated sample is dropped
     assert c.n == counts and c.lost == 305
     rec = c.recording("X")
     assert rec.t_s[-1] == pytest.approx(0.999) and rec.lost == 305
+
+
+@pytest.mark.parametrize(
+    ("cycle_every", "rx_every_s"),
+    [(1, 0.2), (50, 1e-3)],  # a host stalled 200 ms per sample; a drive 50x behind the host
+)
+def test_no_wrap_is_guessed_from_one_clock_alone(cycle_every: int, rx_every_s: float) -> None:
+    codec = load_protocol().codec("Bemf_X")
+    c = _Collector(codec, 1e-3)
+    fields = [0.0] * len(codec.signal_names)
+    for n in range(600):
+        c.cycles = n * cycle_every
+        fields[codec.index("SampleIndex")] = n % 256
+        c(codec, tuple(fields), n * rx_every_s)
+    assert c.n == list(range(600)) and c.lost == 0
 
 
 # -- refusals -----------------------------------------------------------------------------------
