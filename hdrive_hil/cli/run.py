@@ -85,7 +85,10 @@ def run(
         from hdrive_hil.loop.session import RunSpec, run_on_bus
 
         if lockstep and rate_hz is not None:
-            raise click.UsageError("--rate cannot be used with --lockstep")
+            source = click.get_current_context().get_parameter_source("rate_hz")
+            if source is not click.core.ParameterSource.DEFAULT_MAP:
+                raise click.UsageError("--rate cannot be used with --lockstep")
+            rate_hz = None  # a --config file's rate is for real-time runs
         check_repeat(repeat, learn)
         action = f"enable the drives {', '.join(AXES)} and run {move_path} with {strategy}"
         require_arm(interface, channel, arm, action)

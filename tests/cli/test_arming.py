@@ -107,3 +107,25 @@ def test_arm_is_never_taken_from_a_config(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text("[bus]\narm = true\n", encoding="utf-8")
     assert [p.split(":")[0] for p in check_config(path)] == ["bus.arm"]
+
+
+def test_a_config_rate_is_dropped_in_lockstep_but_an_explicit_one_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[Any] = []
+
+    def fake_run_on_bus(spec: Any, interface: str, channel: str | None, **kw: Any) -> Any:
+        seen.append(kw["rate_hz"])
+        raise _RanError
+
+    monkeypatch.setattr("hdrive_hil.loop.session.run_on_bus", fake_run_on_bus)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[strategy]\nrate_hz = 2000\n", encoding="utf-8")
+    base = ["run", "-i", "loopback", "-c", "t", "--move", MOVE, "--config", str(cfg)]
+    runner = CliRunner()
+    assert isinstance(runner.invoke(cli, base).exception, _RanError)
+    assert isinstance(runner.invoke(cli, [*base, "--lockstep"]).exception, _RanError)
+    assert seen == [2000.0, None]
+    res = runner.invoke(cli, [*base, "--lockstep", "--rate", "500"])
+    assert res.exit_code == 2
+    assert res.stderr == "hdrive-hil: error: --rate cannot be used with --lockstep\n"
