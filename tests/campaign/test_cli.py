@@ -65,6 +65,8 @@ def test_unreachable_scheduler_is_one_line(monkeypatch: pytest.MonkeyPatch) -> N
     assert "cannot connect to the Dask scheduler tcp://127.0.0.1:9" in result.stderr
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_small_sweep_writes_table_document_and_plot(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     out, png = tmp_path / "out", tmp_path / "yaw.png"

@@ -13,7 +13,7 @@ from typing import Any
 import cloudpickle
 import pytest
 
-from hdrive_hil.campaign.engine import Progress, run_campaign
+from hdrive_hil.campaign.engine import CampaignOutcome, Progress, run_campaign
 from hdrive_hil.campaign.results import write_table
 from hdrive_hil.campaign.tasks import RunTask, make_tasks
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR
@@ -23,12 +23,22 @@ from hdrive_hil.loop.session import RunSpec, simulate
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 MOVES = [STANDARD_MOVES_DIR / "y_x0.toml", STANDARD_MOVES_DIR / "y_x90.toml"]
+#: A cluster starts worker processes that import numpy and scipy: slow on a loaded machine.
+CLUSTER_TIMEOUT_S = 600
 
 
-def test_small_sweep_on_two_workers_is_simulate_and_repeatable(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def small_sweep() -> tuple[list[RunTask], CampaignOutcome, list[Progress]]:
+    """2 moves x 2 strategies x 3 seeds at perturb 0.1 on a local cluster of 2 workers."""
     tasks = make_tasks(MOVES, ["independent", "observer"], perturb=0.1, seeds=3)
     seen: list[Progress] = []
-    out = run_campaign(tasks, workers=2, progress=seen.append)
+    return tasks, run_campaign(tasks, workers=2, progress=seen.append), seen
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(CLUSTER_TIMEOUT_S)
+def test_small_sweep_rows_are_simulates_records(small_sweep: Any) -> None:
+    tasks, out, seen = small_sweep
     assert (out.workers, out.scheduler, out.interrupted) == (2, "local", False)
     assert out.failures == [] and out.cancelled == []
     assert len(out.rows) == 12
@@ -43,10 +53,16 @@ def test_small_sweep_on_two_workers_is_simulate_and_repeatable(tmp_path: Path) -
     by = {(r["move"], r["strategy"], r["seed"]): r["peak_yaw_rad"] for r in out.rows}
     assert all(by["y_x90", "observer", s] < by["y_x90", "independent", s] / 3 for s in range(3))
 
-    again = run_campaign(tasks, workers=1)
-    assert again.workers == 1
+
+@pytest.mark.slow
+@pytest.mark.timeout(CLUSTER_TIMEOUT_S)
+def test_same_sweep_twice_gives_the_same_table(small_sweep: Any, tmp_path: Path) -> None:
+    tasks, out, _ = small_sweep
+    again = run_campaign(tasks, workers=1)  # another cluster, another worker count
+    assert again.workers == 1 and again.failures == []
     first = write_table(out.rows, tmp_path / "first", fmt="csv").read_bytes()
     assert write_table(again.rows, tmp_path / "again", fmt="csv").read_bytes() == first
+    assert first.count(b"\n") == 13  # header + 12 runs
 
 
 def _flaky(task: RunTask) -> dict[str, Any]:
@@ -61,6 +77,7 @@ def _flaky(task: RunTask) -> dict[str, Any]:
     return {"move": task.move_name, "strategy": task.strategy, "seed": task.seed, "attempt": n}
 
 
+@pytest.mark.timeout(CLUSTER_TIMEOUT_S)
 def test_failed_task_is_retried_once_then_reported(tmp_path: Path) -> None:
     tasks = [RunTask("m.toml", "independent", seed, 0.1, str(tmp_path)) for seed in range(4)]
     out = run_campaign(tasks, workers=2, fn=_flaky)
@@ -77,6 +94,7 @@ def _slow(task: RunTask) -> dict[str, Any]:
     return {"move": task.move_name, "strategy": task.strategy, "seed": task.seed}
 
 
+@pytest.mark.timeout(CLUSTER_TIMEOUT_S)
 def test_interrupt_cancels_the_rest_and_keeps_what_finished() -> None:
     tasks = [RunTask("m.toml", "independent", seed, 0.0) for seed in range(40)]
 
