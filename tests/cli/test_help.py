@@ -110,3 +110,14 @@ def test_quiet_and_verbose_are_global_options_and_exclude_each_other() -> None:
         assert res.stderr == "hdrive-hil: error: --quiet and --verbose exclude each other\n"
     finally:
         configure_logging(False, 0)
+
+
+def test_the_cli_reference_has_a_section_for_every_command() -> None:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "cli.md").read_text(encoding="utf-8")
+    headings = {h.strip() for line in text.splitlines() if line.startswith("### ")
+                for h in line[4:].split(",")}  # fmt: skip
+    words = {w for h in headings for w in [h, h.split()[0]]}  # "kemf measure" covers kemf
+    missing = [name for name in IDS if name not in words]
+    assert missing == [], f"docs/cli.md has no section for: {missing}"
