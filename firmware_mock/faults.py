@@ -24,6 +24,11 @@ kind               keys (required in **bold**)                 effect
                                                                 E2E-protected frame
 ``repeat-counter`` **p**, ``t``                                 an outgoing E2E frame carries the
                                                                 previous frame's alive counter
+``stale-counter``  **p**, ``t``, ``by`` (default 4)            an outgoing E2E frame carries the
+                                                                counter ``by`` behind its own
+                                                                (valid CRC: an old answer)
+``wrong-dlc``      **p**, ``t``, ``dlc`` (default 7)           an outgoing frame is cut (or
+                                                                zero-padded) to ``dlc`` bytes
 ``crash``          **t**                                        from ``t`` on the three drives stop
                                                                 answering and ignore the bus
                                                                 (process keeps running)
@@ -38,7 +43,8 @@ kind               keys (required in **bold**)                 effect
 =================  ==========================================  ===================================
 
 Examples: ``drop:p=0.01``, ``drop:burst=20@t=0.5``, ``delay:ms=3``, ``corrupt-crc:p=0.05``,
-``repeat-counter:p=0.02``, ``crash:t=2.0``, ``encoder-jump:axis=X,um=500,t=1``,
+``repeat-counter:p=0.02``, ``stale-counter:p=1,t=0.5``, ``wrong-dlc:p=1,dlc=6``,
+``crash:t=2.0``, ``encoder-jump:axis=X,um=500,t=1``,
 ``drive-fault:axis=Y1,code=OVERCURRENT,t=1``, ``bus-down:t=1``.
 
 Time and randomness
@@ -84,6 +90,8 @@ FAULT_KINDS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
     "delay": (frozenset({"ms", "p", "t"}), frozenset({"ms"})),
     "corrupt-crc": (frozenset({"p", "t"}), frozenset({"p"})),
     "repeat-counter": (frozenset({"p", "t"}), frozenset({"p"})),
+    "stale-counter": (frozenset({"p", "t", "by"}), frozenset({"p"})),
+    "wrong-dlc": (frozenset({"p", "t", "dlc"}), frozenset({"p"})),
     "crash": (frozenset({"t"}), frozenset({"t"})),
     "encoder-jump": (frozenset({"axis", "um", "t"}), frozenset({"axis", "um", "t"})),
     "drive-fault": (frozenset({"axis", "code", "t"}), frozenset({"axis", "code", "t"})),
@@ -125,6 +133,10 @@ class FaultItem:
         Fault code (``drive-fault``).
     for_s : float
         Duration of a ``bus-down``; ``inf`` means for good.
+    counter_lag : int
+        How far behind a ``stale-counter`` frame's counter is (1..14).
+    dlc : int
+        Length a ``wrong-dlc`` frame is given (0..8; not the frame's own).
     """
 
     kind: str
@@ -139,6 +151,8 @@ class FaultItem:
     jump_m: float = 0.0
     code: int = 0
     for_s: float = math.inf
+    counter_lag: int = 4
+    dlc: int = 7
 
 
 @dataclass(frozen=True)
@@ -286,7 +300,21 @@ def _parse_item(text: str, index: int, fault_codes: Mapping[str, int]) -> FaultI
         if duration == 0:
             raise FaultSpecError(f"--faults: bad item '{text}': for must be > 0")
         fields["for_s"] = duration
+    if "by" in raw:
+        fields["counter_lag"] = _whole(text, "by", raw["by"], 1, 14)
+    if "dlc" in raw:
+        fields["dlc"] = _whole(text, "dlc", raw["dlc"], 0, 8)
     return FaultItem(kind=kind, text=text, index=index, **fields)  # type: ignore[arg-type]
+
+
+def _whole(item: str, key: str, value: str, low: int, high: int) -> int:
+    number = _number(item, key, value)
+    if number != int(number) or not low <= number <= high:
+        raise FaultSpecError(
+            f"--faults: bad item '{item}': {key} must be a whole number in {low}..{high}, "
+            f"got {value}"
+        )
+    return int(number)
 
 
 def _fault_code(item: str, value: str, fault_codes: Mapping[str, int]) -> int:
@@ -343,6 +371,10 @@ class TxDecision:
     delay_s: float = 0.0
     corrupt_crc: bool = False
     repeat_counter: bool = False
+    #: Counter steps back (``stale-counter``; 0: none).
+    counter_lag: int = 0
+    #: Length to give the frame (``wrong-dlc``; -1: its own).
+    dlc: int = -1
 
 
 @dataclass(frozen=True)
@@ -397,6 +429,8 @@ class FaultInjector:
         self._delays = self.plan.of_kind("delay")
         self._corrupts = self.plan.of_kind("corrupt-crc")
         self._repeats = self.plan.of_kind("repeat-counter")
+        self._stales = self.plan.of_kind("stale-counter")
+        self._dlcs = self.plan.of_kind("wrong-dlc")
         events: list[TimedEvent] = []
         for item in self.plan.items:
             if item.kind in ("crash", "encoder-jump", "drive-fault", "bus-down"):
@@ -407,9 +441,11 @@ class FaultInjector:
         self._events = events
         self._decision = TxDecision()
         self.counts = {k: 0 for k in ("drop_rx", "drop_tx", "delay", "corrupt-crc",
-                                      "repeat-counter")}  # fmt: skip
+                                      "repeat-counter", "stale-counter", "wrong-dlc")}  # fmt: skip
         self.active = bool(self.plan)
-        self.frame_faults = bool(drops or self._delays or self._corrupts or self._repeats)
+        self.frame_faults = bool(
+            drops or self._delays or self._corrupts or self._repeats or self._stales or self._dlcs
+        )
 
     def _hit(self, item: FaultItem) -> bool:
         return item.p >= 1.0 or self._rng[item.index].random() < item.p
@@ -451,6 +487,8 @@ class FaultInjector:
         d.delay_s = 0.0
         d.corrupt_crc = False
         d.repeat_counter = False
+        d.counter_lag = 0
+        d.dlc = -1
         if not self.frame_faults:
             return d
         if self._dropped(t_s, "tx"):
@@ -462,7 +500,17 @@ class FaultInjector:
                 d.delay_s = max(d.delay_s, item.delay_s)
         if d.delay_s > 0:
             self.counts["delay"] += 1
+        for item in self._dlcs:
+            if t_s >= item.t_s and self._hit(item):
+                d.dlc = item.dlc
+        if d.dlc >= 0:
+            self.counts["wrong-dlc"] += 1
         if is_e2e:
+            for item in self._stales:
+                if t_s >= item.t_s and self._hit(item):
+                    d.counter_lag = item.counter_lag
+            if d.counter_lag:
+                self.counts["stale-counter"] += 1
             for item in self._corrupts:
                 if t_s >= item.t_s and self._hit(item):
                     d.corrupt_crc = True

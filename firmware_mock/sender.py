@@ -11,7 +11,8 @@ so keeping that order on the bus keeps every counter rising by one, and a Status
 a state change never leaves after the Status that reports the change.
 
 With frame faults active (``--faults``) each frame may be dropped, given the previous frame's
-alive counter (a valid CRC: :func:`hdrive_hil.protocol.e2e.with_counter`), a bad CRC
+alive counter or one several steps behind (a valid CRC:
+:func:`hdrive_hil.protocol.e2e.with_counter`), the wrong length, a bad CRC
 (:func:`~hdrive_hil.protocol.e2e.with_bad_crc`) or held back by a delay; such frames are sent
 one by one.
 """
@@ -137,10 +138,14 @@ class FrameSender:
             last = self._last_counter.get(frame_id)
             if last is not None:
                 data = with_counter(frame_id, data, last)
+        if d.counter_lag:
+            data = with_counter(frame_id, data, e2e_counter(data) - d.counter_lag)
         if d.corrupt_crc:
             data = with_bad_crc(data)
         if is_e2e:
             self._last_counter[frame_id] = e2e_counter(data)
+        if d.dlc >= 0:
+            data = data[: d.dlc].ljust(d.dlc, b"\0")
         msg = self._new_message(frame_id, data)
         if d.delay_s > 0:
             self._delay_seq += 1

@@ -29,8 +29,9 @@ from hdrive_hil.link.dispatch import FrameDispatcher
 from hdrive_hil.protocol.enums import Control, EStopReason, NodeState
 from hdrive_hil.protocol.protocol import Protocol, load_protocol
 from hdrive_hil.protocol.timing import cycle_time_s
-from hdrive_hil.transport import open_transport
+from hdrive_hil.transport import open_transport, resolve_interface
 from hdrive_hil.transport.base import Transport
+from hdrive_hil.transport.socketcan import exact_id_filters
 
 __all__ = ["HostLink"]
 
@@ -124,10 +125,20 @@ class HostLink(FrameDispatcher):
         proto: Protocol | None = None,
         **kwargs: Any,
     ) -> HostLink:
-        """Open a bus (:func:`~hdrive_hil.transport.open_transport`) and a link that owns it."""
+        """Open a bus (:func:`~hdrive_hil.transport.open_transport`) and a link that owns it.
+
+        On socketcan the socket receives only the DBC's frames that a drive sends (kernel
+        filters, ``can_filters``; pass ``can_filters=None`` to receive everything).  Other
+        backends filter in user space: the dispatcher ignores an unknown identifier after one
+        dict look-up, cheaper than python-can's software filters.
+        """
         proto = proto if proto is not None else load_protocol()
         link_keys = ("send_timeout_s", "answer_timeout_s", "clock")
         link_kwargs = {k: kwargs.pop(k) for k in link_keys if k in kwargs}
+        if resolve_interface(interface, channel)[0] == "socketcan":
+            kwargs.setdefault("can_filters", exact_id_filters(
+                m.frame_id for m in proto.db.messages if set(m.senders or ()) - {"HOST"}
+            ))  # fmt: skip
         transport = open_transport(interface, channel, **kwargs)
         return cls(proto, transport, owns_transport=True, **link_kwargs)
 

@@ -14,7 +14,14 @@ On top of python-can it
   which doubles the system calls, slow ones inside user-mode-linux);
 * reads a backlog (``recv_pending``) with non-blocking ``recvmsg`` calls, each frame with its
   kernel receive timestamp, and counts the kernel's receive-buffer drops (``SO_RXQ_OVFL``) in
-  ``stats.rx_dropped``.
+  ``stats.rx_dropped``;
+* filters in the kernel: ``can_filters`` (python-can's, e.g. :func:`exact_id_filters` of the
+  identifiers a node receives) become ``CAN_RAW_FILTER`` on the socket, so a frame with any
+  other identifier never wakes the process and never reaches the receive buffer (a flood of
+  foreign identifiers costs the reader nothing and cannot fill its buffer).  The loopback
+  emulation has no kernel filter: every datagram is read and decoded, and ``can_filters``
+  there are python-can's software filters (the host link leaves them off and lets its
+  dispatcher drop unknown identifiers).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import os
 import socket
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +43,7 @@ from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_fram
 from hdrive_hil.errors import BusTimeoutError, TransportError
 from hdrive_hil.transport.base import Transport
 
-__all__ = ["DEFAULT_RCVBUF", "SocketCanTransport", "can_netdev_state"]
+__all__ = ["DEFAULT_RCVBUF", "SocketCanTransport", "can_netdev_state", "exact_id_filters"]
 
 #: Requested receive buffer in bytes.
 DEFAULT_RCVBUF = 4 * 1024 * 1024
@@ -50,6 +58,38 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 _CANFD_BRS, _CANFD_ESI = 0x01, 0x02
 _ANCILLARY_SIZE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
+_STD_ID_MASK = 0x7FF
+
+
+def exact_id_filters(ids: Iterable[int]) -> list[dict[str, Any]]:
+    """python-can ``can_filters`` that pass exactly the given 11-bit identifiers.
+
+    Each identifier gets one filter with the full 11-bit mask and ``extended=False`` (python-can
+    then also masks the EFF flag, so an extended frame with the same number does not pass).
+    On socketcan they are kernel filters (``CAN_RAW_FILTER``).
+
+    Parameters
+    ----------
+    ids : iterable of int
+        Standard identifiers (0..0x7FF).
+
+    Returns
+    -------
+    list of dict
+        Sorted by identifier, duplicates removed.
+
+    Raises
+    ------
+    ValueError
+        An identifier outside 0..0x7FF (a filter for it would pass nothing or the wrong
+        frames).
+    """
+    out: list[dict[str, Any]] = []
+    for frame_id in sorted(set(ids)):
+        if not 0 <= frame_id <= _STD_ID_MASK:
+            raise ValueError(f"CAN filter: {frame_id:#x} is not a standard 11-bit identifier")
+        out.append({"can_id": frame_id, "can_mask": _STD_ID_MASK, "extended": False})
+    return out
 
 
 def can_netdev_state(channel: str, sys_net: Path | None = None) -> tuple[bool, bool, bool, int]:
@@ -113,7 +153,13 @@ class SocketCanTransport(Transport):
     rcvbuf : int
         Requested receive buffer in bytes.
     **kwargs
-        Passed to ``can.Bus(interface="socketcan", ...)`` (e.g. ``can_filters``).
+        Passed to ``can.Bus(interface="socketcan", ...)``; ``can_filters`` become kernel
+        filters (see :func:`exact_id_filters`), kept in :attr:`kernel_filters`.
+
+    Attributes
+    ----------
+    kernel_filters : list of dict or None
+        The filters installed on the socket (None: every frame is received).
 
     Raises
     ------
@@ -149,6 +195,7 @@ class SocketCanTransport(Transport):
             raise TransportError(self._open_error(channel, err)) from err
         except can.CanError as err:
             raise TransportError(f"cannot open socketcan channel {channel}: {err}") from err
+        self.kernel_filters = kwargs.get("can_filters")
         self.rcvbuf = self._grow_rcvbuf(bus, rcvbuf)
         self._sock: socket.socket = bus.socket  # type: ignore[attr-defined]
         with contextlib.suppress(OSError):  # kernel drop counts on frames (see recv_pending)

@@ -1,0 +1,282 @@
+"""The fault-injection matrix: every fault kind against the host CLI and the mock process.
+
+Each row of :data:`CASES` runs ``hdrive-hil run --lockstep`` against ``python -m firmware_mock
+--lockstep --faults SPEC`` on the loopback emulation (the rig: ``faultrig.py``) and asserts
+its defined outcome; the same table is in docs/reliability.md (*Fault matrix*).  Lockstep
+makes the control deterministic (a fault at ``t`` fires at plant cycle ``t / 1 ms``), while
+the mock's watchdog still runs on the wall clock, so a host that is gone is noticed in time.
+
+Every row also asserts what holds for every fault:
+
+* the host's raw frame log is one contiguous run of the frames the mock sent (from its own
+  log), byte for byte and in order: nothing received up to the fault is missing;
+* a host that is still alive ended with zero current and DISABLE, its last frames;
+* an exit for a safety stop (3) or an interrupt (130) says why in one ``hdrive-hil:`` line
+  and no traceback.
+
+The vcan-only rows (a kernel filter under a cangen flood, vcan taken down) are in
+``test_fault_matrix_vcan.py``.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+import signal
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+from faultrig import (
+    CYCLE_S,
+    DBC_IDS,
+    MOVE,
+    Seen,
+    Trigger,
+    is_safe_stop,
+    last_commands,
+    last_states,
+    latch_latency_s,
+    log_alignment,
+    run_case,
+    sent_before_safe_stop,
+    silent_detection,
+)
+
+from hdrive_hil.loop.session import RunSpec, simulate
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH
+from hdrive_hil.protocol.enums import DriveState, FaultCode
+
+TIMING = ("missed_deadlines", "lateness_us", "compute_us")
+#: Watchdog of the cases where the host stays: longer than the host's lockstep wait for a
+#: lost answer (1 s), so only the host's supervisor acts.
+PATIENT_MS = 5000.0
+#: Watchdog of the cases where the host is gone (or its setpoints are).
+WATCHDOG_MS = 200.0
+#: Foreign frames per second on the loopback emulation, whose filter works in user space
+#: (every frame is read and decoded first: on a loaded machine 5000/s starve the host's
+#: reader); the 5000/s flood against the kernel filter is in test_fault_matrix_vcan.py.
+LOOPBACK_FLOOD_HZ = 2000.0
+DISABLED = (DriveState.SWITCH_ON_DISABLED, FaultCode.NONE)
+
+
+@functools.cache
+def offline_record() -> dict[str, Any]:
+    """``simulate`` of the rig's move with the rig's plant: what a run without faults gives."""
+    rec = simulate(RunSpec(MOVE, "observer"), perturb=0.1, seed=2).record
+    return {k: v for k, v in rec.items() if k not in TIMING}
+
+
+def untimed(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in record.items() if k not in TIMING}
+
+
+def skew_params(tmp: Path, limit_m: float) -> Path:
+    """The shipped parameter file with ``limits.max_skew_m`` set to ``limit_m``."""
+    text = DEFAULT_PARAMS_PATH.read_text(encoding="utf-8")
+    text, n = re.subn(r"(?m)^max_skew_m = \{ value = [0-9.eE+-]+",
+                      f"max_skew_m = {{ value = {limit_m!r}", text)  # fmt: skip
+    assert n == 1
+    path = tmp / "tight_skew.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+# -- the outcomes ---------------------------------------------------------------------------------
+def completes_as_offline(seen: Seen) -> None:
+    assert seen.rc == 0, seen.stderr
+    assert untimed(seen.record) == offline_record()
+    assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), DISABLED)
+
+
+def bridges_one(seen: Seen) -> None:
+    assert seen.rc == 0, seen.stderr
+    assert seen.record["completed"] is True
+    assert seen.record["frames_lost"] == 3  # the three answers of the one lost setpoint
+    lost_rows = [r for r in seen.rows if not (r["arrived_y1"] or r["arrived_y2"] or r["arrived_x"])]
+    assert len(lost_rows) == 1
+    assert seen.summary_count("watchdog trips") == 0
+    assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), DISABLED)
+    # one bridged cycle costs the control next to nothing
+    assert seen.record["peak_skew_m"] < 1.5 * offline_record()["peak_skew_m"]
+
+
+def host_stops_silent(seen: Seen) -> None:
+    """Exit 3 at the second missing answer in a row."""
+    assert seen.rc == 3, seen.stderr
+    k, first = silent_detection(seen)
+    assert k - first == 1, (k, first)  # detected within two cycles
+    assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
+
+
+def host_stops_drives_ride_through(seen: Seen) -> None:
+    """Exit 3 for silence; the drives' watchdog never tripped: the host disabled them."""
+    host_stops_silent(seen)
+    assert seen.summary_count("watchdog trips") == 0
+    assert all(is_safe_stop(v) for v in last_commands(seen.mock_rx, 2))
+    assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), DISABLED)
+
+
+def drives_latch_watchdog(fed: int | None) -> Callable[[Seen], None]:
+    def check(seen: Seen) -> None:
+        states = last_states(seen.mock_tx)
+        assert states == dict.fromkeys(("Y1", "Y2", "X"), (DriveState.FAULT,
+                                                           FaultCode.COMM_TIMEOUT))  # fmt: skip
+        latency = latch_latency_s(seen.mock_all, fed)
+        print(f"latched COMM_TIMEOUT {latency * 1e3:.1f} ms after the last setpoint")
+        assert 0.9 * WATCHDOG_MS * 1e-3 <= latency <= WATCHDOG_MS * 1e-3 + CYCLE_S, latency
+
+    return check
+
+
+def total_loss(seen: Seen) -> None:
+    host_stops_silent(seen)
+    drives_latch_watchdog(300)(seen)  # setpoints 1..300 reach the firmware, t = 0.3 s
+
+
+def host_killed(seen: Seen) -> None:
+    assert seen.rc == -signal.SIGKILL
+    drives_latch_watchdog(None)(seen)
+
+
+def interrupted(seen: Seen) -> None:
+    assert seen.rc == 130, seen.stderr
+    assert seen.reason_lines == ["hdrive-hil: interrupted: drives stopped (zero current, disabled)"]
+    assert seen.record["completed"] is False and seen.record["reason"] == "interrupted"
+    assert seen.summary_count("watchdog trips") == 0
+    assert all(is_safe_stop(v) for v in last_commands(seen.mock_rx, 3))
+    assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), DISABLED)
+
+
+def mock_crashed(seen: Seen) -> None:
+    host_stops_silent(seen)
+    alignment = log_alignment(seen.mock_tx, seen.host_rx)
+    assert alignment is not None and alignment[1] == 0  # every frame the mock ever sent after
+
+
+def skew_stop(limit_mm: str) -> Callable[[Seen], None]:
+    def check(seen: Seen) -> None:
+        assert seen.rc == 3, seen.stderr
+        assert re.fullmatch(rf"skew \|Y1 - Y2\| = [0-9.]+ mm over the limit {limit_mm} mm "
+                            r"\(cycle \d+\)", seen.record["reason"])  # fmt: skip
+        assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
+
+    return check
+
+
+def encoder_jump(seen: Seen) -> None:
+    """The drives' own skew guard sees the jumped encoder first: both Y drives latch SKEW in
+    the tick of the jump and the host stops on the Fault bit of the next answer."""
+    assert seen.rc == 3, seen.stderr
+    assert re.fullmatch(r"Y1 in FAULT \(SKEW\) \(cycle \d+\)", seen.record["reason"])
+    assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
+    states = last_states(seen.mock_tx)
+    assert states["Y1"] == states["Y2"] == (DriveState.FAULT, FaultCode.SKEW)
+    last = seen.rows[-1]
+    assert abs(last["true_y1"] - last["true_y2"]) < 1e-4  # the machine itself is straight
+
+
+def real_skew(seen: Seen) -> None:
+    skew_stop("0.005")(seen)
+    skews = [abs(r["pos_y1"] - r["pos_y2"]) for r in seen.rows]
+    assert skews[-1] > 5e-6 and max(skews[:-1]) <= 5e-6  # stopped on the first cycle over
+
+
+def drive_fault(seen: Seen) -> None:
+    assert seen.rc == 3, seen.stderr
+    assert "X" in seen.record["reason"] and "OVERCURRENT" in seen.record["reason"]
+    assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
+    states = last_states(seen.mock_tx)
+    assert states["X"] == (DriveState.FAULT, FaultCode.OVERCURRENT)  # latched
+    assert states["Y1"] == states["Y2"] == DISABLED
+    assert all(is_safe_stop(v) for v in last_commands(seen.mock_rx, 3))
+
+
+def flood(seen: Seen) -> None:
+    completes_as_offline(seen)
+    assert seen.flood_sent > 0
+    # the mock saw (nearly) all of them: the flood really was on the bus
+    assert seen.summary_count("unknown-ID frames") >= 0.98 * seen.flood_sent
+
+
+@dataclass(frozen=True)
+class FaultCase:
+    """One row of the matrix: the fault, how it is made, the outcome asserted."""
+
+    name: str
+    faults: str
+    expected: str
+    check: Callable[[Seen], None]
+    watchdog_ms: float = PATIENT_MS
+    trigger: Trigger | None = None
+    flood_hz: float = 0.0
+    tight_skew: bool = False
+
+
+CASES = [
+    FaultCase("single lost setpoint", "drop:burst=1@t=0.3,dir=rx",
+              "bridged (3 answers predicted), move completes, no watchdog trip", bridges_one),
+    FaultCase("burst of 3 lost setpoints (< watchdog)", "drop:burst=3@t=0.3,dir=rx",
+              "host: exit 3 at the 2nd missing cycle; drives ride through (no watchdog trip), "
+              "then zero current + DISABLE", host_stops_drives_ride_through),
+    FaultCase("total setpoint loss", "drop:p=1,t=0.3,dir=rx",
+              "host: exit 3 within 2 cycles; drives: COMM_TIMEOUT latched within watchdog + 1 "
+              "cycle", total_loss, watchdog_ms=WATCHDOG_MS),
+    FaultCase("answers delayed 5 ms (< answer timeout)", "delay:ms=5,t=0.3",
+              "no effect in lockstep: record equals the offline run", completes_as_offline),
+    FaultCase("answers delayed 1.5 s (> answer timeout)", "delay:ms=1500,t=0.3",
+              "late answers count as missing: exit 3 within 2 cycles", host_stops_silent,
+              watchdog_ms=10000.0),
+    FaultCase("CRC corruption", "corrupt-crc:p=1,t=0.3",
+              "answers rejected by E2E: exit 3 within 2 cycles", host_stops_silent),
+    FaultCase("repeated counters", "repeat-counter:p=1,t=0.3",
+              "answers rejected (repeated): exit 3 within 2 cycles", host_stops_silent),
+    FaultCase("stale counters", "stale-counter:p=1,t=0.3,by=4",
+              "answers echo an old setpoint, match no cycle: exit 3 within 2 cycles",
+              host_stops_silent),
+    FaultCase("wrong DLC", "wrong-dlc:p=1,t=0.3,dlc=6",
+              "answers rejected (DLC): exit 3 within 2 cycles", host_stops_silent),
+    FaultCase(f"foreign-ID flood {LOOPBACK_FLOOD_HZ:g} frames/s", "",
+              "ignored (user-space filter on loopback): record equals the offline run", flood,
+              flood_hz=LOOPBACK_FLOOD_HZ),
+    FaultCase("host SIGKILL mid-move", "",
+              "drives: COMM_TIMEOUT latched within watchdog + 1 cycle", host_killed,
+              watchdog_ms=WATCHDOG_MS, trigger=Trigger(signal.SIGKILL)),
+    FaultCase("host SIGINT mid-move", "",
+              "exit 130, one line; zero current + DISABLE last; no watchdog trip", interrupted,
+              trigger=Trigger(signal.SIGINT)),
+    FaultCase("host SIGTERM mid-move", "",
+              "exit 130, one line; zero current + DISABLE last; no watchdog trip", interrupted,
+              trigger=Trigger(signal.SIGTERM)),
+    FaultCase("mock crash mid-move", "crash:t=0.3",
+              "exit 3 within 2 cycles; raw log holds every frame the mock sent", mock_crashed),
+    FaultCase("encoder jump Y1 +40 mm", "encoder-jump:axis=Y1,um=40000,t=0.3",
+              "Y drives latch SKEW (their guard sees the jump), host: exit 3 naming it",
+              encoder_jump),
+    FaultCase("drive fault X OVERCURRENT", "drive-fault:axis=X,code=OVERCURRENT,t=0.3",
+              "exit 3 naming X and OVERCURRENT; X stays latched, Y disabled", drive_fault),
+    FaultCase("skew over threshold (limit 5 um)", "",
+              "exit 3 on the first cycle whose |Y1 - Y2| exceeds the limit", real_skew,
+              tight_skew=True),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_fault_matrix(case: FaultCase, tmp_path: Path, unique_channel: str) -> None:
+    host_args = ["--params", str(skew_params(tmp_path, 5e-6))] if case.tight_skew else []
+    seen = run_case(
+        tmp_path, "loopback", unique_channel, faults=case.faults, watchdog_ms=case.watchdog_ms,
+        host_args=host_args, trigger=case.trigger, flood_hz=case.flood_hz,
+    )  # fmt: skip
+    assert "Traceback" not in seen.stderr, seen.stderr
+    case.check(seen)
+    # the raw log: every frame the host received is there, in order, byte for byte
+    ours = [m for m in seen.host_rx if m.arbitration_id in DBC_IDS]
+    alignment = log_alignment(seen.mock_tx, ours)
+    assert alignment is not None
+    if case.trigger is None or case.trigger.signum != signal.SIGKILL:
+        # nothing the mock sent before the host began its safe stop is missing
+        assert alignment[0] + len(ours) >= sent_before_safe_stop(seen.mock_all), alignment
+        assert all(is_safe_stop(v) for v in last_commands(seen.host_tx, 3))
