@@ -24,10 +24,10 @@ from hdrive_hil.cli._common import (
     bus_options,
     config_option,
     example,
+    progress_enabled,
     require_arm,
     user_errors,
 )
-from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 if TYPE_CHECKING:
@@ -177,11 +177,13 @@ def measure(
     """Record one drive in back-EMF mode while its translator is moved by hand, and analyse.
 
     The drive's power stage is off (zero current), the others are disabled.  Progress on
-    stderr: time, distance travelled, pole pitches passed, samples.
+    stderr (a terminal, not under --quiet): time, distance travelled, pole pitches passed,
+    samples.  Ctrl-C ends the recording early; what was recorded is still analysed.
     """
     check_output_file(out_path, "--out")
     check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
-    with user_errors():
+    show = _show_progress if progress_enabled() else None
+    with user_errors(), _Interrupt() as interrupt:
         from hdrive_hil.identify.kemf import KemfError
         from hdrive_hil.identify.kemf_record import analyze_recording, record_bemf, write_csv
         from hdrive_hil.link import HostLink
@@ -189,14 +191,14 @@ def measure(
 
         require_arm(interface, channel, arm, f"put drive {axis.upper()} into back-EMF mode")
         pitch = load_params().motor(axis.lower()).pole_pitch_m
-        show = _show_progress
-        with HostLink.open(interface, channel, fd=fd) as link, _Interrupt() as interrupt:
+        with HostLink.open(interface, channel, fd=fd) as link:
             try:
                 rec = record_bemf(
                     link, axis, duration_s, progress=show, stop=interrupt, pole_pitch_m=pitch
                 )
             finally:
-                sys.stderr.write("\n")
+                if show is not None:
+                    sys.stderr.write("\n")
         if interrupt.requested:
             click.echo(f"hdrive-hil: recording ended early after {rec.samples} samples", err=True)
         if out_path is not None:

@@ -7,8 +7,9 @@ drive."""
 
 from __future__ import annotations
 
-import contextlib
+import itertools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -20,6 +21,7 @@ import pytest
 
 from hdrive_hil.identify.kemf_record import read_csv
 from hdrive_hil.model.params import load_params
+from hdrive_hil.protocol.enums import DriveState
 
 REPO = Path(__file__).resolve().parents[2]
 VCAN0 = Path("/sys/class/net/vcan0")
@@ -83,7 +85,7 @@ def test_measure_over_the_bus(interface: str, unique_channel: str, tmp_path: Pat
     assert abs(result["pole_pitch_m"] / truth.pole_pitch_m - 1) < 0.005
     assert result["k_force_n_per_a"] == pytest.approx(1.5 * result["k_phase_n_per_a"])
     assert 2900 <= result["samples"] <= 3000
-    assert "pole pitches" in done.stderr and "samples" in done.stderr  # the live progress
+    assert done.stderr == ""  # progress only on a terminal
     rec = read_csv(out)
     assert rec.samples == result["samples"] and rec.u_bc_v is not None
 
@@ -99,31 +101,18 @@ def test_ctrl_c_ends_the_recording_and_it_is_still_analysed(unique_channel: str)
             env=_env(), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )  # fmt: skip
         try:
-            # wait until the progress line shows a few seconds recorded, then Ctrl-C
-            assert proc.stderr is not None
-            fd = proc.stderr.fileno()
-            os.set_blocking(fd, False)
-            seen = ""
-            deadline = time.monotonic() + 120
-            while time.monotonic() < deadline and proc.poll() is None:
-                with contextlib.suppress(BlockingIOError):
-                    seen += os.read(fd, 65536).decode()
-                tail = seen.rsplit("\r", 1)[-1].split()
-                if tail and tail[0].replace(".", "", 1).isdigit() and float(tail[0]) > 3.0:
-                    break
-                time.sleep(0.2)
+            time.sleep(15.0)  # start-up (imports, first answers) plus a few seconds recorded
             proc.send_signal(signal.SIGINT)
-            os.set_blocking(fd, True)
             out_b, err_b = proc.communicate(timeout=120)
             out, err = out_b.decode(), err_b.decode()
         finally:
             _stop(proc)  # type: ignore[arg-type]
     finally:
         _stop(mock)
-    assert proc.returncode == 0, seen + err
+    assert proc.returncode == 0, err
     assert "recording ended early" in err
     result = json.loads(out)
-    assert 3000 <= result["samples"] < 100_000
+    assert 1000 <= result["samples"] < 100_000
     assert abs(result["k_phase_n_per_a"] / truth.k_phase_n_per_a - 1) < 0.005
 
 
@@ -142,3 +131,24 @@ def test_measure_refuses_bad_input_in_one_line(unique_channel: str) -> None:
         lines = done.stderr.splitlines()
         assert done.returncode == 2 and len(lines) == 1, (args, done.stderr)
         assert lines[0].startswith("hdrive-hil: error: ") and reason in lines[0], lines
+
+
+def test_record_bemf_reports_progress_and_refuses_bad_arguments() -> None:
+    from firmware_mock.inprocess import InProcessMock
+    from hdrive_hil.identify.kemf import KemfError
+    from hdrive_hil.identify.kemf_record import record_bemf
+    from hdrive_hil.link import HostLink
+
+    seen = []
+    with InProcessMock(seed=1) as mock, HostLink.open(mock.interface, mock.channel) as link:
+        with pytest.raises(KemfError, match="unknown axis 'z'"):
+            record_bemf(link, "z", 1.0)
+        with pytest.raises(KemfError, match="positive number of seconds"):
+            record_bemf(link, "x", math.nan)
+        rec = record_bemf(link, 2, 0.8, progress=seen.append, paced=False)
+        states = [link.tracker[k].state for k in range(3)]
+    assert rec.axis == "X" and rec.samples == 800 and rec.lost == 0
+    assert seen and seen[-1].samples == 800 and seen[-1].t_s == pytest.approx(0.799)
+    assert all(b.distance_m >= a.distance_m for a, b in itertools.pairwise(seen))
+    assert seen[-1].pitches == pytest.approx(seen[-1].distance_m / 0.012)
+    assert all(s != DriveState.OPERATION_ENABLED for s in states)  # nothing was enabled
