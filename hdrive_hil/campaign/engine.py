@@ -217,7 +217,7 @@ def run_campaign(
     CampaignError
         No local cluster could be started, or the scheduler is unreachable or has no worker.
     """
-    from distributed import wait
+    from distributed import as_completed
 
     if scheduler is None:
         workers = default_workers() if workers is None else workers
@@ -235,47 +235,52 @@ def run_campaign(
         ]
         index = {f.key: i for i, f in enumerate(futures)}
         pending = set(futures)
+        # Results come with the futures (no round trip per run); a finished future is
+        # dropped at once so the cluster forgets its result.
+        ready = as_completed(futures, with_results=True, raise_errors=False)
+        del futures
         last_result = time.monotonic()
 
         def report() -> None:
             if progress is not None:
                 progress(Progress(len(results), len(failed), len(tasks), time.monotonic() - t0))
 
-        def collect(done: set[Any]) -> None:
-            for fut in done:
+        def collect(batch: list[tuple[Any, Any]]) -> None:
+            for fut, value in batch:
                 i = index[fut.key]
                 pending.discard(fut)
                 if fut.status == "finished":
-                    results[i] = fut.result(timeout=CONNECT_TIMEOUT_S)
+                    results[i] = value
                 else:
-                    err = fut.exception(timeout=CONNECT_TIMEOUT_S)
+                    err = value if isinstance(value, BaseException) else fut.exception(
+                        timeout=CONNECT_TIMEOUT_S)  # fmt: skip
                     failed[i] = _failure(tasks[i], f"{type(err).__name__}: {err}")
 
         try:
             while pending:
-                try:
-                    done, _ = wait(list(pending), timeout=poll_s, return_when="FIRST_COMPLETED")
-                except TimeoutError:
-                    done = set()
-                if done:
-                    collect(set(done))
+                batch = ready.next_batch(block=False)
+                if batch:
+                    collect(batch)
                     last_result = time.monotonic()
-                elif time.monotonic() - last_result > stall_timeout_s:
+                    if pending:
+                        report()
+                    continue
+                if time.monotonic() - last_result > stall_timeout_s:
                     client.cancel(list(pending))
-                    for fut in list(pending):
+                    for fut in pending:
                         i = index[fut.key]
                         failed[i] = _failure(tasks[i], f"no result within {stall_timeout_s:g} s")
                     pending.clear()
-                if pending:
-                    report()
+                    break
+                time.sleep(poll_s)
         except KeyboardInterrupt:
             out.interrupted = True
-            finished = {f for f in pending if f.status in ("finished", "error")}
-            client.cancel([f for f in pending if f not in finished])
-            collect(finished)
-            out.cancelled = [tasks[index[f.key]] for f in pending]
-            out.cancelled.sort(key=tasks.index)
+            collect(ready.next_batch(block=False))
+            client.cancel(list(pending))
+            out.cancelled = [tasks[i] for i in sorted(index[f.key] for f in pending)]
             pending.clear()
+        finally:
+            ready.clear()
         out.wall_s = time.monotonic() - t0
     out.rows = [results[i] for i in sorted(results)]
     out.failures = [failed[i] for i in sorted(failed)]

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +47,23 @@ class _ProgressLine:
         if tenth != self.last_tenth:
             self.last_tenth = tenth
             click.echo(text, err=True)
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM ends the campaign as Ctrl-C does (cancel, write what finished, exit 130)."""
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _num(v: float | None, scale: float, spec: str) -> str:
@@ -173,9 +194,10 @@ def sweep(
             tasks = make_tasks(list(moves), list(strategies), perturb=perturb, seeds=seeds)
             progress = _ProgressLine()
             try:
-                outcome = run_campaign(
-                    tasks, workers=workers, scheduler=scheduler, progress=progress
-                )
+                with _sigterm_interrupts():
+                    outcome = run_campaign(
+                        tasks, workers=workers, scheduler=scheduler, progress=progress
+                    )
             finally:
                 progress.close()
             doc = document(
