@@ -6,6 +6,8 @@ scheduler and workers on 127.0.0.1 and without a dashboard; given an address, th
 an existing scheduler instead (``dask scheduler`` and ``dask worker`` processes started by
 someone else).  Either way:
 
+* the tasks are submitted seed by seed (every move and strategy of seed 0 first, then seed 1,
+  ...), so a campaign cut short has whole seeds;
 * every task is submitted with one retry (``retries=1``, Dask's own): a task that fails twice
   is reported with its move, strategy and seed in :attr:`CampaignOutcome.failures`, never
   dropped;
@@ -229,11 +231,21 @@ def run_campaign(
     with _quiet_distributed(), _client(workers or 1, scheduler) as (client, n_workers, where):
         out.workers, out.scheduler = n_workers, where
         t0 = time.monotonic()
+        # Seed by seed: an interrupted campaign has whole seeds (every move and strategy on
+        # the same plants), so its ratios stay comparisons on the same seeds.
+        order = sorted(range(len(tasks)), key=lambda i: (tasks[i].seed, i))
         futures = [
-            client.submit(fn, task, key=f"hdrive-run-{i}", pure=False, retries=1)
-            for i, task in enumerate(tasks)
+            client.submit(
+                fn,
+                tasks[i],
+                key=f"hdrive-run-{i}",
+                pure=False,
+                retries=1,
+                priority=len(tasks) - rank,
+            )
+            for rank, i in enumerate(order)
         ]
-        index = {f.key: i for i, f in enumerate(futures)}
+        index = {f"hdrive-run-{i}": i for i in order}
         pending = set(futures)
         # Results come with the futures (no round trip per run); a finished future is
         # dropped at once so the cluster forgets its result.
