@@ -90,8 +90,8 @@ def identify(
     """Jog an axis under a weak controller with noise on its current, measure the sensitivity,
     divide the controller out: report a = K/m, the lumped mass K_f / a and the first resonance.
 
-    The machine must be at home; the jog runs home -> one end -> the other -> home. Exit 0
-    identified, 2 bad input (nothing moved), 3 a safety stop, 130 interrupted; the drives get
+    The jog runs from where the axis stands to one end of its stroke, to the other, and back.
+    Exit 0 identified, 2 bad input (nothing moved), 3 a safety stop, 130 interrupted; the drives get
     zero current and DISABLE on every way out.
     """
     with user_errors():

@@ -191,7 +191,7 @@ class JogResult:
             "cycles_analysed": None if frf is None else frf.samples,
             "segments": None if frf is None else frf.segments,
             "jog_mps": self.config.jog_mps,
-            "stroke_m": list(self.jog.stroke_m),
+            "stroke_m": [round(v, 4) for v in self.jog.stroke_m],
             "noise_rms_a": self.config.noise_rms_a,
             "seed": self.config.seed,
             "controller_bandwidth_hz": self.weak.bandwidth_hz,
