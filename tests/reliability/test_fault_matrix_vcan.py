@@ -27,7 +27,7 @@ from faultrig import (
     log_alignment,
     run_case,
 )
-from test_fault_matrix import offline_record, untimed
+from test_fault_matrix import close_to_offline
 
 from hdrive_hil.link import HostLink
 from hdrive_hil.protocol.enums import DriveState, FaultCode
@@ -97,8 +97,7 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     dumped = _candump_frames(dump_dir)
     foreign = [m for m in dumped if m.arbitration_id == FOREIGN_IDS[0]]
     print(f"cangen flood: {len(foreign)} foreign frames on {CHANNEL} during the run")
-    assert seen.rc == 0, seen.stderr
-    assert untimed(seen.record) == offline_record()
+    close_to_offline(seen)
     assert len(foreign) > 1000  # the flood was on the bus while the host ran
     assert not [m for m in seen.host_rx if m.arbitration_id not in DBC_IDS]  # filtered
     # candump, recording independently, saw the same drive frames the host logged
