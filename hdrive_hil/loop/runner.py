@@ -27,7 +27,7 @@ from typing import Any
 
 from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan
-from hdrive_hil.errors import HdriveError
+from hdrive_hil.errors import HdriveError, TransportError
 from hdrive_hil.link import sequences
 from hdrive_hil.link.answers import Answers
 from hdrive_hil.link.builders import ZERO_CURRENTS
@@ -168,8 +168,9 @@ def run_move(
     Returns
     -------
     RunResult
-        ``record["completed"]`` is False after a supervisor stop (``record["reason"]`` says
-        why).
+        ``record["completed"]`` is False after a supervisor stop or a bus failure
+        (``record["reason"]`` says why; the safe stop was attempted, its failed sends are
+        counted in the link's ``safe_stop_errors``).
 
     Raises
     ------
@@ -268,6 +269,8 @@ def run_move(
             stats.missed_deadlines = pacer.missed
     except SafetyStopError as err:
         reason = str(err)
+    except TransportError as err:  # the bus failed mid-run (e.g. the interface went down)
+        reason = f"bus failure: {err}"
     except KeyboardInterrupt as err:
         reason = "interrupted"
         interrupted = err

@@ -283,6 +283,7 @@ CASES = [
 ]  # fmt: skip
 
 
+@pytest.mark.timeout(600)  # two processes started per row; on a loaded VM a row takes 20-60 s
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_fault_matrix(case: FaultCase, tmp_path: Path, unique_channel: str) -> None:
     host_args = ["--params", str(skew_params(tmp_path, 5e-6))] if case.tight_skew else []

@@ -26,11 +26,11 @@ from faultrig import (
     Seen,
     log_alignment,
     run_case,
+    sent_before_safe_stop,
 )
 from test_fault_matrix import close_to_offline
 
 from hdrive_hil.link import HostLink
-from hdrive_hil.protocol.enums import DriveState, FaultCode
 from hdrive_hil.transport import open_transport
 
 pytestmark = pytest.mark.vcan
@@ -72,6 +72,7 @@ def _candump_frames(directory: Path) -> list[can.Message]:
     return list(can.LogReader(str(logs[-1])))
 
 
+@pytest.mark.timeout(600)
 def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     cangen, candump = _needs("cangen"), _needs("candump")
     dump_dir = tmp_path / "candump"
@@ -106,20 +107,22 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     assert log_alignment(seen.mock_tx, seen.host_rx) is not None
 
 
+@pytest.mark.timeout(600)
 def test_vcan_down_mid_run(tmp_path: Path) -> None:
+    """vcan0 down for 1 s at cycle 300 (the mock's ``bus-down`` on socketcan: ``ip link set
+    vcan0 down``): the host's next receive fails, it ends with a one-line bus failure (exit
+    3); the drives, fed no setpoint, trip their watchdog while the bus is down (their Status
+    cannot leave then: the trip shows in the mock's summary)."""
     seen: Seen = run_case(
         tmp_path, "socketcan", CHANNEL, faults="bus-down:t=0.3,for=1.0", watchdog_ms=200.0
     )
     print(f"host: exit {seen.rc}: {seen.reason_lines}; mock: {seen.mock_summary}")
-    assert seen.rc in (2, 3), seen.stderr
-    assert len(seen.reason_lines) == 1 and "Traceback" not in seen.stderr
+    assert seen.rc == 3, seen.stderr
+    assert "Traceback" not in seen.stderr
+    assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
+    assert seen.record["reason"].startswith("bus failure: ")
+    assert "Network is down" in seen.record["reason"]
     assert seen.summary_count("watchdog trips") >= 1
-    states = {axis: s for axis, s in _last_states_any(seen).items()}
-    assert set(states.values()) <= {(DriveState.FAULT, FaultCode.COMM_TIMEOUT)}
-    assert log_alignment(seen.mock_tx, seen.host_rx) is not None
-
-
-def _last_states_any(seen: Seen) -> dict[str, tuple[int, int]]:
-    from faultrig import last_states
-
-    return last_states(seen.mock_tx)
+    alignment = log_alignment(seen.mock_tx, seen.host_rx)
+    assert alignment is not None
+    assert alignment[0] + len(seen.host_rx) >= sent_before_safe_stop(seen.mock_all)
