@@ -27,6 +27,7 @@ import os
 import signal
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -205,7 +206,7 @@ def run_campaign(
     scheduler : str, optional
         Address of an existing Dask scheduler (``tcp://127.0.0.1:8786``).
     progress : callable, optional
-        Called with a :class:`Progress` at most every ``poll_s`` and once at the end.  A
+        Called with a :class:`Progress` after each batch of results and once at the end.  A
         :class:`KeyboardInterrupt` raised from it is handled like Ctrl-C.
     fn : callable
         What a worker runs per task (tests replace it; it must be importable or pickled by
@@ -234,18 +235,21 @@ def run_campaign(
         # Seed by seed: an interrupted campaign has whole seeds (every move and strategy on
         # the same plants), so its ratios stay comparisons on the same seeds.
         order = sorted(range(len(tasks)), key=lambda i: (tasks[i].seed, i))
+        # Keys unique to this campaign: a scheduler shared by two campaigns (or running one
+        # twice) would otherwise hand one campaign the other's result for the same key.
+        token = uuid.uuid4().hex[:12]
         futures = [
             client.submit(
                 fn,
                 tasks[i],
-                key=f"hdrive-run-{i}",
+                key=f"hdrive-run-{token}-{i}",
                 pure=False,
                 retries=1,
                 priority=len(tasks) - rank,
             )
             for rank, i in enumerate(order)
         ]
-        index = {f"hdrive-run-{i}": i for i in order}
+        index = {f"hdrive-run-{token}-{i}": i for i in order}
         pending = set(futures)
         # Results come with the futures (no round trip per run); a finished future is
         # dropped at once so the cluster forgets its result.
@@ -264,8 +268,9 @@ def run_campaign(
                 if fut.status == "finished":
                     results[i] = value
                 else:
-                    err = value if isinstance(value, BaseException) else fut.exception(
-                        timeout=CONNECT_TIMEOUT_S)  # fmt: skip
+                    err = value
+                    if not isinstance(err, BaseException):
+                        err = fut.exception(timeout=CONNECT_TIMEOUT_S)
                     failed[i] = _failure(tasks[i], f"{type(err).__name__}: {err}")
 
         try:
