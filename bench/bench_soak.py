@@ -6,7 +6,8 @@ strategy, the mock in its own process on SCHED_FIFO where permitted), for ``--mi
 (default 10; ``--minutes 0.5`` is the short form of ``python -m bench``).  A separate sampler
 process reads the resident memory (``VmRSS``) of the host and the mock from ``/proc`` once a
 second, so the loop's own process does no extra work.  Prints bench_loop's lines and then one
-line per soak figure with its target: frames lost, missed deadlines, lateness
+line per soak figure with its target: frames lost (setpoints the mock never received, answers
+never seen or rejected, answers after their cycle's deadline), missed deadlines, lateness
 p50/p99/p99.9/max, resident memory at the start (``--warmup-s`` after the first cycle, once
 the record and the plan are allocated) and at the end, and the growth (target < 1 MB).
 
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -84,6 +86,24 @@ def _memory_lines(run: HoldRun, samples: list[tuple[float, float, float]], warmu
     ], ok
 
 
+def _ok(good: bool) -> str:
+    return "OK" if good else "MISS"
+
+
+def _setpoints_on_the_bus(mock_stderr: str, sent: int, label: str) -> str | None:
+    """The setpoints the host sent beside what the mock's closing line says it did with them
+    (acted on, superseded by a newer one); no target: the mock counts at its SIGTERM, so the
+    last few setpoints may be missing from its count."""
+    got = re.search(r"real time: \d+ cycles, (\d+) setpoints", mock_stderr)
+    newer = re.search(r"(\d+) setpoints superseded", mock_stderr)
+    if got is None or newer is None:
+        return None
+    return (
+        f"soak{label} setpoints: {sent} sent by the host in cycles, the mock acted on "
+        f"{got.group(1)} and found {newer.group(1)} superseded by a newer one (no target)"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=10.0)
@@ -123,9 +143,15 @@ def main() -> int:
     ran_s = r["cycles"] * run.plan.dt_s
     print(f"soak{label}: {ran_s:.1f} s of {seconds:.0f} s at {args.rate:g} Hz; "
           f"ended: {r['reason']} {'OK' if r['completed'] else 'MISS'}")  # fmt: skip
-    ok = lost == 0 and s["rejected"] == 0
-    print(f"soak{label} frames lost: {lost} answers, {s['late']} late, {s['rejected']} "
-          f"rejected (target 0) {'OK' if ok else 'MISS'}")  # fmt: skip
+    answers = 3 * s["cycles"]
+    unseen = "OK" if s["lost"] == 0 and s["rejected"] == 0 else "MISS"
+    print(f"soak{label} answers never seen: {s['lost']} of {answers}, {s['rejected']} rejected "
+          f"by E2E (target 0) {unseen}")  # fmt: skip
+    print(f"soak{label} answers after their cycle's deadline: {lost} ({s['late']} arrived "
+          f"late; bridged {run.result.bridged}) (target 0) {_ok(lost == 0)}")  # fmt: skip
+    bus = _setpoints_on_the_bus(run.mock_stderr, s["cycles"], label)
+    if bus is not None:
+        print(bus)
     print(f"soak{label} missed deadlines: {missed} (target 0) {'OK' if missed == 0 else 'MISS'}")
     print(f"soak{label} lateness p50: {lat['p50']} us (target < 50) "
           f"{'OK' if lat['p50'] < 50 else 'MISS'}")  # fmt: skip
