@@ -15,6 +15,9 @@ On top of python-can it
 * reads a backlog (``recv_pending``) with non-blocking ``recvmsg`` calls, each frame with its
   kernel receive timestamp, and counts the kernel's receive-buffer drops (``SO_RXQ_OVFL``) in
   ``stats.rx_dropped``;
+* marks a frame received from another socket as received (``is_rx``) also on vcan, where
+  python-can's reading of ``MSG_DONTROUTE`` (sent from this host: every vcan frame) made
+  every frame look sent, so frame logs showed every received frame as Tx;
 * filters in the kernel: ``can_filters`` (python-can's, e.g. :func:`exact_id_filters` of the
   identifiers a node receives) become ``CAN_RAW_FILTER`` on the socket, so a frame with any
   other identifier never wakes the process and never reaches the receive buffer (a flood of
@@ -59,6 +62,8 @@ _CAN_EFF_FLAG, _CAN_RTR_FLAG, _CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 _CANFD_BRS, _CANFD_ESI = 0x01, 0x02
 _ANCILLARY_SIZE = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
 _STD_ID_MASK = 0x7FF
+#: recvmsg flag of a frame this socket sent (MSG_DONTROUTE only says: sent from this host).
+_MSG_CONFIRM = getattr(socket, "MSG_CONFIRM", 0x800)
 
 
 def exact_id_filters(ids: Iterable[int]) -> list[dict[str, Any]]:
@@ -309,7 +314,13 @@ class SocketCanTransport(Transport):
             self._send(msg, timeout_s)
 
     def _recv(self, timeout_s: float) -> Message | None:
-        return self.bus.recv(timeout=timeout_s)
+        msg = self.bus.recv(timeout=timeout_s)
+        if msg is not None and not self.receive_own_messages:
+            # python-can reads MSG_DONTROUTE (sent from this host) as "not received": on vcan
+            # every frame is, so every frame would be logged as Tx.  Without own messages
+            # every frame read came from another socket.
+            msg.is_rx = True
+        return msg
 
     def _recv_pending(self, limit: int) -> list[Message]:
         sock = self._sock
@@ -344,7 +355,7 @@ class SocketCanTransport(Transport):
                     is_remote_frame=bool(can_id & _CAN_RTR_FLAG),
                     is_error_frame=bool(can_id & _CAN_ERR_FLAG),
                     is_fd=len(frame) == _CANFD_MTU,
-                    is_rx=not bool(flags & socket.MSG_DONTROUTE),
+                    is_rx=not bool(flags & _MSG_CONFIRM),  # sent by this very socket
                     bitrate_switch=bool(fd_flags & _CANFD_BRS),
                     error_state_indicator=bool(fd_flags & _CANFD_ESI),
                     dlc=dlc,

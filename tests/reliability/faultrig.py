@@ -53,10 +53,14 @@ _ENV = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPA
 
 @dataclass
 class Trigger:
-    """Signal the host once it has sent ``after_setpoints`` setpoints with a current."""
+    """Act ``after_s`` after the host's first setpoint with a current: send it ``signum``
+    (mid-move: the lockstep move takes 1200 cycles, more than half a second of wall clock
+    here; counting setpoints instead would lag, the watcher reading every frame of the bus),
+    or call ``action``."""
 
-    signum: int
-    after_setpoints: int = 200
+    signum: int | None = None
+    after_s: float = 0.15
+    action: Callable[[], None] | None = None
 
 
 @dataclass
@@ -132,15 +136,16 @@ def _moving(msg: can.Message) -> bool:
 
 
 def _watch(bus: Transport, host: subprocess.Popen[bytes], trigger: Trigger) -> None:
-    """Count the host's setpoints with a current; signal the host at the trigger's count."""
-    moving = 0
+    """Wait for the host's first setpoint with a current; act ``after_s`` later."""
     while host.poll() is None:
         msg = bus.recv(0.05)
         if msg is not None and _moving(msg):
-            moving += 1
-            if moving >= trigger.after_setpoints:
+            time.sleep(trigger.after_s)
+            if trigger.action is not None:
+                trigger.action()
+            if trigger.signum is not None and host.poll() is None:
                 host.send_signal(trigger.signum)
-                return
+            return
 
 
 class Flooder:

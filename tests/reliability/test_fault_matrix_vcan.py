@@ -24,6 +24,7 @@ from faultrig import (
     FOREIGN_IDS,
     PROTO,
     Seen,
+    Trigger,
     log_alignment,
     run_case,
     sent_before_safe_stop,
@@ -84,13 +85,17 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     flood_cmd = [cangen, CHANNEL, "-g", "2", "-c", "10", "-I", f"{FOREIGN_IDS[0]:X}",
                  "-L", "8", "-D", "i", "-p", "1"]  # fmt: skip
 
-    def start_flood(_host: subprocess.Popen[bytes]) -> None:
+    def start_flood() -> None:
         quiet = subprocess.DEVNULL
         flood.append(subprocess.Popen(flood_cmd, stdout=quiet, stderr=quiet))
 
     try:
         time.sleep(0.5)
-        seen = run_case(tmp_path, "socketcan", CHANNEL, during=start_flood)
+        # the flood from the move's start: the mock, like a drive without acceptance filters,
+        # reads every frame, and inside user-mode-linux a flooded mock takes longer than the
+        # host's start-up waits to answer the enable sequence
+        seen = run_case(tmp_path, "socketcan", CHANNEL,
+                        trigger=Trigger(after_s=0.0, action=start_flood))  # fmt: skip
     finally:
         for proc in (*flood, recorder):
             proc.terminate()
