@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -26,24 +28,45 @@ PERTURB = 0.1
 SEEDS = (0, 1)
 REPEAT = 5
 NOMINAL = load_params(None)
-#: (move, seed) where the 10x target is asserted.  Known miss: diagonal with seed 1 reaches
-#: 9.9x (76.2 / 7.7 urad; the learned floor of about 7 urad is set at the X deceleration by
-#: what is not identified: the yaw inertias and joint stiffnesses, docs/control.md).
-TARGET_CASES = (("y_x90", 0), ("y_x90", 1), ("diagonal", 0), ("x_during_y", 1))
+#: (move, seed) where the 10x target is asserted: every case of seeds 0-2 where it is met but
+#: y_x90 seed 2 and y_x50 seed 2 (the same mechanism as y_x90 seeds 0, 1 and y_x50 seed 0; left out
+#: for the suite's time).  The misses (x_only seeds 0-2, y_x0 seeds 0-2, y_x50 seed 1) are the
+#: yaw the machine already has when the move starts (FLOOR_CASES) and, on y_x50 seed 1, the
+#: joint stiffnesses the encoders cannot see (docs/control.md, learning).
+TARGET_CASES = (
+    ("y_x90", 0), ("y_x90", 1), ("diagonal", 0), ("diagonal", 1), ("x_during_y", 1),
+    ("y_x50", 0), ("x_during_y", 2),
+)  # fmt: skip
+#: (move, seed) where the target is missed and the learned peak is the start of the move.
+FLOOR_CASES = (("x_only", 0), ("y_x0", 0))
+#: Cycles after which the start's transient is over (the in-move residual follows).
+START_CYCLES = 50
 
 
 def _move(name: str) -> Path:
     return STANDARD_MOVES_DIR / f"{name}.toml"
 
 
+#: Time one test may take: a learned series is 5 repetitions and 4 return moves (about 10 s on
+#: an idle machine; several times that on a loaded one).
+SERIES_TIMEOUT_S = 600
+Series = Callable[[str, int], RunResult]
+
+
 @pytest.fixture(scope="module")
-def learned() -> dict[tuple[str, int], RunResult]:
-    return {
-        (m, s): simulate(
-            RunSpec(_move(m), "observer", repeat=REPEAT, learn=True), perturb=PERTURB, seed=s
-        )
-        for m, s in TARGET_CASES
-    }
+def learned() -> Series:
+    """``learned(move, seed)``: the observer's learned series of ``move`` on the plant perturbed
+    with ``seed``, computed on first use and kept for the module (each test pays only for the
+    cases it reads, within its own timeout)."""
+    cache: dict[tuple[str, int], RunResult] = {}
+
+    def series(move: str, seed: int) -> RunResult:
+        if (move, seed) not in cache:
+            spec = RunSpec(_move(move), "observer", repeat=REPEAT, learn=True)
+            cache[(move, seed)] = simulate(spec, perturb=PERTURB, seed=seed)
+        return cache[(move, seed)]
+
+    return series
 
 
 def _amps_per_mps2(p: HDriveParams, x_m: float) -> tuple[float, float]:
@@ -81,16 +104,20 @@ def test_identification_against_the_truth(seed: int) -> None:
     assert ident.residual_n < 1.0  # N per cycle, after the low-pass
 
 
+def _independent_peak(move: str, seed: int) -> float:
+    """Independent's smaller peak yaw of two runs on the perturbed plant (no learning)."""
+    ind = simulate(RunSpec(_move(move), "independent", repeat=2), perturb=PERTURB, seed=seed)
+    return float(min(r["peak_yaw_rad"] for r in ind.record["repetitions"]))
+
+
+@pytest.mark.timeout(SERIES_TIMEOUT_S)
 @pytest.mark.parametrize(("move", "seed"), TARGET_CASES)
-def test_learned_observer_10x_below_independent(
-    learned: dict[tuple[str, int], RunResult], move: str, seed: int
-) -> None:
+def test_learned_observer_10x_below_independent(learned: Series, move: str, seed: int) -> None:
     """After 5 learned repetitions the observer's peak yaw is at least 10x below independent's
     (repeated, not learning) on the same perturbed plant, and well below its own first run."""
-    ind = simulate(RunSpec(_move(move), "independent", repeat=2), perturb=PERTURB, seed=seed)
-    reps = learned[(move, seed)].record["repetitions"]
+    reps = learned(move, seed).record["repetitions"]
     assert len(reps) == REPEAT and all(r["completed"] for r in reps)
-    yaw_ind = ind.record["peak_yaw_rad"]
+    yaw_ind = _independent_peak(move, seed)
     # learning matters: the identified model (and the disturbance feedforward it makes
     # unnecessary, ObserverStrategy.use_identified_model) brings the yaw well below the first
     # run's, which the observer's disturbance feedforward alone holds at 12-20 urad
@@ -100,9 +127,28 @@ def test_learned_observer_10x_below_independent(
         assert r["max_current_a"] < 4.0 and r["peak_skew_m"] < 1e-3
 
 
-def test_record_of_repetitions(learned: dict[tuple[str, int], RunResult]) -> None:
+@pytest.mark.timeout(SERIES_TIMEOUT_S)
+@pytest.mark.parametrize(("move", "seed"), FLOOR_CASES)
+def test_learned_miss_is_the_start_of_the_move(learned: Series, move: str, seed: int) -> None:
+    """Where the 10x is missed (x_only, y_x0), the last learned repetition's peak yaw comes in
+    the first 10 cycles, and most of it is there at the first cycle, before any current of the
+    move acted: the cogging's creep while the loop waits at zero current before the move
+    (LoopOptions.settle_cycles).  After the start the yaw stays below 0.6 of the peak, and at least
+    10x below independent's on y_x0 (x_only: 9-10x, not asserted)."""
+    rows = learned(move, seed).rows
+    yaw = np.abs(rows.truth[: rows.n, 3])
+    peak = float(yaw.max())
+    assert int(yaw.argmax()) < 10
+    assert yaw[0] > 0.6 * peak
+    assert yaw[START_CYCLES:].max() < 0.6 * peak
+    if move == "y_x0":
+        assert _independent_peak(move, seed) / yaw[START_CYCLES:].max() >= 10.0
+
+
+@pytest.mark.timeout(SERIES_TIMEOUT_S)
+def test_record_of_repetitions(learned: Series) -> None:
     """``repetitions``: one full result record per run; the top level is the last run's."""
-    record = learned[("y_x90", 0)].record
+    record = learned("y_x90", 0).record
     reps = record["repetitions"]
     assert all(tuple(r) == RESULT_KEYS for r in reps)
     assert {k: record[k] for k in RESULT_KEYS} == reps[-1]
