@@ -422,7 +422,8 @@ def run_mock(
     import threading
 
     from hdrive_hil.protocol import load_protocol
-    from hdrive_hil.transport import open_transport
+    from hdrive_hil.transport import open_transport, resolve_interface
+    from hdrive_hil.transport.socketcan import exact_id_filters
 
     proto = load_protocol()  # also checks the enums against the DBC
     bus_timing(proto)
@@ -439,8 +440,15 @@ def run_mock(
 
             previous[signum] = signal.signal(signum, handler)
     try:
+        accept: dict[str, Any] = {}
+        if resolve_interface(config.interface, config.channel)[0] == "socketcan":
+            # acceptance filters, as a drive's CAN controller has (in the kernel): a flood of
+            # other identifiers does not reach the firmware (nor its unknown-ID count)
+            accept["can_filters"] = exact_id_filters(
+                m.frame_id for m in proto.db.messages if "HOST" in (m.senders or ())
+            )
         with open_transport(
-            config.interface, config.channel, fd=config.fd, log_path=config.log_path
+            config.interface, config.channel, fd=config.fd, log_path=config.log_path, **accept
         ) as transport:
             emulator = Emulator(config, proto, transport, machine=machine)
             emulator.spin_s = spin_s

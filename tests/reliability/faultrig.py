@@ -23,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,6 +190,13 @@ class Flooder:
         self.bus.shutdown()
 
 
+def _default_sigint() -> None:
+    """In the host's child process: SIGINT as a terminal delivers it (a test run started in the
+    background has SIGINT ignored, which exec keeps, and Python then installs no
+    KeyboardInterrupt for it)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
@@ -241,8 +249,9 @@ def run_case(
                 if flooder is not None:
                     flooder.__enter__()
                 host = subprocess.Popen(
-                    host_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO, env=_ENV
-                )
+                    host_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO,
+                    env=_ENV, preexec_fn=_default_sigint,
+                )  # fmt: skip
                 try:
                     if trigger is not None:
                         _watch(watcher, host, trigger)
@@ -286,22 +295,30 @@ def _key(msg: can.Message) -> tuple[int, bytes]:
     return msg.arbitration_id, bytes(msg.data)
 
 
-def log_alignment(sent: list[can.Message], received: list[can.Message]) -> tuple[int, int] | None:
-    """Where ``received`` sits in ``sent`` as one contiguous run, byte for byte and in order.
+def log_alignment(
+    sent: list[can.Message], received: list[can.Message], window: int = 16
+) -> tuple[int, int] | None:
+    """Where ``received`` sits in ``sent``: the same frames, byte for byte, as one contiguous
+    stretch of ``sent`` (in any order within ``window`` frames: the mock logs an event Status
+    where it made it, which is not always where it left within its burst).
 
     Returns
     -------
     (before, after) or None
-        Frames of ``sent`` before and after that run (sent before the receiver opened the bus
-        and after it went away); None if ``received`` is not such a run.
+        Frames of ``sent`` before and after that stretch (sent before the receiver opened the
+        bus and after it went away); None if ``received`` holds a frame that was not sent
+        there, or misses one sent more than ``window`` frames before its end.
     """
     a, b = [_key(m) for m in sent], [_key(m) for m in received]
-    if not b:
+    if not b or b[0] not in a:
         return None
-    for start in (i for i, k in enumerate(a) if k == b[0]):
-        if a[start : start + len(b)] == b:
-            return start, len(a) - start - len(b)
-    return None
+    start = a.index(b[0])
+    got = Counter(b)
+    if got - Counter(a[start : start + len(b) + window]):
+        return None  # a frame that was never sent
+    if Counter(a[start : max(start, start + len(b) - window)]) - got:
+        return None  # a sent frame missing from the log
+    return start, len(a) - start - len(b)
 
 
 def sent_before_safe_stop(mock_frames: list[can.Message]) -> int:
