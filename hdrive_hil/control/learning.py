@@ -61,10 +61,18 @@ PARAMETERS: tuple[str, ...] = (
     "cog_sin_y1", "cog_cos_y1", "cog_sin_y2", "cog_cos_y2", "cog_sin_x", "cog_cos_x",
 )  # fmt: skip
 
+#: The first entries of :data:`PARAMETERS` that :data:`BOUND_SD` checks (K_f x3, m_x).
+_BOUNDED = 4
 #: Zero-phase low-pass applied to both sides of the regression (below the 110 Hz joint mode).
 LOWPASS_HZ = 60.0
 #: Samples dropped at each end of a run (the low-pass's edge transient).
 _EDGE = 20
+#: A fit that puts a motor constant or the X carriage mass more than this many prior standard
+#: deviations from the nominal value (+-50 %) is not a machine: it is rejected and the nominal
+#: model kept (a controller tuned with a non-positive mass cannot even be built).  Learning
+#: from independent's runs drifts there (y_x50, perturb 0.1 seed 1: m_x 7.7, 6.6, 1.6, then
+#: -28 kg by the fourth identification); the observer's stay within a few % of the truth.
+BOUND_SD = 5.0
 
 
 @dataclass(frozen=True)
@@ -83,6 +91,9 @@ class Identification:
         RMS of the fit's residual force (after the low-pass), N.
     samples : int
         Cycles used.
+    rejected_fit : dict or None
+        ``None`` when the fit is a machine (:data:`BOUND_SD`); otherwise the rejected fit,
+        and ``params``, ``values`` and ``std`` are the nominal model and the prior.
     """
 
     params: HDriveParams
@@ -90,6 +101,7 @@ class Identification:
     std: dict[str, float]
     residual_n: float
     samples: int
+    rejected_fit: dict[str, float] | None = None
 
 
 def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
@@ -231,6 +243,7 @@ def identify(
     keep = s >= rcond * s[0]
     r = b - a @ mean
     z = vt[keep].T @ ((u[:, keep].T @ r) / s[keep])
+    accepted = bool(np.all(np.abs(z[:_BOUNDED]) <= BOUND_SD))
     theta = mean + sd * z
     sigma = float(np.sqrt(np.mean((a @ theta - b) ** 2)))
     # posterior spread of the kept directions (white residual assumed: a lower bound)
@@ -238,6 +251,10 @@ def identify(
     cov = cov_z * np.outer(sd, sd)
     values = dict(zip(PARAMETERS, (float(v) for v in theta), strict=True))
     std = dict(zip(PARAMETERS, (float(math.sqrt(max(c, 0.0))) for c in np.diag(cov)), strict=True))
+    if not accepted:
+        prior = dict(zip(PARAMETERS, (float(v) for v in mean), strict=True))
+        spread = dict(zip(PARAMETERS, (float(v) for v in sd), strict=True))
+        return Identification(params, prior, spread, sigma, int(b.size), values)
     return Identification(_updated(params, values), values, std, sigma, int(b.size))
 
 

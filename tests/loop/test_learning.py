@@ -111,6 +111,20 @@ def _independent_peak(move: str, seed: int) -> float:
 
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
+def test_a_fit_that_is_not_a_machine_is_rejected() -> None:
+    """A record whose currents are 0.3x what acted (the fit puts K_f at 2.3x nominal, 13 prior
+    standard deviations out) is rejected: the nominal model is kept and the fit reported; the
+    true record is accepted.  (Learning from independent's runs drifts to such fits.)"""
+    run = simulate(RunSpec(_move("y_x0"), "observer"), perturb=PERTURB, seed=0)
+    good = identify([run.rows], NOMINAL, 1e-3)
+    assert good.rejected_fit is None and good.params is not NOMINAL
+    run.rows.current_a[:] *= 0.3
+    bad = identify([run.rows], NOMINAL, 1e-3)
+    assert bad.rejected_fit is not None and bad.params is NOMINAL
+    assert bad.rejected_fit["k_f_y1"] > 2.0 * NOMINAL.motor_y1.k_f_n_per_a
+    assert bad.values["k_f_y1"] == NOMINAL.motor_y1.k_f_n_per_a
+
+
 @pytest.mark.parametrize(("move", "seed"), TARGET_CASES)
 def test_learned_observer_10x_below_independent(learned: Series, move: str, seed: int) -> None:
     """After 5 learned repetitions the observer's peak yaw is at least 10x below independent's
