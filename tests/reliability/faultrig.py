@@ -219,9 +219,11 @@ def run_case(
     flood_hz: float = 0.0,
     during: Callable[[subprocess.Popen[bytes]], None] | None = None,
     host_timeout_s: float = 180.0,
+    linger_s: float = 0.3,
 ) -> Seen:
     """Run one case (see the module docstring): lockstep, the standard ``y_x50`` move,
-    plant perturbed by 10 % with seed 2."""
+    plant perturbed by 10 % with seed 2; the mock is stopped ``linger_s`` after the host
+    exited."""
     mock_log, host_log = tmp / "mock.asc", tmp / "host.asc"
     mock_err = tmp / "mock.stderr"
     mock_cmd = [
@@ -266,7 +268,7 @@ def run_case(
                 if flooder is not None:
                     flooder.__exit__()
                     flood_sent = flooder.sent
-            time.sleep(0.3)  # the mock's last frames (a watchdog trip) into its log
+            time.sleep(linger_s)  # the mock's last frames (a watchdog trip) into its log
         finally:
             _stop(mock)
     finally:

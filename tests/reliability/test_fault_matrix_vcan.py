@@ -78,7 +78,8 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     cangen, candump = _needs("cangen"), _needs("candump")
     dump_dir = tmp_path / "candump"
     dump_dir.mkdir()
-    recorder = subprocess.Popen([candump, "-l", CHANNEL], cwd=dump_dir,
+    # -r: a receive buffer that holds the flood while candump is not running (UML, loaded)
+    recorder = subprocess.Popen([candump, "-l", "-r", str(8 << 20), CHANNEL], cwd=dump_dir,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     flood: list[subprocess.Popen[bytes]] = []
 
@@ -114,13 +115,17 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(600)
 def test_vcan_down_mid_run(tmp_path: Path) -> None:
-    """vcan0 down for 1 s at cycle 300 (the mock's ``bus-down`` on socketcan: ``ip link set
-    vcan0 down``): the host's next receive fails, it ends with a one-line bus failure (exit
-    3); the drives, fed no setpoint, trip their watchdog while the bus is down (their Status
-    cannot leave then: the trip shows in the mock's summary)."""
-    seen: Seen = run_case(
-        tmp_path, "socketcan", CHANNEL, faults="bus-down:t=0.3,for=1.0", watchdog_ms=200.0
-    )
+    """vcan0 down at cycle 300 (the mock's ``bus-down`` on socketcan: ``ip link set vcan0
+    down``; in lockstep plant time then stands still, so it stays down): the host's next
+    receive fails, it ends with a one-line bus failure (exit 3); the drives, fed no setpoint,
+    trip their watchdog (2 s here: inside a loaded user-mode-linux a lockstep host's setpoints
+    can be 200 ms apart) while the bus is down, so their Status cannot leave: the trip shows
+    in the mock's summary."""
+    try:
+        seen: Seen = run_case(tmp_path, "socketcan", CHANNEL, faults="bus-down:t=0.3",
+                              watchdog_ms=2000.0, linger_s=3.0)  # fmt: skip
+    finally:
+        subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=False, timeout=10)
     print(f"host: exit {seen.rc}: {seen.reason_lines}; mock: {seen.mock_summary}")
     assert seen.rc == 3, seen.stderr
     assert "Traceback" not in seen.stderr
