@@ -53,8 +53,9 @@ TIMING = ("missed_deadlines", "lateness_us", "compute_us")
 #: Watchdog of the cases where the host stays: longer than the host's lockstep wait for a
 #: lost answer (1 s), so only the host's supervisor acts.
 PATIENT_MS = 5000.0
-#: Watchdog of the cases where the host is gone (or its setpoints are).
-WATCHDOG_MS = 200.0
+#: Watchdog of the cases where the host is gone (or its setpoints are): long enough that a
+#: lockstep host stalled by a loaded machine does not trip it before the fault.
+WATCHDOG_MS = 500.0
 #: What the mock process may lose to scheduling beyond "watchdog + one cycle" on a shared
 #: 2-core VM: 0.4 ms idle, 7 ms seen at a load of 18 (the figure is printed with -s).
 SCHED_SLACK_S = 0.025
