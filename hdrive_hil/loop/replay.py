@@ -51,6 +51,7 @@ from hdrive_hil.link.dispatch import FrameDispatcher
 from hdrive_hil.link.states import DriveStatus
 from hdrive_hil.loop.record import RunRecord, result_record
 from hdrive_hil.loop.runner import LoopOptions
+from hdrive_hil.loop.session import SETTLE_S
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
 from hdrive_hil.model.params import load_params
 from hdrive_hil.protocol import load_protocol
@@ -73,8 +74,6 @@ FRAME_FIELDS: tuple[str, ...] = (
 #: Relative agreement of ``rms_tracking_error_m`` when the reference is the signal log's
 #: (9 significant digits per sample: measured 1e-7 to 3e-7 on the standard moves).
 SIGNALS_REL_TOL = 1e-6
-#: The run's time after the last waypoint (as :mod:`hdrive_hil.loop.session` samples it).
-_SETTLE_S = 0.2
 
 
 class ReplayError(HdriveError):
@@ -317,7 +316,7 @@ def replay(
     t_s: NDArray[np.float64]
     ref_m: NDArray[np.float64]
     if move is not None:
-        plan = load_move(Path(move), load_params(params)).plan(dt, settle_s=_SETTLE_S)
+        plan = load_move(Path(move), load_params(params)).plan(dt, settle_s=SETTLE_S)
         t_s, ref_m, planned = plan.t_s, plan.pos_m.T, plan.n
         reference = f"move {move}"
     elif signals is not None:

@@ -18,12 +18,11 @@ from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.record import RESULT_KEYS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, run_move
+from hdrive_hil.loop.session import SETTLE_S
 from hdrive_hil.loop.supervisor import SupervisorLimits
 
 __all__ = ["Harness", "HilResult", "resolve_move"]
 
-#: Time the loop keeps running after the last waypoint (as ``simulate`` and ``run``).
-SETTLE_S = 0.2
 #: Limits of the homing move between runs (gentle: it is not measured).
 _HOME_V_MPS = 0.5
 _HOME_A_MPS2 = 2.0
