@@ -219,11 +219,13 @@ def run_case(
     flood_hz: float = 0.0,
     during: Callable[[subprocess.Popen[bytes]], None] | None = None,
     host_timeout_s: float = 180.0,
-    linger_s: float = 0.3,
+    linger_s: float | None = None,
 ) -> Seen:
     """Run one case (see the module docstring): lockstep, the standard ``y_x50`` move,
     plant perturbed by 10 % with seed 2; the mock is stopped ``linger_s`` after the host
-    exited."""
+    exited (default: the watchdog time and half a second, so that a trip is in its log)."""
+    if linger_s is None:
+        linger_s = watchdog_ms * 1e-3 + 0.5 if watchdog_ms < 1000.0 else 0.3
     mock_log, host_log = tmp / "mock.asc", tmp / "host.asc"
     mock_err = tmp / "mock.stderr"
     mock_cmd = [
