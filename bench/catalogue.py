@@ -295,6 +295,6 @@ BENCHES = [
         ["--minutes", "0.5"],
         ["--minutes", "0.5"],
         [],
-        passthrough=r"^soak.* (OK|MISS)$",
+        passthrough=r"^soak.*( OK| MISS|no target of its own\)|no target\)|for a figure|apart\))$",
     ),
 ]
