@@ -154,20 +154,14 @@ class _Collector:
         self.u_bc.append(float(fields[self.i_bc]))
 
     @property
-    def span(self) -> int:
-        """Sample periods from the first sample to the last, plus one."""
-        return (self.n[-1] - self.n[0] + 1) if self.n else 0
-
-    @property
     def lost(self) -> int:
         return (self.n[-1] - self.n[0] + 1 - len(self.n)) if self.n else 0
 
     def recording(self, axis: str, most: int | None = None) -> BemfRecording:
-        """The samples as a recording; with ``most``, only those within ``most`` sample
-        periods of the first (setpoints still in flight at the end make a few more)."""
-        if most is not None and self.n:
-            keep = int(np.searchsorted(np.asarray(self.n), self.n[0] + most))
-            del self.n[keep:], self.pos[keep:], self.u_ab[keep:], self.u_bc[keep:]
+        """The samples as a recording; with ``most``, only the first ``most`` (setpoints
+        still in flight at the end make a few more)."""
+        if most is not None:
+            del self.n[most:], self.pos[most:], self.u_ab[most:], self.u_bc[most:]
         n = np.asarray(self.n, dtype=float)
         return BemfRecording(
             t_s=(n - (n[0] if len(n) else 0.0)) * self.sample_s,
@@ -215,9 +209,9 @@ def record_bemf(
     axis : str or int
         ``"y1"``, ``"y2"``, ``"x"`` (any case) or the index in :data:`AXES`.
     duration_s : float
-        Length of the recording in the drive's time: it ends when the samples span this long
-        (a lockstep mock that cannot keep up with the paced setpoints takes longer in wall
-        time; lost samples count as recorded time).  Positive and finite.
+        Length of the recording in samples times the sample period: it ends when that many
+        samples arrived (a lockstep mock that cannot keep up with the paced setpoints takes
+        longer in wall time; lost samples are made up for).  Positive and finite.
     progress : callable, optional
         Called with a :class:`BemfProgress` every :data:`PROGRESS_EVERY_S` of wall time.
     stop : callable, optional
@@ -263,7 +257,7 @@ def record_bemf(
         now = time.monotonic()
         t_next, t_report, t_heard = now, now + PROGRESS_EVERY_S, now
         k = 0
-        while collector.span < n_samples:
+        while len(collector.n) < n_samples:
             if stop is not None and stop():
                 break
             k += 1

@@ -84,10 +84,7 @@ def test_measure_over_the_bus(interface: str, unique_channel: str, tmp_path: Pat
     assert abs(err) < 0.005
     assert abs(result["pole_pitch_m"] / truth.pole_pitch_m - 1) < 0.005
     assert result["k_force_n_per_a"] == pytest.approx(1.5 * result["k_phase_n_per_a"])
-    # 3 s of the drive's time; a slow one-CPU guest may lose samples on vcan0 (or make the
-    # recorder count a wrap of SampleIndex it cannot tell from a stall): a gap, cut
-    assert 2000 <= result["samples"] <= 3000
-    assert result["samples"] >= 2900 or interface == "socketcan"
+    assert result["samples"] == 3000  # 3 s of samples
     # progress only on a terminal; a slow lockstep mock (user-mode-linux) may leave
     # warnings about late heartbeats, never an error
     assert "pole pitches" not in done.stderr and "error" not in done.stderr
