@@ -130,5 +130,6 @@ def test_cli_simulate_bad_fault_spec_is_one_line_and_leaks_nothing() -> None:
     assert result.exit_code == 2
     assert result.stderr.strip().splitlines() == [
         "hdrive-hil: error: --faults: bad item 'bogus:x=1': unknown kind 'bogus' (choose from: "
-        "drop, delay, corrupt-crc, repeat-counter, crash, encoder-jump, drive-fault, bus-down)"
+        "drop, delay, corrupt-crc, repeat-counter, stale-counter, wrong-dlc, crash, "
+        "encoder-jump, drive-fault, bus-down)"
     ]
