@@ -90,6 +90,11 @@ def _ok(good: bool) -> str:
     return "OK" if good else "MISS"
 
 
+def _below(value: float | None, limit: float) -> bool:
+    """``value < limit``; a figure the run did not produce (no paced cycle) misses."""
+    return value is not None and value < limit
+
+
 def _setpoints_on_the_bus(mock_stderr: str, sent: int, label: str) -> str | None:
     """The setpoints the host sent beside what the mock's closing line says it did with them
     (acted on, superseded by a newer one); no target: the mock counts at its SIGTERM, so the
@@ -154,12 +159,12 @@ def main() -> int:
         print(bus)
     print(f"soak{label} missed deadlines: {missed} (target 0) {'OK' if missed == 0 else 'MISS'}")
     print(f"soak{label} lateness p50: {lat['p50']} us (target < 50) "
-          f"{'OK' if lat['p50'] < 50 else 'MISS'}")  # fmt: skip
+          f"{_ok(_below(lat['p50'], 50))}")  # fmt: skip
     print(f"soak{label} lateness p99: {lat['p99']} us (target < 50) "
-          f"{'OK' if lat['p99'] < 50 else 'MISS'}")  # fmt: skip
+          f"{_ok(_below(lat['p99'], 50))}")  # fmt: skip
     print(f"soak{label} lateness p99.9: {lat['p999']} us (no target of its own)")
     print(f"soak{label} lateness max: {lat['max']} us (target < 1000, one cycle) "
-          f"{'OK' if lat['max'] < 1000 else 'MISS'}")  # fmt: skip
+          f"{_ok(_below(lat['max'], 1000))}")  # fmt: skip
     lines, _ = _memory_lines(run, _samples(text), warmup_s, label)
     for line in lines:
         print(line)

@@ -187,6 +187,11 @@ def run_move(
     strategy.reset()
     n = plan.n
     rows = RunRecord(n)
+    # what depends on k alone is recorded once, not in the cycle (rows.n says how far), and
+    # before the drives are enabled: for a 10-minute plan the copy takes longer than the
+    # drives' 5 ms watchdog
+    rows.t_s[:] = plan.t_s
+    rows.ref_m[:] = plan.pos_m.T
     stats = CycleStats(n)
     supervisor = Supervisor(options.limits, dt, params.limits.max_skew_m)
     meas = Measurement()
@@ -228,9 +233,6 @@ def run_move(
         currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
         pos, vel = meas.pos_m, meas.vel_mps
         lost0 = link.stats.missing
-        # what depends on k alone is recorded once, not in the cycle (rows.n says how far)
-        rows.t_s[:] = plan.t_s
-        rows.ref_m[:] = plan.pos_m.T
         if not lockstep:
             pacer.start(clock() + dt)
         try:
