@@ -43,9 +43,11 @@ class InProcessMock:
     faults : str
         Fault-injection spec (``docs/mock.md``).
     watchdog_s : float
-        The drives' setpoint watchdog (wall clock).  Generous by default: in one process the
-        host and the mock share the interpreter, and a lockstep run must not depend on how the
-        threads are scheduled.
+        The drives' setpoint watchdog (wall clock; 0 disables it, the default).  In one
+        process the host cannot vanish while the drives run, and a lockstep run's record must
+        not depend on how this process is scheduled: a machine starved of CPU for over a
+        second used to end a run with COMM_TIMEOUT (seen in 2 of 100 sweep runs at load 20).
+        Lost setpoints are still the host supervisor's to catch (two missing answers).
     channel : str, optional
         Name of the virtual bus (default: a fresh one).
 
@@ -68,7 +70,7 @@ class InProcessMock:
         params_path: Path | None = None,
         start_m: tuple[float, float] = (0.0, 0.0),
         faults: str = "",
-        watchdog_s: float = 1.0,
+        watchdog_s: float = 0.0,
         channel: str | None = None,
     ) -> None:
         self.channel = channel or f"hdrive-sim-{uuid.uuid4().hex[:12]}"

@@ -252,6 +252,8 @@ def record_bemf(
     cycle_s = link.cycle_s
     n_samples = max(1, round(duration_s / collector.sample_s))
     link.add_listener(message, collector)
+    watch = link.watch_heartbeats
+    link.watch_heartbeats = paced  # unpaced = lockstep: the mock's heartbeats run in plant time
     try:
         _first_answers(link, start_timeout_s)
         now = time.monotonic()
@@ -288,6 +290,7 @@ def record_bemf(
             _drain(link, collector)  # no new samples now: the last ones still on their way
         finally:
             link.remove_listener(message, collector)
+            link.watch_heartbeats = watch
     rec = collector.recording(name, n_samples)
     if progress is not None:
         progress(_progress(collector, pole_pitch_m))

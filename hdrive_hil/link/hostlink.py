@@ -82,6 +82,11 @@ class HostLink(FrameDispatcher):
         :data:`ANSWER_SPIN_S` while the process runs on SCHED_FIFO on a machine with more
         than one CPU, else 0 (on one CPU, or time-shared, a busy host only delays the peer it
         waits for).
+    watch_heartbeats : bool
+        Check the drives' heartbeats for silence after each cycle (default True).  A lockstep
+        run turns it off: a lockstep mock sends its heartbeats in plant time, one per 100
+        cycles, so on a loaded machine the wall-clock check reported drives "silent" that were
+        answering every cycle; there the missing-answer rule of the supervisor is the check.
     """
 
     def __init__(
@@ -111,6 +116,7 @@ class HostLink(FrameDispatcher):
             arbitration_id=sp.frame_id, data=bytes(sp.length), is_extended_id=False
         )
         self._next_node_check_s = clock() + self.heartbeat_period_s
+        self.watch_heartbeats = True
         self._stopping = False
         self._estop_sequence = 0
         self._heartbeat_sequence = 0
@@ -225,7 +231,7 @@ class HostLink(FrameDispatcher):
         finally:
             self._close_cycle(counter)
             now = clock()
-            if now >= self._next_node_check_s:
+            if self.watch_heartbeats and now >= self._next_node_check_s:
                 self._next_node_check_s = now + self.heartbeat_period_s
                 self.check_nodes(now)
         return a

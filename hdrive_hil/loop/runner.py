@@ -204,6 +204,8 @@ def run_move(
     setup = None
     interrupted: BaseException | None = None
     lost0 = link.stats.missing
+    watch = link.watch_heartbeats
+    link.watch_heartbeats = not lockstep  # a lockstep mock's heartbeats run in plant time
     try:
         if not lockstep and options.realtime_setup:
             setup = prepare_realtime()  # before enabling: it may take longer than a watchdog
@@ -281,6 +283,7 @@ def run_move(
             restore_realtime(setup)
         link.safe_stop()
         link.transport.flush_log()
+        link.watch_heartbeats = watch
     link_counts = link.stats.as_dict()
     frames_lost = link.stats.missing - lost0
     stats.answers_lost = frames_lost
