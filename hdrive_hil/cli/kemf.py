@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -159,7 +160,8 @@ def _show_progress(p: BemfProgress) -> None:
     "out_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Write the recording as CSV (t,x,u_ab,u_bc).",
+    help="Write the recording as CSV (t,x,u_ab,u_bc) here (default: a new "
+    "kemf-<axis>-<time>.csv in the current folder: a recording made by hand is never lost).",
 )
 @_json_option
 @_plot_option
@@ -180,6 +182,8 @@ def measure(
     stderr (a terminal, not under --quiet): time, distance travelled, pole pitches passed,
     samples.  Ctrl-C ends the recording early; what was recorded is still analysed.
     """
+    if out_path is None:
+        out_path = Path(f"kemf-{axis.lower()}-{time.strftime('%Y%m%d-%H%M%S')}.csv")
     check_output_file(out_path, "--out")
     check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
     show = _show_progress if progress_enabled() else None
@@ -201,8 +205,9 @@ def measure(
                     sys.stderr.write("\n")
         if interrupt.requested:
             click.echo(f"hdrive-hil: recording ended early after {rec.samples} samples", err=True)
-        if out_path is not None:
+        if rec.samples:
             write_csv(out_path, rec)
+            click.echo(f"hdrive-hil: recording written to {out_path}", err=True)
         if rec.samples == 0:
             raise KemfError(f"no Bemf_{rec.axis} samples: the drive never streamed in that mode")
         _report(analyze_recording(rec), as_json, plot_path, f"axis {rec.axis}")

@@ -93,14 +93,16 @@ def test_measure_over_the_bus(interface: str, unique_channel: str, tmp_path: Pat
 
 
 @pytest.mark.slow
-def test_ctrl_c_ends_the_recording_and_it_is_still_analysed(unique_channel: str) -> None:
+def test_ctrl_c_ends_the_recording_and_it_is_still_analysed(
+    unique_channel: str, tmp_path: Path
+) -> None:
     truth = load_params().perturbed(PERTURB, SEED).motor("x")
     mock = _start_mock("loopback", unique_channel)
     try:
         time.sleep(1.0)
         proc = subprocess.Popen(
             _measure("loopback", unique_channel, "x", "--duration", "120"),
-            env=_env(), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            env=_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )  # fmt: skip
         try:
             time.sleep(15.0)  # start-up (imports, first answers) plus a few seconds recorded
@@ -116,6 +118,10 @@ def test_ctrl_c_ends_the_recording_and_it_is_still_analysed(unique_channel: str)
     result = json.loads(out)
     assert 1000 <= result["samples"] < 100_000
     assert abs(result["k_phase_n_per_a"] / truth.k_phase_n_per_a - 1) < 0.005
+    # without --out the recording is still kept, in the current folder, and named
+    (csv,) = tmp_path.glob("kemf-x-*.csv")
+    assert f"recording written to {csv.name}" in err
+    assert len(csv.read_text().splitlines()) == result["samples"] + 1
 
 
 def test_measure_refuses_bad_input_in_one_line(unique_channel: str) -> None:
