@@ -44,6 +44,8 @@ __all__ = ["LoopOptions", "RunInterruptedError", "RunResult", "StartError", "run
 _LOG_MARGIN_S = 100e-6
 #: Longest wait for the answers of one enable/fault-reset cycle in real time: the drives are
 #: not powered yet, so a slow bus (user-mode-linux answers in 1-10 ms) costs nothing there.
+#: Real time: how long enable / fault reset may take (the drives' own time).
+_SEQUENCE_TIMEOUT_S = 0.5
 _SEQUENCE_ANSWER_WAIT_S = 0.02
 #: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
 _CURRENT_STEP_A = 1e-3
@@ -214,10 +216,13 @@ def run_move(
         # number of setpoints (plant cycles) before the move
         wait = options.lockstep_timeout_s if lockstep else max(3.0 * dt, _SEQUENCE_ANSWER_WAIT_S)
         first = _first_answers(link, options.start_timeout_s, wait)
+        # in lockstep the drives' state machines advance per setpoint, not per second: the
+        # sequences get the start timeout (a loaded machine timed out 0.5 s enables)
+        seq_s = options.start_timeout_s if lockstep else _SEQUENCE_TIMEOUT_S
         try:
             if first.fault.any():
-                sequences.fault_reset(link, answer_wait_s=wait)
-            sequences.enable(link, answer_wait_s=wait)
+                sequences.fault_reset(link, timeout_s=seq_s, answer_wait_s=wait)
+            sequences.enable(link, timeout_s=seq_s, answer_wait_s=wait)
         except HdriveError as err:
             raise StartError(f"cannot enable the drives: {err}") from err
         for _ in range(max(1, options.settle_cycles)):
