@@ -35,17 +35,29 @@ def main() -> None:
 
 def run(proto, db, args, only_ours: bool = False) -> None:  # type: ignore[no-untyped-def]
     """Time the cycle with ``proto``'s codecs (and cantools unless ``only_ours``)."""
-    setpoint = {"Control": 1, "Mode": 0, "CurrentY1": 1.234, "CurrentY2": -0.567,
-                "CurrentX": 2.5}
+    setpoint = {"Control": 1, "Mode": 0, "CurrentY1": 1.234, "CurrentY2": -0.567, "CurrentX": 2.5}
     # Encoder frames as the drives would send them, one set per counter value.
     frames = []
     for counter in range(16):
         cycle = []
         for i, name in enumerate(ENC):
             tx = proto.sender(name)
-            cycle.append((proto.codec(name).frame_id, tx.pack_with_counter(
-                {"Enabled": 1, "Fault": 0, "LimitActive": 0, "Warning": 0,
-                 "Position": 0.1 * (i + 1) + 1e-6 * counter, "Velocity": 0.25}, counter)))
+            cycle.append(
+                (
+                    proto.codec(name).frame_id,
+                    tx.pack_with_counter(
+                        {
+                            "Enabled": 1,
+                            "Fault": 0,
+                            "LimitActive": 0,
+                            "Warning": 0,
+                            "Position": 0.1 * (i + 1) + 1e-6 * counter,
+                            "Velocity": 0.25,
+                        },
+                        counter,
+                    ),
+                )
+            )
         frames.append(cycle)
 
     def ours(n: int, hot_path: bool = True) -> float:
@@ -71,8 +83,11 @@ def run(proto, db, args, only_ours: bool = False) -> None:  # type: ignore[no-un
         last: dict[int, int] = {}
         t0 = time.perf_counter()
         for k in range(n):
-            data = bytearray(db.encode_message(
-                "Setpoint", {**setpoint, "CRC": 0, "Counter": counter}, strict=True))
+            data = bytearray(
+                db.encode_message(
+                    "Setpoint", {**setpoint, "CRC": 0, "Counter": counter}, strict=True
+                )
+            )
             data[0] = e2e_crc(sp_id, data[1:])
             counter = (counter + 1) & 15
             for frame_id, payload in frames[k & 15]:

@@ -63,8 +63,11 @@ def test_overload_exits_non_zero_with_one_line() -> None:
 
 @pytest.mark.parametrize(
     ("content", "message"),
-    [(None, "DBC file not found"), ("garbage\n", "malformed DBC file"),
-     ('VERSION ""\nBU_: A\nBO_ 16 Setpoint: 8 A\n', "lacks required message")],
+    [
+        (None, "DBC file not found"),
+        ("garbage\n", "malformed DBC file"),
+        ('VERSION ""\nBU_: A\nBO_ 16 Setpoint: 8 A\n', "lacks required message"),
+    ],
 )
 def test_bad_dbc_gives_one_line_and_exit_2(tmp_path, content, message) -> None:
     path = tmp_path / "x.dbc"

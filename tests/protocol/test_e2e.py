@@ -21,8 +21,15 @@ def test_crc_covers_the_data_id() -> None:
 
 def test_e2e_messages_are_the_cyclic_ones() -> None:
     protected = {n for n, c in PROTO.codecs.items() if c.is_e2e}
-    assert protected == {"Setpoint", "Encoder_Y1", "Encoder_Y2", "Encoder_X",
-                         "Status_Y1", "Status_Y2", "Status_X"}
+    assert protected == {
+        "Setpoint",
+        "Encoder_Y1",
+        "Encoder_Y2",
+        "Encoder_X",
+        "Status_Y1",
+        "Status_Y2",
+        "Status_X",
+    }
 
 
 def test_sender_counts_and_receiver_accepts_a_clean_stream() -> None:
@@ -93,7 +100,15 @@ def test_unknown_ids_are_ignored_and_counted() -> None:
 def test_echoed_counter_for_drive_answers() -> None:
     enc = PROTO.sender("Encoder_Y2")
     frame = enc.pack_with_counter(
-        {"Enabled": 1, "Fault": 0, "LimitActive": 0, "Warning": 0,
-         "Position": 0.1, "Velocity": 0.0}, counter=11)
+        {
+            "Enabled": 1,
+            "Fault": 0,
+            "LimitActive": 0,
+            "Warning": 0,
+            "Position": 0.1,
+            "Velocity": 0.0,
+        },
+        counter=11,
+    )
     values = PROTO.receiver().check(0x012, frame)
     assert values is not None and values["Counter"] == 11
