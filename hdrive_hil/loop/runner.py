@@ -42,10 +42,10 @@ __all__ = ["LoopOptions", "RunInterruptedError", "RunResult", "StartError", "run
 
 #: Time kept free before the spin tail when writing the frame log in a cycle's slack.
 _LOG_MARGIN_S = 100e-6
-#: Longest wait for the answers of one enable/fault-reset cycle in real time: the drives are
-#: not powered yet, so a slow bus (user-mode-linux answers in 1-10 ms) costs nothing there.
 #: Real time: how long enable / fault reset may take (the drives' own time).
 _SEQUENCE_TIMEOUT_S = 0.5
+#: Longest wait for the answers of one enable/fault-reset cycle in real time: the drives are
+#: not powered yet, so a slow bus (user-mode-linux answers in 1-10 ms) costs nothing there.
 _SEQUENCE_ANSWER_WAIT_S = 0.02
 #: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
 _CURRENT_STEP_A = 1e-3
