@@ -62,6 +62,7 @@ class DemoResult:
     realtime: dict[str, Any] | None = None
     plots: list[Path] = field(default_factory=list)
     wall_s: float = 0.0
+    kemf_fit: Any = field(default=None, repr=False)
 
     def run(self, move: str, strategy: str) -> DemoRun:
         """The run of ``move`` with ``strategy``."""
@@ -204,12 +205,16 @@ def run_demo(
     if realtime:
         result.realtime = _realtime_run(move_paths, interface, channel, logs, say)
     if kemf_axis is not None:
-        result.kemf = _kemf(kemf_axis, kemf_duration_s, interface, channel, perturb, seed,
-                            out_dir, say)  # fmt: skip
+        result.kemf, result.kemf_fit = _kemf(kemf_axis, kemf_duration_s, interface, channel,
+                                             perturb, seed, out_dir, say)  # fmt: skip
+    summary = out_dir / "summary.json"
+    # written before plotting too: a failed plot (no matplotlib) loses nothing measured
+    result.wall_s = time.monotonic() - t0
+    summary.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
     say("plotting ...")
     result.plots = _plots(result)
     result.wall_s = time.monotonic() - t0
-    (out_dir / "summary.json").write_text(json.dumps(result.to_dict(), indent=2) + "\n")
+    summary.write_text(json.dumps(result.to_dict(), indent=2) + "\n")
     return result
 
 
@@ -257,7 +262,7 @@ def _kemf(
     seed: int,
     out_dir: Path,
     say: Progress,
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], Any]:
     """A back-EMF measurement on ``axis`` (the mock's hand moves the translator), analysed,
     against the mock plant's true K_phase."""
     from hdrive_hil.identify.kemf_record import analyze_recording, record_bemf, write_csv
@@ -285,8 +290,7 @@ def _kemf(
         f"back-EMF: K_phase {fit.k_phase_n_per_a:.4f} N/A (true {true_k:.4f}, "
         f"{out['k_phase_error'] * 100:+.3f} %)"
     )
-    out["fit"] = fit
-    return out
+    return out, fit
 
 
 def _plots(result: DemoResult) -> list[Path]:
@@ -299,6 +303,5 @@ def _plots(result: DemoResult) -> list[Path]:
         runs = [r for r in result.runs if r.move == move]
         paths.append(plot_move(move, runs, plots_dir / f"{move}.png"))
     if result.kemf is not None:
-        fit = result.kemf.pop("fit")
-        paths.append(plot_kemf(fit, plots_dir / f"kemf_{result.kemf['axis']}.png"))
+        paths.append(plot_kemf(result.kemf_fit, plots_dir / f"kemf_{result.kemf['axis']}.png"))
     return paths
