@@ -21,6 +21,7 @@ from typing import Any
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.mockproc import MockProcess
 from hdrive_hil.loop.runner import RunResult
+from hdrive_hil.transport import resolve_interface
 
 __all__ = ["DEMO_STRATEGIES", "DemoResult", "DemoRun", "pick_bus", "run_demo"]
 
@@ -125,17 +126,13 @@ def _ratio(base: float | None, ours: float | None, floor: float) -> float | None
     return round(base / max(ours, 1e-9), 1)
 
 
-def pick_bus(sys_net: Path = Path("/sys/class/net")) -> tuple[str, str]:
-    """The best emulated bus there is: vcan0 when it exists and is up, else a fresh loopback
-    emulation bus named after this process (so two demos never share one)."""
-    vcan = sys_net / "vcan0"
-    try:
-        up = (vcan / "operstate").read_text().strip() in ("up", "unknown")
-        flags = int((vcan / "flags").read_text(), 16)
-        if up or flags & 0x1:
-            return "socketcan", "vcan0"
-    except (OSError, ValueError):
-        pass
+def pick_bus(sys_net: Path | None = None) -> tuple[str, str]:
+    """The best emulated bus there is: the transport's ``auto`` choice (vcan0 when it is a CAN
+    device that is up), else a fresh loopback emulation bus named after this process (so two
+    demos never share one)."""
+    interface, channel = resolve_interface("auto", None, sys_net=sys_net)
+    if interface == "socketcan":
+        return interface, channel
     return "loopback", f"hdrive-demo-{os.getpid()}"
 
 

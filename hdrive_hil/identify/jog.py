@@ -31,7 +31,6 @@ second joint mode and make each motor's sensitivity depend on the other motor's 
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,9 +54,14 @@ from hdrive_hil.identify.massline import (
     first_resonance,
     fit_mass_line,
 )
-from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
-from hdrive_hil.loop.runner import LoopOptions, RunResult, StartError, run_move
+from hdrive_hil.loop.runner import (
+    LoopOptions,
+    RunResult,
+    answer_wait_s,
+    first_answers,
+    run_move,
+)
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.protocol.enums import Y1, Y2, X
 
@@ -227,17 +231,8 @@ def read_start(link: HostLink, options: LoopOptions) -> tuple[float, float, floa
     StartError
         No complete answer within the loop's ``start_timeout_s``.
     """
-    wait = options.lockstep_timeout_s if options.lockstep else max(3.0 * link.cycle_s, 0.02)
-    end = time.monotonic() + options.start_timeout_s
-    while True:
-        answers = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=wait)
-        if answers.complete:
-            return (float(answers.pos_m[Y1]), float(answers.pos_m[Y2]), float(answers.pos_m[X]))
-        if time.monotonic() >= end:
-            raise StartError(
-                f"the drives do not answer: {', '.join(answers.missing)} silent for "
-                f"{options.start_timeout_s:g} s"
-            )
+    answers = first_answers(link, options.start_timeout_s, answer_wait_s(options, link.cycle_s))
+    return (float(answers.pos_m[Y1]), float(answers.pos_m[Y2]), float(answers.pos_m[X]))
 
 
 def run_jog(

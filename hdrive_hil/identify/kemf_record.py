@@ -312,15 +312,13 @@ def _drain(
 
 def _first_answers(link: HostLink, timeout_s: float) -> None:
     """DISABLE setpoints in current mode until the three drives answer one."""
-    end = time.monotonic() + timeout_s
-    while True:
-        answers = link.cycle(link.make_setpoint(control=Control.DISABLE, mode=int(Mode.CURRENT)),
-                             timeout_s=0.1)  # fmt: skip
-        if answers.complete:
-            return
-        if time.monotonic() >= end:
-            raise KemfError(f"the drives do not answer: {', '.join(answers.missing)} silent "
-                            f"for {timeout_s:g} s")  # fmt: skip
+    from hdrive_hil.loop.runner import StartError, first_answers  # not for `kemf analyze`
+
+    try:
+        first_answers(link, timeout_s, 0.1, lambda: link.make_setpoint(
+            control=Control.DISABLE, mode=int(Mode.CURRENT)))  # fmt: skip
+    except StartError as err:
+        raise KemfError(str(err)) from err
 
 
 def _progress(c: _Collector, pole_pitch_m: float) -> BemfProgress:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,7 +39,15 @@ from hdrive_hil.loop.stats import CycleStats, TimingSummary
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
 from hdrive_hil.model.params import HDriveParams
 
-__all__ = ["LoopOptions", "RunInterruptedError", "RunResult", "StartError", "run_move"]
+__all__ = [
+    "LoopOptions",
+    "RunInterruptedError",
+    "RunResult",
+    "StartError",
+    "answer_wait_s",
+    "first_answers",
+    "run_move",
+]
 
 #: Time kept free before the spin tail when writing the frame log in a cycle's slack.
 _LOG_MARGIN_S = 100e-6
@@ -114,19 +123,33 @@ def _quantise(currents: tuple[float, float, float]) -> tuple[float, float, float
     return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
 
 
-def _first_answers(link: HostLink, start_timeout_s: float, wait_s: float) -> Answers:
-    """Zero-current NONE setpoints until all three drives answer one (a mock still starting
-    does not see the first ones; a lockstep mock advances only for those it answers, so the
-    run stays deterministic).
+def answer_wait_s(options: LoopOptions, dt_s: float) -> float:
+    """How long one start-up cycle (first answers, enable, fault reset) waits for answers."""
+    return (
+        options.lockstep_timeout_s if options.lockstep else max(3.0 * dt_s, _SEQUENCE_ANSWER_WAIT_S)
+    )
+
+
+def first_answers(
+    link: HostLink,
+    start_timeout_s: float,
+    wait_s: float,
+    make_setpoint: Callable[[], bytes] | None = None,
+) -> Answers:
+    """Zero-current NONE setpoints (or those ``make_setpoint()`` builds, one per cycle: each
+    carries the next counter) until all three drives answer one (a mock still starting does
+    not see the first ones; a lockstep mock advances only for those it answers, so the run
+    stays deterministic).
 
     Raises
     ------
     StartError
         No complete answer within ``start_timeout_s``.
     """
+    make = make_setpoint or (lambda: link.make_setpoint(ZERO_CURRENTS))
     end = time.monotonic() + start_timeout_s
     while True:
-        answers = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=wait_s)
+        answers = link.cycle(make(), timeout_s=wait_s)
         if answers.complete:
             return answers
         if time.monotonic() >= end:
@@ -214,8 +237,8 @@ def run_move(
         # one zero-current cycle first: a fault reset only where an answer shows a fault, and
         # an enable decided by the answers' bits, so a lockstep run always spends the same
         # number of setpoints (plant cycles) before the move
-        wait = options.lockstep_timeout_s if lockstep else max(3.0 * dt, _SEQUENCE_ANSWER_WAIT_S)
-        first = _first_answers(link, options.start_timeout_s, wait)
+        wait = answer_wait_s(options, dt)
+        first = first_answers(link, options.start_timeout_s, wait)
         # in lockstep the drives' state machines advance per setpoint, not per second: the
         # sequences get the start timeout (a loaded machine timed out 0.5 s enables)
         seq_s = options.start_timeout_s if lockstep else _SEQUENCE_TIMEOUT_S

@@ -32,7 +32,15 @@ from hdrive_hil.model.params import HDriveParams, load_params
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.timing import cycle_time_s
 
-__all__ = ["MAX_REPEAT", "RunSpec", "return_plan", "run_on_bus", "simulate", "write_logs"]
+__all__ = [
+    "MAX_REPEAT",
+    "RunSpec",
+    "gentle_move",
+    "return_plan",
+    "run_on_bus",
+    "simulate",
+    "write_logs",
+]
 
 #: Time after the last waypoint the loop keeps running (the settling is part of the result).
 SETTLE_S = 0.2
@@ -168,13 +176,21 @@ def run_on_bus(
     return result
 
 
+def gentle_move(
+    from_xy_m: tuple[float, float], to_xy_m: tuple[float, float], dt_s: float, name: str
+) -> Plan:
+    """A slow move (0.5 m/s, 2 m/s^2) from ``from_xy_m`` to ``to_xy_m`` (X, mean Y), sampled
+    every ``dt_s`` with the usual settling time: homing between runs."""
+    to = Waypoint(to_xy_m[0], to_xy_m[1], _RETURN_V_MPS, _RETURN_A_MPS2, _RETURN_J_MPS3)
+    return sample(Trajectory.through([to], home=from_xy_m, name=name), dt_s, SETTLE_S)
+
+
 def return_plan(plan: Plan, dt_s: float) -> Plan:
     """A gentle move from ``plan``'s last sample back to its first (the next repetition's
-    start), sampled every ``dt_s`` with the same settling time."""
+    start)."""
     end = (float(plan.pos_m[2, -1]), float(plan.pos_m[0, -1]))
-    start = Waypoint(float(plan.pos_m[2, 0]), float(plan.pos_m[0, 0]), _RETURN_V_MPS,
-                     _RETURN_A_MPS2, _RETURN_J_MPS3)  # fmt: skip
-    return sample(Trajectory.through([start], home=end, name="return"), dt_s, SETTLE_S)
+    start = (float(plan.pos_m[2, 0]), float(plan.pos_m[0, 0]))
+    return gentle_move(end, start, dt_s, "return")
 
 
 def _repetitions(

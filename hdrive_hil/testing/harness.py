@@ -18,15 +18,11 @@ from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.record import RESULT_KEYS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, run_move
-from hdrive_hil.loop.session import SETTLE_S
+from hdrive_hil.loop.session import SETTLE_S, gentle_move
 from hdrive_hil.loop.supervisor import SupervisorLimits
 
 __all__ = ["Harness", "HilResult", "resolve_move"]
 
-#: Limits of the homing move between runs (gentle: it is not measured).
-_HOME_V_MPS = 0.5
-_HOME_A_MPS2 = 2.0
-_HOME_J_MPS3 = 100.0
 #: Zero-current cycles to read where the machine is: the drives' E2E window refuses the
 #: first counters of a new link (4-bit counter: one lap at most).
 _HOME_QUERY_CYCLES = 16
@@ -207,7 +203,6 @@ class Harness:
         not answer or the Y carriages disagree by more than the start tolerance: the run
         itself then says why it cannot start."""
         from hdrive_hil.control.strategies import make_strategy
-        from hdrive_hil.control.trajectory import Trajectory, Waypoint, sample
         from hdrive_hil.link.builders import ZERO_CURRENTS
 
         link = self.link
@@ -226,9 +221,7 @@ class Harness:
             return
         if abs(y1 - y2) > tol:
             return
-        target = Waypoint(start[2], start[0], _HOME_V_MPS, _HOME_A_MPS2, _HOME_J_MPS3)
-        trajectory = Trajectory.through([target], home=(x, 0.5 * (y1 + y2)), name="home")
-        back = sample(trajectory, link.cycle_s, SETTLE_S)
+        back = gentle_move((x, 0.5 * (y1 + y2)), (start[2], start[0]), link.cycle_s, "home")
         run_move(link, make_strategy("independent"), back, machine, options)
 
     def safe_stop(self) -> bool:

@@ -95,9 +95,8 @@ def test_mock_process_that_cannot_start_is_a_one_line_error(unique_channel: str)
 def test_pick_bus_prefers_an_up_vcan0(tmp_path: Path) -> None:
     assert pick_bus(tmp_path)[0] == "loopback"
     (tmp_path / "vcan0").mkdir()
-    (tmp_path / "vcan0" / "operstate").write_text("unknown\n")
-    (tmp_path / "vcan0" / "flags").write_text("0x41\n")
+    (tmp_path / "vcan0" / "type").write_text("280\n")  # ARPHRD_CAN
+    (tmp_path / "vcan0" / "flags").write_text("0x41\n")  # IFF_UP
     assert pick_bus(tmp_path) == ("socketcan", "vcan0")
-    (tmp_path / "vcan0" / "operstate").write_text("down\n")
     (tmp_path / "vcan0" / "flags").write_text("0x40\n")
     assert pick_bus(tmp_path)[0] == "loopback"
