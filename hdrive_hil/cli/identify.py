@@ -4,7 +4,6 @@ while jogging (thesis App. B; :mod:`hdrive_hil.identify.jog`)."""
 from __future__ import annotations
 
 import json
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +19,6 @@ from hdrive_hil.cli._common import (
     user_errors,
 )
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED, EXIT_SAFETY_STOP
-
-
-def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt
 
 
 @click.command(
@@ -98,22 +93,21 @@ def identify(
         from hdrive_hil.identify.jog import run_jog
         from hdrive_hil.identify.jog_plan import JogConfig
         from hdrive_hil.link.hostlink import HostLink
+        from hdrive_hil.loop.interrupt import stop_on_signals
         from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError
         from hdrive_hil.model.params import load_params
 
         config = JogConfig(axis, jog_mps=jog_mps, noise_a=noise_a, seed=seed)
         require_arm(interface, channel, arm, f"enable the drives and jog the {axis} axis")
         params = load_params(params_path)
-        options = LoopOptions(lockstep=lockstep, realtime_setup=not no_rt)
-        old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:
-            with HostLink.open(interface, channel, fd=fd, log_path=log_path) as link:
-                result = run_jog(link, params, config, options)
+            with stop_on_signals() as stop:
+                options = LoopOptions(lockstep=lockstep, realtime_setup=not no_rt, stop=stop)
+                with HostLink.open(interface, channel, fd=fd, log_path=log_path) as link:
+                    result = run_jog(link, params, config, options)
         except RunInterruptedError as err:
             click.echo(f"hdrive-hil: {err}", err=True)
             raise SystemExit(EXIT_INTERRUPTED) from err
-        finally:
-            signal.signal(signal.SIGTERM, old)
         doc = result.to_json()
         if not result.completed:
             if as_json:

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import signal
 from pathlib import Path
-from typing import Any
 
 import click
 
@@ -25,10 +23,6 @@ from hdrive_hil.cli._runs import (
     run_options,
 )
 from hdrive_hil.protocol.enums import AXES
-
-
-def _sigterm_as_interrupt(_signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt
 
 
 @click.command(
@@ -81,6 +75,7 @@ def run(
     On a hardware interface it needs --arm (vcan, loopback and virtual do not).
     """
     with user_errors():
+        from hdrive_hil.loop.interrupt import stop_on_signals
         from hdrive_hil.loop.runner import RunInterruptedError
         from hdrive_hil.loop.session import RunSpec, run_on_bus
 
@@ -94,16 +89,13 @@ def run(
         require_arm(interface, channel, arm, action)
         announce(move_path, strategy, repeat, params_path, "on the bus")
         spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
-        old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:
-            with repetition_progress(repeat) as progress:
+            with stop_on_signals() as stop, repetition_progress(repeat) as progress:
                 result = run_on_bus(
                     spec, interface, channel, lockstep=lockstep, rate_hz=rate_hz, fd=fd,
-                    realtime_setup=not no_rt, progress=progress,
+                    realtime_setup=not no_rt, progress=progress, stop=stop,
                 )  # fmt: skip
         except RunInterruptedError as err:
             click.echo(f"hdrive-hil: {err}", err=True)
             raise SystemExit(EXIT_INTERRUPTED) from err
-        finally:
-            signal.signal(signal.SIGTERM, old)
     report(result.record, as_json)

@@ -33,6 +33,7 @@ from hdrive_hil.link import sequences
 from hdrive_hil.link.answers import Answers
 from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.interrupt import StopRequest
 from hdrive_hil.loop.realtime import Pacer, prepare_realtime, restore_realtime
 from hdrive_hil.loop.record import RunRecord, result_record
 from hdrive_hil.loop.stats import CycleStats, TimingSummary
@@ -90,6 +91,10 @@ class LoopOptions:
     settle_cycles : int
         Zero-current cycles after enabling, before the move (the first answers).
     limits : SupervisorLimits
+    stop : StopRequest, optional
+        Checked once per cycle: when set (by :func:`~hdrive_hil.loop.interrupt.stop_on_signals`
+        on SIGINT/SIGTERM), the run safe-stops and raises :class:`RunInterruptedError` at a
+        cycle boundary, with every frame received so far in the log.
     """
 
     lockstep: bool = False
@@ -100,6 +105,7 @@ class LoopOptions:
     start_timeout_s: float = 10.0
     settle_cycles: int = 3
     limits: SupervisorLimits = field(default_factory=SupervisorLimits)
+    stop: StopRequest | None = None
 
 
 @dataclass
@@ -157,6 +163,12 @@ def first_answers(
                 f"the drives do not answer: {', '.join(answers.missing)} silent for "
                 f"{start_timeout_s:g} s"
             )
+
+
+def _check_stop(stop: StopRequest | None) -> None:
+    """Raise ``KeyboardInterrupt`` (handled as Ctrl-C: safe stop) when a stop was asked."""
+    if stop is not None and stop.requested:
+        raise KeyboardInterrupt
 
 
 def _check_start(meas: Measurement, plan: Plan, tol_m: float) -> None:
@@ -221,6 +233,7 @@ def run_move(
     supervisor = Supervisor(options.limits, dt, params.limits.max_skew_m)
     meas = Measurement()
     lockstep = options.lockstep
+    stop = options.stop
     timeout = options.lockstep_timeout_s if lockstep else None
     clock = time.monotonic
     truth = link.truth
@@ -239,6 +252,7 @@ def run_move(
         # number of setpoints (plant cycles) before the move
         wait = answer_wait_s(options, dt)
         first = first_answers(link, options.start_timeout_s, wait)
+        _check_stop(stop)
         # in lockstep the drives' state machines advance per setpoint, not per second: the
         # sequences get the start timeout (a loaded machine timed out 0.5 s enables)
         seq_s = options.start_timeout_s if lockstep else _SEQUENCE_TIMEOUT_S
@@ -249,6 +263,7 @@ def run_move(
         except HdriveError as err:
             raise StartError(f"cannot enable the drives: {err}") from err
         for _ in range(max(1, options.settle_cycles)):
+            _check_stop(stop)
             a = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout or dt)
             if a.complete:
                 for ax in range(3):
@@ -267,6 +282,8 @@ def run_move(
             pacer.start(clock() + dt)
         try:
             for k in range(n):
+                if stop is not None and stop.requested:
+                    raise KeyboardInterrupt
                 if lockstep:
                     lateness = math.nan
                     answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)

@@ -25,6 +25,7 @@ from hdrive_hil.control.strategies import Strategy, make_strategy
 from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.interrupt import StopRequest
 from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.record import SIGNALS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
@@ -151,6 +152,7 @@ def run_on_bus(
     fd: bool = False,
     realtime_setup: bool = True,
     progress: Progress | None = None,
+    stop: StopRequest | None = None,
 ) -> RunResult:
     """Run ``spec`` on a bus (a real machine, the mock process, vcan).
 
@@ -161,6 +163,8 @@ def run_on_bus(
         the mock advances one DBC cycle per setpoint.
     progress : callable, optional
         ``progress(done, total)`` after each repetition (between runs, never inside one).
+    stop : StopRequest, optional
+        Checked once per cycle (see :class:`~hdrive_hil.loop.runner.LoopOptions`).
     """
     with HostLink.open(interface, channel, fd=fd, log_path=spec.log) as link:
         if rate_hz is not None and not lockstep:
@@ -169,7 +173,7 @@ def run_on_bus(
             link.cycle_s = 1.0 / rate_hz
             link.answer_timeout_s = link.cycle_s
         params, plan, strategy = _prepare(spec, link.cycle_s)
-        options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup)
+        options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup, stop=stop)
         result = _logged(
             spec, lambda: _repetitions(spec, link, strategy, plan, params, options, progress)
         )
