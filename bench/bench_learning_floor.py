@@ -33,7 +33,7 @@ from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
 from hdrive_hil.control.strategies import make_strategy
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.machines import open_machine
-from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
+from hdrive_hil.loop.runner import HOLD_CYCLES, LoopOptions, RunResult, run_move
 from hdrive_hil.loop.session import SETTLE_S, return_plan
 from hdrive_hil.model.params import HDriveParams, load_params
 from hdrive_hil.protocol import load_protocol
@@ -52,6 +52,7 @@ def _series(
     learn: bool,
     oracle_joints: bool,
     settle_cycles: int,
+    hold_cycles: int,
 ) -> list[RunResult]:
     """``repeat`` runs of ``move`` on one perturbed machine, learning between them if asked."""
     proto = load_protocol()
@@ -60,7 +61,7 @@ def _series(
     truth = nominal.perturbed(perturb, seed)
     plan = load_move(STANDARD_MOVES_DIR / f"{move}.toml", nominal).plan(dt, settle_s=SETTLE_S)
     strategy = make_strategy(strategy_name)
-    options = LoopOptions(lockstep=True, settle_cycles=settle_cycles)
+    options = LoopOptions(lockstep=True, settle_cycles=settle_cycles, hold_cycles=hold_cycles)
     start = (float(plan.pos_m[0, 0]), float(plan.pos_m[2, 0]))
     model: HDriveParams = nominal
     out: list[RunResult] = []
@@ -98,12 +99,18 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--start-cycles", type=int, default=50)
     ap.add_argument("--settle-cycles", type=int, default=3)
+    ap.add_argument("--hold-cycles", type=int, default=HOLD_CYCLES)
     ap.add_argument("--oracle-joints", action="store_true")
     args = ap.parse_args()
-    common = {"perturb": args.perturb, "repeat": args.repeat, "settle_cycles": args.settle_cycles}
+    common = {
+        "perturb": args.perturb,
+        "repeat": args.repeat,
+        "settle_cycles": args.settle_cycles,
+        "hold_cycles": args.hold_cycles,
+    }
     oracle = ", ORACLE joints" if args.oracle_joints else ""
     print(f"peak true yaw, urad (perturb {args.perturb}, {args.repeat} repetitions, settle "
-          f"{args.settle_cycles} cycles{oracle})")  # fmt: skip
+          f"{args.settle_cycles} cycles, hold {args.hold_cycles} cycles{oracle})")  # fmt: skip
     print(f"{'move':11s} {'seed':>4s} {'ind':>6s} | observer per repetition | "
           f"{'y0':>5s} {'move':>5s} {'ratio':>6s}")  # fmt: skip
     for seed in args.seeds:

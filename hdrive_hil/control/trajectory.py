@@ -13,6 +13,7 @@ Y1 = Y2 = the gantry reference) so that the real-time cycle only indexes arrays.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -23,7 +24,7 @@ from hdrive_hil.errors import MoveError
 
 FloatArray = npt.NDArray[np.float64]
 
-__all__ = ["Plan", "SCurve", "Segment", "Trajectory", "Waypoint", "sample"]
+__all__ = ["Plan", "SCurve", "Segment", "Trajectory", "Waypoint", "sample", "with_lead_in"]
 
 
 @dataclass(frozen=True)
@@ -250,6 +251,30 @@ class Plan:
     def y_m(self) -> FloatArray:
         """Gantry (mean Y) reference, m."""
         return self.pos_m[0]
+
+
+def with_lead_in(plan: Plan, cycles: int) -> Plan:
+    """``plan`` after ``cycles`` samples at rest on its first position: what a strategy is
+    prepared with when the loop holds the start closed-loop before the move (its feedforward,
+    sampled ahead by the bus delay, then begins in the last cycles of the hold, as it would
+    have before a real start, and no integrator learns to hold against it)."""
+    if cycles <= 0:
+        return plan
+
+    def pad(a: FloatArray, rest: FloatArray) -> FloatArray:
+        out = np.concatenate([np.repeat(rest[:, None], cycles, axis=1), a], axis=1)
+        out.setflags(write=False)
+        return out
+
+    zero = np.zeros(plan.pos_m.shape[0])
+    return dataclasses.replace(
+        plan,
+        pos_m=pad(plan.pos_m, plan.pos_m[:, 0]),
+        vel_mps=pad(plan.vel_mps, zero),
+        acc_mps2=pad(plan.acc_mps2, zero),
+        jerk_mps3=pad(plan.jerk_mps3, zero),
+        motion_end_s=plan.motion_end_s + cycles * plan.dt_s,
+    )
 
 
 def sample(traj: Trajectory, dt_s: float, settle_s: float = 0.0) -> Plan:

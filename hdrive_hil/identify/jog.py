@@ -260,7 +260,9 @@ def run_jog(
     jog = jog_plan(params, config, link.cycle_s, read_start(link, options))
     n = jog.plan.n
     noise = make_noise(n, config.noise_rms_a, config.seed)
-    strategy = JogStrategy(config.axis, noise, config.bandwidth_hz)
+    # the loop's closed-loop hold comes first, quiet: the strategy's cycle j is the jog's j - hold
+    quiet = np.zeros(max(0, options.hold_cycles))
+    strategy = JogStrategy(config.axis, np.concatenate([quiet, noise]), config.bandwidth_hz)
     result = run_move(link, strategy, jog.plan, params, options)
     assert strategy.weak is not None
     axes = jogged_axes(config.axis)

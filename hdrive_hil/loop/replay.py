@@ -9,10 +9,11 @@ skew), then reduces the move's cycles with the same :func:`~hdrive_hil.loop.reco
 result_record` the run used.
 
 Where the move is in the log: a run enables the drives (``ENABLE`` setpoints), sends
-:attr:`~hdrive_hil.loop.runner.LoopOptions.settle_cycles` zero-current setpoints, then one
-setpoint per cycle of the move, and ends with the safe stop's ``DISABLE``.  The move's cycles
-are the setpoints between the settle cycles after the last ``ENABLE`` and the next
-``DISABLE``; with ``--repeat`` the log holds every repetition and its return moves, and the
+:attr:`~hdrive_hil.loop.runner.LoopOptions.settle_cycles` zero-current setpoints and
+:attr:`~hdrive_hil.loop.runner.LoopOptions.hold_cycles` setpoints of the closed-loop hold,
+then one setpoint per cycle of the move, and ends with the safe stop's ``DISABLE``.  The
+move's cycles are the setpoints after the settle and hold cycles that follow the last
+``ENABLE``, up to the next ``DISABLE``; with ``--repeat`` the log holds every repetition and its return moves, and the
 last one is replayed (the one the top-level record and the signal log describe).
 
 What the frames determine: the commanded currents (the Setpoints), the encoder answers and
@@ -271,6 +272,7 @@ def replay(
     move: str | Path | None = None,
     params: str | Path | None = None,
     settle_cycles: int | None = None,
+    hold_cycles: int | None = None,
 ) -> Replay:
     """Decode the raw frame log ``log`` and rebuild its run's result record.
 
@@ -284,7 +286,9 @@ def replay(
     params : path, optional
         The parameter file the run used (the move is checked against its limits).
     settle_cycles : int, optional
-        Zero-current cycles between the enable and the move (default: the loop's).
+        Zero-current cycles between the enable and the hold (default: the loop's).
+    hold_cycles : int, optional
+        Closed-loop hold cycles before the move (default: the loop's).
 
     Raises
     ------
@@ -301,7 +305,9 @@ def replay(
         frames += 1
         dispatcher.feed(msg)
     dispatcher.close()
-    settle = max(1, LoopOptions().settle_cycles if settle_cycles is None else settle_cycles)
+    defaults = LoopOptions()
+    settle = max(1, defaults.settle_cycles if settle_cycles is None else settle_cycles)
+    settle += max(0, defaults.hold_cycles if hold_cycles is None else hold_cycles)
     start, end = _move_segment(dispatcher.cycles, settle)
     move_cycles = dispatcher.cycles[start:end]
 

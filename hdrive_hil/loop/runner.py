@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hdrive_hil.control.strategies import Measurement, Strategy
-from hdrive_hil.control.trajectory import Plan
+from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError, TransportError
 from hdrive_hil.link import sequences
 from hdrive_hil.link.answers import Answers
@@ -57,6 +57,9 @@ _SEQUENCE_TIMEOUT_S = 0.5
 #: Longest wait for the answers of one enable/fault-reset cycle in real time: the drives are
 #: not powered yet, so a slow bus (user-mode-linux answers in 1-10 ms) costs nothing there.
 _SEQUENCE_ANSWER_WAIT_S = 0.02
+#: Default closed-loop hold before a move, in cycles (0.2 s at 1 kHz): see
+#: :attr:`LoopOptions.hold_cycles`.
+HOLD_CYCLES = 200
 #: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
 _CURRENT_STEP_A = 1e-3
 
@@ -89,7 +92,13 @@ class LoopOptions:
         How long the drives may take to answer a first setpoint (a mock inside
         user-mode-linux takes seconds to start).
     settle_cycles : int
-        Zero-current cycles after enabling, before the move (the first answers).
+        Zero-current cycles after enabling (the first answers, the start check).
+    hold_cycles : int
+        Cycles after those in which the strategy holds the move's first sample closed-loop
+        before cycle 0 of the move (not recorded): an enabled drive at zero current floats,
+        and the cogging pulls a carriage about 0.5 mm/s, so without a hold the beam is
+        already yawed by a few urad when the move starts; the hold also lets an observer's
+        disturbance estimates settle.  Every strategy gets the same hold.
     limits : SupervisorLimits
     stop : StopRequest, optional
         Checked once per cycle: when set (by :func:`~hdrive_hil.loop.interrupt.stop_on_signals`
@@ -104,6 +113,7 @@ class LoopOptions:
     start_tolerance_m: float = 0.002
     start_timeout_s: float = 10.0
     settle_cycles: int = 3
+    hold_cycles: int = HOLD_CYCLES
     limits: SupervisorLimits = field(default_factory=SupervisorLimits)
     stop: StopRequest | None = None
 
@@ -220,7 +230,9 @@ def run_move(
     dt = link.cycle_s
     if not math.isclose(plan.dt_s, dt, rel_tol=1e-9):
         raise StartError(f"the move is sampled every {plan.dt_s} s, the bus cycle is {dt} s")
-    strategy.prepare(plan, params, dt)
+    hold = max(0, options.hold_cycles)
+    # the strategy sees the hold as part of its plan: cycle j of it is cycle j - hold of the move
+    strategy.prepare(with_lead_in(plan, hold), params, dt)
     strategy.reset()
     n = plan.n
     rows = RunRecord(n)
@@ -281,9 +293,12 @@ def run_move(
         if not lockstep:
             pacer.start(clock() + dt)
         try:
-            for k in range(n):
+            # j < hold: the hold, the strategy closed-loop at rest on the move's first sample,
+            # not recorded; then cycle k = j - hold of the move
+            for j in range(hold + n):
                 if stop is not None and stop.requested:
                     raise KeyboardInterrupt
+                k = j - hold
                 if lockstep:
                     lateness = math.nan
                     answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)
@@ -291,6 +306,15 @@ def run_move(
                     _, deadline, lateness = pacer.wait()
                     answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
                 t_rx = clock()
+                if k < 0:
+                    supervisor.check_answers(k, answers, pos, vel, link.tracker)
+                    currents = _quantise(strategy.update(j, meas))
+                    supervisor.check_currents(k, currents)
+                    if k == -1:
+                        lost0 = link.stats.missing  # answers lost in the hold are not the move's
+                    if not lockstep:
+                        flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
+                    continue
                 # the row first (with the answers as they came), so that the cycle that
                 # makes the supervisor stop is in the record too
                 rows.current_a[k] = currents
@@ -302,7 +326,7 @@ def run_move(
                 supervisor.check_answers(k, answers, pos, vel, link.tracker)
                 rows.pos_m[k] = pos  # a missing answer: the prediction the strategy used
                 rows.vel_mps[k] = vel
-                currents = _quantise(strategy.update(k, meas))
+                currents = _quantise(strategy.update(j, meas))
                 rows.yaw_est_rad[k] = strategy.yaw_est_rad
                 supervisor.check_currents(k, currents)
                 stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
@@ -312,7 +336,7 @@ def run_move(
                     if k % 64 == 0:
                         flush()
                 else:  # the frame log is written in the slack before the next deadline
-                    flush(pacer.deadline(k + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
+                    flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
             completed = True
         finally:
             stats.missed_deadlines = pacer.missed

@@ -28,17 +28,17 @@ PERTURB = 0.1
 SEEDS = (0, 1)
 REPEAT = 5
 NOMINAL = load_params(None)
-#: (move, seed) where the 10x target is asserted: every case of seeds 0-2 where it is met but
-#: y_x90 seed 2 and y_x50 seed 2 (the same mechanism as y_x90 seeds 0, 1 and y_x50 seed 0; left out
-#: for the suite's time).  The misses (x_only seeds 0-2, y_x0 seeds 0-2, y_x50 seed 1) are the
-#: yaw the machine already has when the move starts (FLOOR_CASES) and, on y_x50 seed 1, the
-#: joint stiffnesses the encoders cannot see (docs/control.md, learning).
+#: (move, seed) where the 10x target is asserted (seed 0 everywhere, seeds 1-2 where it is met
+#: with margin; left out for the suite's time: the rest of seed 2).  The misses (y_x0 and y_x50
+#: seed 1, diagonal seeds 1-2 at 10-11x) are the joint stiffnesses the encoders cannot see
+#: (docs/control.md, learning).
 TARGET_CASES = (
-    ("y_x90", 0), ("y_x90", 1), ("diagonal", 0), ("diagonal", 1), ("x_during_y", 1),
+    ("x_only", 0), ("y_x0", 0), ("y_x90", 0), ("y_x90", 1), ("diagonal", 0), ("x_during_y", 1),
     ("y_x50", 0), ("x_during_y", 2),
 )  # fmt: skip
-#: (move, seed) where the target is missed and the learned peak is the start of the move.
-FLOOR_CASES = (("x_only", 0), ("y_x0", 0))
+#: (move, seed) whose start is checked: the moves that missed 10x while the loop waited at zero
+#: current before the move.
+START_CASES = (("x_only", 0), ("y_x0", 0))
 #: Cycles after which the start's transient is over (the in-move residual follows).
 START_CYCLES = 50
 
@@ -134,29 +134,27 @@ def test_learned_observer_10x_below_independent(learned: Series, move: str, seed
     yaw_ind = _independent_peak(move, seed)
     # learning matters: the identified model (and the disturbance feedforward it makes
     # unnecessary, ObserverStrategy.use_identified_model) brings the yaw well below the first
-    # run's, which the observer's disturbance feedforward alone holds at 12-20 urad
-    assert reps[-1]["peak_yaw_rad"] < 0.7 * reps[0]["peak_yaw_rad"]
-    assert yaw_ind / reps[-1]["peak_yaw_rad"] >= 10.0
+    # run's, which the observer's disturbance feedforward alone holds at 12-20 urad (x_only's
+    # first run is at 15x already: there it must not get worse)
+    first, last = reps[0]["peak_yaw_rad"], reps[-1]["peak_yaw_rad"]
+    assert last < (0.7 * first if yaw_ind / first < 10.0 else first)
+    assert yaw_ind / last >= 10.0
     for r in reps:
         assert r["max_current_a"] < 4.0 and r["peak_skew_m"] < 1e-3
 
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
-@pytest.mark.parametrize(("move", "seed"), FLOOR_CASES)
-def test_learned_miss_is_the_start_of_the_move(learned: Series, move: str, seed: int) -> None:
-    """Where the 10x is missed (x_only, y_x0), the last learned repetition's peak yaw comes in
-    the first 10 cycles, and most of it is there at the first cycle, before any current of the
-    move acted: the cogging's creep while the loop waits at zero current before the move
-    (LoopOptions.settle_cycles).  After the start the yaw stays below 0.6 of the peak, and at least
-    10x below independent's on y_x0 (x_only: 9-10x, not asserted)."""
+@pytest.mark.parametrize(("move", "seed"), START_CASES)
+def test_learned_move_starts_straight(learned: Series, move: str, seed: int) -> None:
+    """The loop holds the start closed-loop before the move (LoopOptions.hold_cycles): the last
+    learned repetition starts with the beam straight (under 0.5 urad, 1e-7 rad truth
+    resolution) although the drives were disabled and re-enabled between repetitions.  Without
+    the hold the cogging's creep at zero current had already yawed it by 5-9 urad (x_only,
+    y_x0, seed 0), which was the whole 10x miss on these moves."""
     rows = learned(move, seed).rows
     yaw = np.abs(rows.truth[: rows.n, 3])
-    peak = float(yaw.max())
-    assert int(yaw.argmax()) < 10
-    assert yaw[0] > 0.6 * peak
-    assert yaw[START_CYCLES:].max() < 0.6 * peak
-    if move == "y_x0":
-        assert _independent_peak(move, seed) / yaw[START_CYCLES:].max() >= 10.0
+    assert yaw[:3].max() < 0.5e-6  # the move's own currents act from the second cycle on
+    assert yaw[0] < 0.2 * yaw.max()
 
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)

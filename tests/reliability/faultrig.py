@@ -325,6 +325,30 @@ def log_alignment(
     return start, len(a) - start - len(b)
 
 
+def witnessed_missing(witness: list[can.Message], received: list[can.Message]) -> list[int]:
+    """Indices of frames an independent recorder (``witness``, e.g. candump) saw between the
+    first and the last frame of ``received`` that ``received`` does not hold.
+
+    The recorder may itself drop frames under a flood (candump's socket buffer in a loaded
+    user-mode-linux did), so only this direction is asserted: nothing a witness saw while the
+    host listened is missing from the host's log.
+    """
+    keys = [_key(m) for m in witness]
+    mine = [_key(m) for m in received]
+    if not mine or mine[0] not in keys or mine[-1] not in keys:
+        return list(range(len(keys)))
+    first = keys.index(mine[0])
+    last = len(keys) - 1 - keys[::-1].index(mine[-1])
+    have = Counter(mine)
+    missing = []
+    for i in range(first, last + 1):
+        if have[keys[i]] > 0:
+            have[keys[i]] -= 1
+        else:
+            missing.append(i)
+    return missing
+
+
 def sent_before_safe_stop(mock_frames: list[can.Message]) -> int:
     """Frames the mock sent before it received the first of the host's closing DISABLE
     setpoints (the last run of them; all setpoints if there is none): what the host must

@@ -28,6 +28,7 @@ from faultrig import (
     log_alignment,
     run_case,
     sent_before_safe_stop,
+    witnessed_missing,
 )
 from test_fault_matrix import close_to_offline
 
@@ -107,10 +108,12 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     close_to_offline(seen)
     assert len(foreign) > 1000  # the flood was on the bus while the host ran
     assert not [m for m in seen.host_rx if m.arbitration_id not in DBC_IDS]  # filtered
-    # candump, recording independently, saw the same drive frames the host logged
-    from_drives = [m for m in dumped if m.arbitration_id in DRIVE_IDS]
-    assert log_alignment(from_drives, seen.host_rx) is not None
     assert log_alignment(seen.mock_tx, seen.host_rx) is not None
+    # candump, recording independently: every drive frame it saw while the host listened is
+    # in the host's log (candump may drop frames of its own under the flood, so not the
+    # converse)
+    from_drives = [m for m in dumped if m.arbitration_id in DRIVE_IDS]
+    assert witnessed_missing(from_drives, seen.host_rx) == []
 
 
 @pytest.mark.timeout(600)
