@@ -13,8 +13,9 @@ Where the move is in the log: a run enables the drives (``ENABLE`` setpoints), s
 :attr:`~hdrive_hil.loop.runner.LoopOptions.hold_cycles` setpoints of the closed-loop hold,
 then one setpoint per cycle of the move, and ends with the safe stop's ``DISABLE``.  The
 move's cycles are the setpoints after the settle and hold cycles that follow the last
-``ENABLE``, up to the next ``DISABLE``; with ``--repeat`` the log holds every repetition and its return moves, and the
-last one is replayed (the one the top-level record and the signal log describe).
+``ENABLE``, up to the next ``DISABLE``; with ``--repeat`` the log holds every repetition
+and its return moves, and the last one is replayed (the one the top-level record and the
+signal log describe).
 
 What the frames determine: the commanded currents (the Setpoints), the encoder answers and
 which of them arrived before the next Setpoint (``frames_lost``), the supervisor's stop, and
