@@ -28,10 +28,12 @@ import dataclasses
 
 import numpy as np
 
+from hdrive_hil.control.joint_ident import KEYS, JointFit
 from hdrive_hil.control.learning import identify
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
 from hdrive_hil.control.strategies import make_strategy
 from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.runner import HOLD_CYCLES, LoopOptions, RunResult, run_move
 from hdrive_hil.loop.session import SETTLE_S, return_plan
@@ -40,6 +42,8 @@ from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.timing import cycle_time_s
 
 MOVES = ("diagonal", "x_during_y", "x_only", "y_x0", "y_x50", "y_x90")
+#: (move, seed, repetition, fit, true plant) of every joint identification, for the summary.
+JOINT_FITS: list[tuple[str, int, int, JointFit, HDriveParams]] = []
 
 
 def _series(
@@ -51,6 +55,7 @@ def _series(
     repeat: int,
     learn: bool,
     oracle_joints: bool,
+    joints: bool,
     settle_cycles: int,
     hold_cycles: int,
 ) -> list[RunResult]:
@@ -70,17 +75,24 @@ def _series(
         HostLink.open(machine.interface, machine.channel, proto=proto) as link,
     ):
         back = return_plan(plan, dt)
+        excitation = JointExcitation(plan)
         for rep in range(repeat):
             if rep:
                 if learn:
                     model = identify([r.rows for r in out], nominal, dt).params
-                    if oracle_joints:
-                        model = dataclasses.replace(
-                            model, joint_y1=truth.joint_y1, joint_y2=truth.joint_y2
-                        )
                     strategy.use_identified_model()
                 if not run_move(link, strategy, back, model, options).completed:
                     break
+                if learn and joints:
+                    if not excitation.run(link, strategy, model, options).completed:
+                        break
+                    fit = excitation.fit(model, dt)
+                    model = fit.params
+                    JOINT_FITS.append((move, seed, rep, fit, truth))
+                if learn and oracle_joints:
+                    model = dataclasses.replace(
+                        model, joint_y1=truth.joint_y1, joint_y2=truth.joint_y2
+                    )
             out.append(run_move(link, strategy, plan, model, options))
             if not out[-1].completed:
                 break
@@ -101,6 +113,8 @@ def main() -> None:
     ap.add_argument("--settle-cycles", type=int, default=3)
     ap.add_argument("--hold-cycles", type=int, default=HOLD_CYCLES)
     ap.add_argument("--oracle-joints", action="store_true")
+    ap.add_argument("--no-joint-ident", action="store_true",
+                    help="learn without the joint-stiffness excitation")  # fmt: skip
     args = ap.parse_args()
     common = {
         "perturb": args.perturb,
@@ -116,9 +130,10 @@ def main() -> None:
     for seed in args.seeds:
         for move in args.moves:
             ind = _series(move, "independent", seed=seed, learn=False, oracle_joints=False,
-                          **common)  # fmt: skip
+                          joints=False, **common)  # fmt: skip
             obs = _series(move, "observer", seed=seed, learn=True,
-                          oracle_joints=args.oracle_joints, **common)  # fmt: skip
+                          oracle_joints=args.oracle_joints, joints=not args.no_joint_ident,
+                          **common)  # fmt: skip
             ind_peak = min(float(np.max(np.abs(_yaw_urad(r)))) for r in ind)
             peaks = [float(np.max(np.abs(_yaw_urad(r)))) for r in obs]
             last = _yaw_urad(obs[-1])
@@ -129,6 +144,29 @@ def main() -> None:
                 + f" | {last[0]:5.1f} {in_move:5.1f} {ind_peak / peaks[-1]:5.1f}x",
                 flush=True,
             )
+    _print_joint_fits()
+
+
+def _print_joint_fits() -> None:
+    """The identified Y joint stiffnesses against the perturbed plant's truth (emulator truth:
+    the fit never sees it), per case at the last identification."""
+    last: dict[tuple[str, int], tuple[int, JointFit, HDriveParams]] = {}
+    for move, seed, rep, fit, truth in JOINT_FITS:
+        last[(move, seed)] = (rep, fit, truth)
+    if not last:
+        return
+    print("joint k_y identified / true - 1, %, at the last identification (nominal in brackets)")
+    for (move, seed), (_rep, fit, truth) in last.items():
+        nom = load_params(None)
+        cells = []
+        for key, joint in zip(KEYS, ("joint_y1", "joint_y2"), strict=True):
+            true_k = getattr(truth, joint).k_y_n_per_m
+            nom_k = getattr(nom, joint).k_y_n_per_m
+            cells.append(f"{(fit.values[key] / true_k - 1) * 100:+6.2f} "
+                         f"({(nom_k / true_k - 1) * 100:+5.1f})")  # fmt: skip
+        status = "accepted" if fit.rejected is None else f"REJECTED: {fit.rejected}"
+        print(f"{move:11s} {seed:4d}  y1 {cells[0]}  y2 {cells[1]}  cond {fit.condition:4.1f} "
+              f"residual {fit.residual:.3f} {status}")  # fmt: skip
 
 
 if __name__ == "__main__":
