@@ -34,7 +34,7 @@ from hdrive_hil.protocol.enums import Y1, Y2, X
 __all__ = ["TAIL_CYCLES", "JointExcitation"]
 
 #: Cycles of the dwell after the noise ends (the last noise sample's response is recorded).
-TAIL_CYCLES = 20
+TAIL_CYCLES = 300
 
 
 class JointExcitation:

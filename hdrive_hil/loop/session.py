@@ -6,7 +6,9 @@ With ``repeat > 1`` the same move runs ``repeat`` times on the same machine over
 between two repetitions a return move (the plan from the move's last waypoint back to its
 start, same strategy, not recorded) brings the machine back where the move starts.  With
 ``learn`` the parameters the strategy is prepared with are identified from every recorded
-repetition so far (:func:`hdrive_hil.control.learning.identify`) before the next one.
+repetition so far (:func:`hdrive_hil.control.learning.identify`) before the next one, and the
+Y joint stiffnesses from an excitation dwell at the move's start after each return move
+(:mod:`hdrive_hil.loop.joint_excitation`).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.interrupt import StopRequest
+from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.record import SIGNALS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
@@ -223,6 +226,7 @@ def _repetitions(
     back = return_plan(plan, link.cycle_s)
     model = params
     values: dict[str, float] | None = None
+    joints = JointExcitation(plan) if spec.learn else None
     while len(results) < spec.repeat and result.completed:
         if spec.learn:
             ident = identify([r.rows for r in results], params, link.cycle_s)
@@ -233,6 +237,15 @@ def _repetitions(
             result = homing
             result.record["reason"] = f"return move: {homing.record['reason']}"
             break
+        if joints is not None:
+            # the joint stiffnesses from an excitation dwell at the start (not a repetition)
+            excited = joints.run(link, strategy, model, options)
+            if not excited.completed:
+                result = excited
+                result.record["reason"] = f"joint excitation: {excited.record['reason']}"
+                break
+            fit = joints.fit(model, link.cycle_s)
+            model, values = fit.params, {**(values or {}), **fit.values}
         result = run_move(link, strategy, plan, model, options)
         results.append(result)
         learned.append(values)

@@ -154,7 +154,10 @@ def test_learned_move_starts_straight(learned: Series, move: str, seed: int) -> 
     rows = learned(move, seed).rows
     yaw = np.abs(rows.truth[: rows.n, 3])
     assert yaw[:3].max() < 0.5e-6  # the move's own currents act from the second cycle on
-    assert yaw[0] < 0.2 * yaw.max()
+    # a small part of the peak, or of the floor (one encoder count over the joint spacing)
+    # where the peak is at the floor (y_x0 seed 0 with the joints identified: 0.8 urad)
+    floor = 1e-6 / (2.0 * NOMINAL.joint_offset_m)
+    assert yaw[0] < 0.2 * max(yaw.max(), floor)
 
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)

@@ -93,6 +93,7 @@ def test_signal_mid_move_stops_the_drives(signum: int, tmp_path: Path, unique_ch
         assert values["CurrentY1"] == values["CurrentY2"] == values["CurrentX"] == 0.0
     record = json.loads(log.with_name("run.json").read_text())
     moving = [proto.decode(sp.frame_id, bytes(m.data)) for m in frames[:-3]]
-    assert any(abs(v["CurrentY1"]) > 0.1 for v in moving), record  # it was mid-move
+    # it was mid-move (X moves first, then Y)
+    assert any(max(abs(v["CurrentY1"]), abs(v["CurrentX"])) > 0.1 for v in moving), record
     assert record["completed"] is False and record["reason"] == "interrupted"
     assert 0 < record["cycles"] < 3800

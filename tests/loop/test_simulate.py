@@ -18,6 +18,7 @@ from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
 from hdrive_hil.control.offline import closed_loop
 from hdrive_hil.control.strategies import make_strategy
 from hdrive_hil.loop.record import RESULT_KEYS
+from hdrive_hil.loop.runner import HOLD_CYCLES
 from hdrive_hil.loop.session import SETTLE_S, RunSpec, simulate
 from hdrive_hil.model.params import load_params
 from hdrive_hil.protocol import Control, load_protocol
@@ -92,7 +93,9 @@ def test_skew_trip_ends_in_a_safe_stop(tmp_path: Path) -> None:
     assert rec["completed"] is False
     # the host's skew check or the drives' own skew guard, whichever comes first
     assert "skew" in str(rec["reason"]).lower(), rec["reason"]
-    assert 400 < rec["cycles"] < 600  # type: ignore[operator]
+    # t=0.5 s of plant time; the loop's closed-loop hold (HOLD_CYCLES) comes before the move
+    at = 500 - HOLD_CYCLES
+    assert at - 100 < rec["cycles"] < at + 100  # type: ignore[operator]
     _assert_safe_stopped(log)
     saved = json.loads(log.with_name("skew.json").read_text())
     assert saved == rec
