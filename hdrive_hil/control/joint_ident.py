@@ -17,13 +17,21 @@ PID); everything not correlated with the noise (cogging, friction's jumps, encod
 quantisation, the controller's rounding) averages out.
 
 The fit (:func:`fit_joints`): the model linearised at the dwell's X position
-(:func:`hdrive_hil.model.linear.linearize`), with the drives' first-order current loop and the
-bus's delay, against the measured 2x2 FRF in the joint modes' band, by
-:func:`scipy.optimize.least_squares` on log scale factors of the stiffnesses (and one nuisance
-damping per carriage for the friction at rest, which the linearisation cannot give: the
-smoothed Coulomb's slope at zero speed is not what a carriage dithering at 1 mm/s sees).  A fit
-far from nominal (beyond :data:`BOUND_SD` prior standard deviations) or ill-conditioned is not a
-machine: it is rejected and the nominal joints kept.
+(:func:`hdrive_hil.model.linear.linearize`, the parameters the learning identified so far),
+with the drives' first-order current loop in series and the setpoint held over the cycle,
+against the measured 2x2 FRF in the joint modes' band, by :func:`scipy.optimize.least_squares`
+on the log factors of the two joints' ``k_y`` (and one nuisance damping per carriage for the
+friction at rest, which the linearisation cannot give: the smoothed Coulomb's slope at zero
+speed, 3.2 kN s/m, is not what a carriage dithering at about 1 mm/s sees; the fit finds
+600-800 N s/m).  Only ``k_y`` is fitted: it alone sets the deflections the anti-tilt
+references carry (``e_i = f_i / k_y,i``), and it is what the FRF shows; the rotational
+stiffnesses ``k_r`` set the soft yaw suspension mode (a few Hz, inside the loop) and are
+invisible in the band (with them in the fit the whitened Jacobian's condition number was 2e9,
+against 2.7 without), the X stiffnesses act along X.  The Y carriage and beam masses stay at
+the learning's values, so a stiffness absorbs their error (the scale the learning fixes with
+the nominal masses, which is the scale the feedforward needs).  A fit far from nominal (beyond
+:data:`BOUND_SD` prior standard deviations) or ill-conditioned is not a machine: it is
+rejected and the input joints kept.
 """
 
 from __future__ import annotations

@@ -58,7 +58,6 @@ def test_learned_joints_against_the_truth(seed: int) -> None:
     truth = NOMINAL.perturbed(PERTURB, seed)
     for key, true_k, nom_k in zip(KEYS, _k_y(truth), _k_y(NOMINAL), strict=True):
         err = abs(learned[key] / true_k - 1.0)
-        print(seed, key, f"{learned[key] / true_k - 1:+.4f}", f"nominal {nom_k / true_k - 1:+.4f}")
         assert err < TOLERANCE, (key, learned[key], true_k)
         if abs(nom_k / true_k - 1.0) > 0.05:
             assert err < 0.6 * abs(nom_k / true_k - 1.0)
@@ -69,7 +68,8 @@ def _params_file(tmp_path: Path, s1: float, s2: float) -> Path:
     k = NOMINAL.joint_y1.k_y_n_per_m
     text = DEFAULT_PARAMS_PATH.read_text(encoding="utf-8")
     for joint, s in (("y1", s1), ("y2", s2)):
-        text += f'\n[joints.{joint}]\nk_y_n_per_m = {{ value = {k * s!r}, unit = "N/m", source = "test" }}\n'
+        entry = f'{{ value = {k * s!r}, unit = "N/m", source = "test" }}'
+        text += f"\n[joints.{joint}]\nk_y_n_per_m = {entry}\n"
     path = tmp_path / "joints.toml"
     path.write_text(text, encoding="utf-8")
     return path
@@ -149,7 +149,7 @@ def test_excitation_noise() -> None:
     assert np.allclose(a * 1e3, np.round(a * 1e3), atol=1e-9)
     assert np.max(np.abs(a)) <= 3.0 * config.rms_a + 1e-12
     assert np.std(a, axis=0) == pytest.approx(config.rms_a, rel=0.05)
-    assert abs(np.corrcoef(a.T)[0, 1]) < 0.1
+    assert abs(np.asarray(np.corrcoef(a.T))[0, 1]) < 0.1
     f, p = welch(a[:, 0], fs=1.0 / DT_S, nperseg=256)
     assert p[(f >= 40) & (f <= 400)].sum() > 0.98 * p.sum()
     assert p[f < 20].sum() < 1e-3 * p.sum()

@@ -28,13 +28,14 @@ PERTURB = 0.1
 SEEDS = (0, 1)
 REPEAT = 5
 NOMINAL = load_params(None)
-#: (move, seed) where the 10x target is asserted (seed 0 everywhere, seeds 1-2 where it is met
-#: with margin; left out for the suite's time: the rest of seed 2).  The misses (y_x0 and y_x50
-#: seed 1, diagonal seeds 1-2 at 10-11x) are the joint stiffnesses the encoders cannot see
-#: (docs/control.md, learning).
+#: (move, seed) where the 10x target is asserted (seed 0 everywhere, and the cases of seeds 1-2
+#: that missed or were borderline before the joint stiffnesses were identified from an
+#: excitation dwell: y_x0 and y_x50 seed 1 at 5.3x and 8.2x, diagonal seed 2 at 10.0x, now
+#: 13.3x, 28.7x, 41.9x; left out for the suite's time: the rest of seeds 1-2, all at 18-168x,
+#: ``python bench/bench_learning_floor.py``, docs/control.md, learning).
 TARGET_CASES = (
     ("x_only", 0), ("y_x0", 0), ("y_x90", 0), ("y_x90", 1), ("diagonal", 0), ("x_during_y", 1),
-    ("y_x50", 0), ("x_during_y", 2),
+    ("y_x50", 0), ("x_during_y", 2), ("y_x0", 1), ("y_x50", 1), ("diagonal", 2),
 )  # fmt: skip
 #: (move, seed) whose start is checked: the moves that missed 10x while the loop waited at zero
 #: current before the move.
