@@ -9,6 +9,10 @@ the encoders.
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +31,7 @@ from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.runner import LoopOptions
-from hdrive_hil.loop.session import SETTLE_S, RunSpec, simulate
+from hdrive_hil.loop.session import SETTLE_S, RunSpec, run_on_bus, simulate
 from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, HDriveParams, load_params
 from hdrive_hil.protocol import load_protocol
 
@@ -153,3 +157,32 @@ def test_excitation_noise() -> None:
     f, p = welch(a[:, 0], fs=1.0 / DT_S, nperseg=256)
     assert p[(f >= 40) & (f <= 400)].sum() > 0.98 * p.sum()
     assert p[f < 20].sum() < 1e-3 * p.sum()
+
+
+@pytest.mark.timeout(SERIES_TIMEOUT_S)
+def test_run_lockstep_learns_what_simulate_learns(unique_channel: str) -> None:
+    """``run --lockstep --repeat 2 --learn`` against the mock process over the loopback bus
+    identifies the same joint stiffnesses, bit for bit, as ``simulate`` in this process (the
+    excitation goes through the same ``_repetitions``), and gives the same records."""
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=f"{repo}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    spec = RunSpec(STANDARD_MOVES_DIR / "y_x0.toml", "observer", repeat=2, learn=True)
+    mock = subprocess.Popen(
+        [sys.executable, "-m", "firmware_mock", "-i", "loopback", "-c", unique_channel,
+         "--lockstep", "--watchdog-ms", "2000", "--perturb", str(PERTURB), "--seed", "1"],
+        env=env, stderr=subprocess.DEVNULL, cwd=repo,
+    )  # fmt: skip
+    try:
+        time.sleep(1.0)  # run_move then waits up to 10 s for a first complete answer
+        bus = run_on_bus(spec, "loopback", unique_channel, lockstep=True)
+    finally:
+        mock.terminate()
+        mock.wait(timeout=10)
+    offline = simulate(spec, perturb=PERTURB, seed=1)
+    assert bus.record["learned"] == offline.record["learned"]
+    assert set(KEYS) <= set(bus.record["learned"][1])
+    timing = ("missed_deadlines", "lateness_us", "compute_us")
+    for a, b in zip(bus.record["repetitions"], offline.record["repetitions"], strict=True):
+        assert {k: v for k, v in a.items() if k not in timing} == {
+            k: v for k, v in b.items() if k not in timing
+        }
