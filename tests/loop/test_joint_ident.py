@@ -38,9 +38,10 @@ from hdrive_hil.protocol import load_protocol
 PERTURB = 0.1
 NOMINAL = load_params(None)
 DT_S = 1e-3
-#: Largest error of an identified stiffness against the truth (measured: 0.4-3.8 % after one
-#: dwell on the perturbed plants of seeds 0-2, where the nominal values are 2-10 % off; the
-#: residual error is the Y carriage and beam masses, which stay nominal).
+#: Largest error of an identified stiffness against the truth (measured after one dwell on
+#: y_x50, ``--repeat 2``, seeds 0-2: y1 +1.6, +3.1, -3.8 %, y2 +0.1, -4.7, -0.7 %, where the
+#: nominal values are 2-10 % off; the residual error is the Y carriage and beam masses, which
+#: stay nominal; after four dwells it is 0.0-4.1 %).
 TOLERANCE = 0.05
 SERIES_TIMEOUT_S = 600
 
