@@ -11,6 +11,11 @@ move between runs) and ``independent`` repeated without learning, and prints per
   first ``--start-cycles`` cycles (``move``: the in-move residual);
 * the ratio ``ind / peak`` of the last repetition (the issue's 10x target).
 
+Between the learned repetitions the Y joint stiffnesses are identified from an excitation
+dwell at the move's start, as ``_repetitions`` does (:mod:`hdrive_hil.loop.joint_excitation`);
+``--no-joint-ident`` leaves it out.  After the table, the identified stiffnesses against the
+perturbed plant's truth (which the fit never sees) at each case's last identification.
+
 ``--oracle-joints`` is a diagnostic, not a controller: after each identification it hands the
 controller the perturbed plant's true joint stiffnesses (emulator truth a real machine does
 not have), which shows how much of the in-move residual the joint stiffnesses alone set.
@@ -19,6 +24,7 @@ not have), which shows how much of the in-move residual the joint stiffnesses al
 drives carry no current.
 
     python bench/bench_learning_floor.py [--moves y_x0 x_only] [--seeds 0 1 2] [--oracle-joints]
+        [--no-joint-ident]
 """
 
 from __future__ import annotations
