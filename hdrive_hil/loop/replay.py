@@ -359,6 +359,7 @@ def replay(
         rows.n = k + 1
         lost += 3 - sum(c.arrived)
         try:
+            supervisor.check_sent(k, c.currents_a)
             supervisor.check_answers(k, _AnswersView(c), pos, vel, c.status)  # type: ignore[arg-type]
             rows.pos_m[k] = pos
             rows.vel_mps[k] = vel

@@ -307,6 +307,7 @@ def run_move(
                     answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
                 t_rx = clock()
                 if k < 0:
+                    supervisor.check_sent(k, currents)
                     supervisor.check_answers(k, answers, pos, vel, link.tracker)
                     currents = _quantise(strategy.update(j, meas))
                     supervisor.check_currents(k, currents)
@@ -323,6 +324,7 @@ def run_move(
                 rows.arrived[k] = answers.arrived
                 rows.truth[k] = (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad)
                 rows.n = k + 1
+                supervisor.check_sent(k, currents)
                 supervisor.check_answers(k, answers, pos, vel, link.tracker)
                 rows.pos_m[k] = pos  # a missing answer: the prediction the strategy used
                 rows.vel_mps[k] = vel

@@ -8,7 +8,12 @@ Checked every cycle, after the answers and before the strategy:
   axis and its fault code);
 * **skew**: ``|Y1 - Y2|`` from the encoders above ``skew_limit_m`` stops;
 * **current**: a commanded current beyond the limit is clipped by the strategy; a non-finite
-  one stops (a controller that diverged).
+  one stops (a controller that diverged);
+* **oscillation**: an axis whose sent current swings between beyond ``+osc_current_a`` and
+  beyond ``-osc_current_a`` ``osc_reversals`` times within ``osc_window_s`` stops: a loop in a
+  limit cycle (two independent 30 Hz loops on a plant perturbed by 10 % can fall into a 50 Hz,
+  +-4 A one on the yaw mode while the skew stays far inside its limit).  A move reverses its
+  current once per acceleration and deceleration, far slower.
 
 A stop raises :class:`SafetyStopError` (a :class:`~hdrive_hil.errors.DriveFaultError`) whose message
 is the one line the CLI prints with exit code 3; the loop's ``finally`` safe-stops the drives.
@@ -42,10 +47,18 @@ class SupervisorLimits:
         thesis allows 30 mm).
     max_missing_in_row : int
         Consecutive missing answers of one axis that stop the run (2: one is bridged).
+    osc_current_a, osc_reversals, osc_window_s : float, int, float
+        The oscillation stop: ``osc_reversals`` swings of one axis's sent current from beyond
+        ``+osc_current_a`` to beyond ``-osc_current_a`` (or back) within ``osc_window_s``
+        (default 6 in 150 ms at 1.5 A: a 20 Hz or faster oscillation of +-1.5 A or more).
+        ``osc_reversals`` 0 turns it off.
     """
 
     skew_limit_m: float | None = None
     max_missing_in_row: int = 2
+    osc_current_a: float = 1.5
+    osc_reversals: int = 6
+    osc_window_s: float = 0.15
 
 
 class Supervisor:
@@ -60,7 +73,16 @@ class Supervisor:
         The skew limit when ``limits.skew_limit_m`` is None (the machine's).
     """
 
-    __slots__ = ("bridged", "dt_s", "limits", "missing_in_row", "skew_limit_m")
+    __slots__ = (
+        "_osc_cycles",
+        "_osc_sign",
+        "_reversals",
+        "bridged",
+        "dt_s",
+        "limits",
+        "missing_in_row",
+        "skew_limit_m",
+    )
 
     def __init__(
         self, limits: SupervisorLimits, dt_s: float, default_skew_limit_m: float = 0.030
@@ -72,6 +94,40 @@ class Supervisor:
         self.dt_s = dt_s
         self.missing_in_row = [0, 0, 0]
         self.bridged = 0
+        self._osc_sign = [0, 0, 0]
+        self._reversals: list[list[int]] = [[], [], []]
+        self._osc_cycles = max(1, round(limits.osc_window_s / dt_s))
+
+    def check_sent(self, k: int, currents_a: tuple[float, float, float]) -> None:
+        """The oscillation check on the currents sent in cycle ``k`` (see the module
+        docstring); :mod:`~hdrive_hil.loop.replay` runs it again on a log's Setpoints.
+
+        Raises
+        ------
+        SafetyStopError
+        """
+        lim = self.limits
+        if lim.osc_reversals <= 0:
+            return
+        amp = lim.osc_current_a
+        for a in range(3):
+            i = currents_a[a]
+            sign = 1 if i >= amp else -1 if i <= -amp else 0
+            if sign == 0 or sign == self._osc_sign[a]:
+                continue
+            had = self._osc_sign[a]
+            self._osc_sign[a] = sign
+            if had == 0:
+                continue
+            rev = self._reversals[a]
+            rev.append(k)
+            while rev and rev[0] <= k - self._osc_cycles:
+                rev.pop(0)
+            if len(rev) >= lim.osc_reversals:
+                raise SafetyStopError(
+                    f"{AXES[a]} current oscillates: {len(rev)} swings beyond +-{amp:g} A "
+                    f"within {lim.osc_window_s * 1e3:.0f} ms (cycle {k}): an unstable loop"
+                )
 
     def check_answers(
         self,

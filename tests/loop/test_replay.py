@@ -136,3 +136,18 @@ def test_plot_writes_a_png_of_the_run(tmp_path: Path) -> None:
     (tmp_path / "p.signals.csv").unlink()  # from the frames alone
     res = CliRunner().invoke(plot, [str(log), "--out", str(tmp_path / "q.png")])
     assert res.exit_code == 0 and "wrote" in res.output
+
+
+def test_replay_reproduces_an_oscillation_stop(tmp_path: Path) -> None:
+    """independent on the plant perturbed with seed 44 falls into a 50 Hz, +-4 A limit cycle on
+    y_x0 (the skew stays under 0.5 mm against the 30 mm limit): the supervisor stops it, and
+    the replay of the frames stops at the same cycle for the same reason."""
+    move = STANDARD_MOVES_DIR / "y_x0.toml"
+    log = tmp_path / "osc.blf"
+    result = simulate(RunSpec(move, "independent", log=log), perturb=0.1, seed=44)
+    reason = result.record["reason"]
+    assert not result.completed and "oscillates" in reason, reason
+    assert result.record["peak_skew_m"] < 1e-3
+    again = replay(log, move=move)
+    assert again.record["reason"] == reason
+    assert _frame_fields(again.record) == _frame_fields(result.record)

@@ -73,3 +73,35 @@ def test_a_non_finite_current_stops() -> None:
     Supervisor.check_currents(0, (1.0, -1.0, 0.0))
     with pytest.raises(SafetyStopError, match="Y2 current is not finite"):
         Supervisor.check_currents(3, (1.0, math.nan, 0.0))
+
+
+def _swing(sup: Supervisor, amp_a: float, freq_hz: float, cycles: int, axis: int = 0) -> int:
+    """Feed a square wave of ``amp_a`` at ``freq_hz`` on one axis; return the cycle that
+    stopped (or -1)."""
+    for k in range(cycles):
+        i = amp_a if math.sin(2 * math.pi * freq_hz * (k + 0.5) * 1e-3) > 0 else -amp_a
+        cur = [0.0, 0.0, 0.0]
+        cur[axis] = i
+        try:
+            sup.check_sent(k, (cur[0], cur[1], cur[2]))
+        except SafetyStopError as err:
+            assert AXES[axis] in str(err) and "oscillates" in str(err)
+            return k
+    return -1
+
+
+def test_a_50_hz_limit_cycle_stops_within_its_sixth_swing() -> None:
+    # +-4 A at 50 Hz: a swing every 10 ms; the 6th swing comes at about 60 ms
+    k = _swing(Supervisor(SupervisorLimits(), 1e-3), 4.0, 50.0, 1000, axis=1)
+    assert 50 <= k <= 61
+
+
+def test_a_move_and_small_or_slow_swings_do_not_stop() -> None:
+    assert _swing(Supervisor(SupervisorLimits(), 1e-3), 1.4, 50.0, 1000) == -1  # below 1.5 A
+    assert _swing(Supervisor(SupervisorLimits(), 1e-3), 4.0, 15.0, 1000) == -1  # 15 Hz: 4.5 swings
+    sup = Supervisor(SupervisorLimits(), 1e-3)
+    profile = [1.9] * 150 + [0.2] * 300 + [-1.9] * 150 + [0.0] * 100  # accelerate, cruise, brake
+    for k, i in enumerate(profile * 3):
+        sup.check_sent(k, (i, i, -i))
+    off = Supervisor(SupervisorLimits(osc_reversals=0), 1e-3)
+    assert _swing(off, 4.0, 50.0, 1000) == -1
