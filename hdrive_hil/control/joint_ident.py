@@ -81,7 +81,9 @@ class ExcitationConfig:
     cycles : int
         Cycles of noise (after the loop's closed-loop hold, which settles the strategy).
     rms_a : float
-        RMS of each Y motor's noise, A (before clipping at 3 sigma).
+        RMS of each Y motor's noise, A (before clipping at 3 sigma).  0.2 A keeps the dwell's
+        currents under 1 A, below the supervisor's oscillation stop (swings beyond 1.5 A);
+        0.3 A reached 1.4-1.5 A and identified no better.
     band_hz : (float, float)
         Pass band of the noise and of the fit: the joint modes' range.
     nperseg : int
@@ -91,7 +93,7 @@ class ExcitationConfig:
     """
 
     cycles: int = 3000
-    rms_a: float = 0.3
+    rms_a: float = 0.2
     band_hz: tuple[float, float] = (40.0, 400.0)
     nperseg: int = 256
     seed: int = 0

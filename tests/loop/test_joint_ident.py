@@ -39,9 +39,9 @@ PERTURB = 0.1
 NOMINAL = load_params(None)
 DT_S = 1e-3
 #: Largest error of an identified stiffness against the truth (measured after one dwell on
-#: y_x50, ``--repeat 2``, seeds 0-2: y1 +1.6, +3.1, -3.8 %, y2 +0.1, -4.7, -0.7 %, where the
+#: y_x50, ``--repeat 2``, seeds 0-2: y1 +1.4, +2.7, -3.7 %, y2 +0.7, -3.9, -0.7 %, where the
 #: nominal values are 2-10 % off; the residual error is the Y carriage and beam masses, which
-#: stay nominal; after four dwells it is 0.0-4.1 %).
+#: stay nominal; after four dwells it is 0.0-3.7 %).
 TOLERANCE = 0.05
 SERIES_TIMEOUT_S = 600
 
@@ -83,8 +83,9 @@ def _params_file(tmp_path: Path, s1: float, s2: float) -> Path:
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
 def test_joints_set_20_percent_off_are_recovered(tmp_path: Path) -> None:
     """A machine whose Y1 joint is 20 % stiffer and Y2 joint 20 % softer than the model (all
-    else nominal): one dwell at y_x90's start (X at 0.27 m) recovers both within 1 %, and the
-    dwell stays far inside the limits (currents under 4 A, skew under 1 mm)."""
+    else nominal): one dwell at y_x90's start (X at 0, as every standard move's) recovers both
+    within 1 %, and the dwell stays far inside the limits (currents under 1.5 A, the
+    supervisor's oscillation level, skew under 1 mm)."""
     path = _params_file(tmp_path, 1.2, 0.8)
     plant = load_params(path)
     assert _k_y(plant) == pytest.approx((1.2 * _k_y(NOMINAL)[0], 0.8 * _k_y(NOMINAL)[1]))
@@ -98,7 +99,7 @@ def test_joints_set_20_percent_off_are_recovered(tmp_path: Path) -> None:
     ):
         run = excitation.run(link, make_strategy("observer"), NOMINAL, options)
     assert run.completed
-    assert run.record["max_current_a"] < 4.0 and run.record["peak_skew_m"] < 1e-3
+    assert run.record["max_current_a"] < 1.5 and run.record["peak_skew_m"] < 1e-3
     fit = excitation.fit(NOMINAL, DT_S)
     assert fit.rejected is None
     assert fit.factors == pytest.approx((1.2, 0.8), rel=0.01)

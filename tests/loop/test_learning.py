@@ -31,7 +31,7 @@ NOMINAL = load_params(None)
 #: (move, seed) where the 10x target is asserted (seed 0 everywhere, and the cases of seeds 1-2
 #: that missed or were borderline before the joint stiffnesses were identified from an
 #: excitation dwell: y_x0 and y_x50 seed 1 at 5.3x and 8.2x, diagonal seed 2 at 10.0x, now
-#: 13.3x, 28.7x, 41.9x; left out for the suite's time: the rest of seeds 1-2, all at 18-168x,
+#: 13.3x, 30.4x, 33.5x; left out for the suite's time: the rest of seeds 1-2, all at 18-168x,
 #: ``python bench/bench_learning_floor.py``, docs/control.md, learning).
 TARGET_CASES = (
     ("x_only", 0), ("y_x0", 0), ("y_x90", 0), ("y_x90", 1), ("diagonal", 0), ("x_during_y", 1),
@@ -155,10 +155,11 @@ def test_learned_move_starts_straight(learned: Series, move: str, seed: int) -> 
     rows = learned(move, seed).rows
     yaw = np.abs(rows.truth[: rows.n, 3])
     assert yaw[:3].max() < 0.5e-6  # the move's own currents act from the second cycle on
-    # a small part of the peak, or of the floor (one encoder count over the joint spacing)
-    # where the peak is at the floor (y_x0 seed 0 with the joints identified: 0.8 urad)
-    floor = 1e-6 / (2.0 * NOMINAL.joint_offset_m)
-    assert yaw[0] < 0.2 * max(yaw.max(), floor)
+    # a small part of the peak; where the peak is below one encoder count over the joint
+    # spacing (y_x0 seed 0 with the joints identified: 0.7 urad), the start is where the
+    # carriages came to rest within their counts: at most a third of that count (0.37 urad)
+    count_rad = 1e-6 / (2.0 * NOMINAL.joint_offset_m)
+    assert yaw[0] < 0.2 * yaw.max() or (yaw.max() < count_rad and yaw[0] < count_rad / 3)
 
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
