@@ -16,7 +16,7 @@ from hdrive_hil.control.strategies import Measurement, make_strategy
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.interrupt import StopRequest, stop_on_signals
 from hdrive_hil.loop.machines import open_machine
-from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, run_move
+from hdrive_hil.loop.runner import HOLD_CYCLES, LoopOptions, RunInterruptedError, run_move
 from hdrive_hil.model.params import load_params
 from hdrive_hil.protocol import Control, load_protocol
 
@@ -32,10 +32,10 @@ def test_a_stop_request_ends_the_run_at_a_cycle_boundary(tmp_path: Path) -> None
     stop = StopRequest()
     update = strategy.update
 
-    def update_then_stop(k: int, meas: Measurement) -> tuple[float, float, float]:
-        if k == STOP_AT:
+    def update_then_stop(j: int, meas: Measurement) -> tuple[float, float, float]:
+        if j == HOLD_CYCLES + STOP_AT:  # the strategy's cycles count the hold first
             stop.set(signal.SIGTERM)
-        return update(k, meas)
+        return update(j, meas)
 
     strategy.update = update_then_stop  # type: ignore[method-assign]
     log = tmp_path / "run.asc"
