@@ -114,6 +114,20 @@ BENCHES = [
         ],
     ),
     Bench(
+        "bare loop",
+        "bench_bare_loop.py",
+        ["--seconds", "30"],
+        ["--seconds", "5"],
+        [
+            Figure("bare 1 kHz loop lateness max", r"^bare lateness: .*max " + NUM, "us"),
+            Figure(
+                "bare 1 kHz loop missed deadlines (the machine's own)",
+                r"^bare deadlines: " + NUM,
+                "",
+            ),
+        ],
+    ),
+    Bench(
         "loop",
         "bench_loop.py",
         ["--seconds", "60"],
