@@ -162,8 +162,8 @@ def _print_joint_fits() -> None:
     if not last:
         return
     print("joint k_y identified / true - 1, %, at the last identification (nominal in brackets)")
+    nom = load_params(None)
     for (move, seed), (_rep, fit, truth) in last.items():
-        nom = load_params(None)
         cells = []
         for key, joint in zip(KEYS, ("joint_y1", "joint_y2"), strict=True):
             true_k = getattr(truth, joint).k_y_n_per_m

@@ -79,10 +79,10 @@ def _memory_lines(run: HoldRun, samples: list[tuple[float, float, float]], warmu
         f"soak{label} memory host: {h0 / 1024:.1f} MB at start, {h1 / 1024:.1f} MB at end "
         f"({span:.0f} s apart)",
         f"soak{label} memory growth host: {grown:+.0f} kB (target < {GROWTH_TARGET_KB} kB) "
-        f"{'OK' if ok else 'MISS'}",
+        f"{_ok(ok)}",
         f"soak{label} memory mock: {m0 / 1024:.1f} MB at start, {m1 / 1024:.1f} MB at end, "
         f"growth {m1 - m0:+.0f} kB (target < {GROWTH_TARGET_KB} kB) "
-        f"{'OK' if m1 - m0 < GROWTH_TARGET_KB else 'MISS'}",
+        f"{_ok(m1 - m0 < GROWTH_TARGET_KB)}",
     ], ok
 
 
@@ -147,9 +147,9 @@ def main() -> int:
     missed = r["missed_deadlines"]
     ran_s = r["cycles"] * run.plan.dt_s
     print(f"soak{label}: {ran_s:.1f} s of {seconds:.0f} s at {args.rate:g} Hz; "
-          f"ended: {r['reason']} {'OK' if r['completed'] else 'MISS'}")  # fmt: skip
+          f"ended: {r['reason']} {_ok(r['completed'])}")  # fmt: skip
     answers = 3 * s["cycles"]
-    unseen = "OK" if s["lost"] == 0 and s["rejected"] == 0 else "MISS"
+    unseen = _ok(s["lost"] == 0 and s["rejected"] == 0)
     print(f"soak{label} answers never seen: {s['lost']} of {answers}, {s['rejected']} rejected "
           f"by E2E (target 0) {unseen}")  # fmt: skip
     print(f"soak{label} answers after their cycle's deadline: {lost} ({s['late']} arrived "
@@ -157,7 +157,7 @@ def main() -> int:
     bus = _setpoints_on_the_bus(run.mock_stderr, s["cycles"], label)
     if bus is not None:
         print(bus)
-    print(f"soak{label} missed deadlines: {missed} (target 0) {'OK' if missed == 0 else 'MISS'}")
+    print(f"soak{label} missed deadlines: {missed} (target 0) {_ok(missed == 0)}")
     print(f"soak{label} lateness p50: {lat['p50']} us (target < 50) "
           f"{_ok(_below(lat['p50'], 50))}")  # fmt: skip
     print(f"soak{label} lateness p99: {lat['p99']} us (target < 50) "

@@ -43,7 +43,14 @@ from typing import Any
 
 import numpy as np
 
-from hdrive_hil.control.strategies import CURRENT_LOOP_HZ, Currents, Measurement, Strategy
+from hdrive_hil.control.learning import BOUND_SD
+from hdrive_hil.control.strategies import (
+    CURRENT_LOOP_HZ,
+    CURRENT_STEP_A,
+    Currents,
+    Measurement,
+    Strategy,
+)
 from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.control.tuning import MachineTuning
 from hdrive_hil.model.dynamics import FloatArray
@@ -64,12 +71,8 @@ __all__ = [
 #: Prior standard deviation of each log stiffness factor (the machine is within tens of per
 #: cent of the nominal model, as the perturbed plant's +-10 % is).
 PRIOR_SD = 0.1
-#: A fitted factor more than this many prior standard deviations from nominal is rejected.
-BOUND_SD = 5.0
 #: Largest condition number of the fit's Jacobian (in prior-whitened coordinates) accepted.
 MAX_CONDITION = 1e4
-#: Setpoint current resolution (the DBC's CurrentY1 scale).
-_STEP_A = 1e-3
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,7 @@ def excitation_noise(config: ExcitationConfig, dt_s: float) -> FloatArray:
     band = sosfiltfilt(sos, raw, axis=0)[200:-200]
     band *= config.rms_a / np.std(band, axis=0)
     lim = 3.0 * config.rms_a
-    out = np.round(np.clip(band, -lim, lim) / _STEP_A) * _STEP_A
+    out = np.round(np.clip(band, -lim, lim) / CURRENT_STEP_A) * CURRENT_STEP_A
     return np.asarray(out, dtype=np.float64)
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hdrive_hil.control.strategies import Measurement, Strategy
+from hdrive_hil.control.strategies import CURRENT_STEP_A, Measurement, Strategy
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.model.drive import DriveEmulation, DriveLimits, run_steps
 from hdrive_hil.model.dynamics import rest_state
@@ -28,7 +28,6 @@ from hdrive_hil.model.params import HDriveParams
 
 __all__ = ["OfflineResult", "closed_loop"]
 
-CURRENT_STEP_A = 1e-3  # Setpoint current resolution (DBC)
 VELOCITY_STEP_MPS = 1e-6  # Encoder velocity resolution (DBC)
 
 

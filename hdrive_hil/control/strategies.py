@@ -63,6 +63,9 @@ __all__ = [
 
 #: Bandwidth of the drives' current loop the default feedforward lead accounts for.
 CURRENT_LOOP_HZ = 1500.0
+#: Setpoint current resolution, A (the DBC's ``CurrentY1``/``CurrentY2``/``CurrentX`` scale,
+#: checked by tests/protocol/test_current_step.py): what the bus can carry.
+CURRENT_STEP_A = 1e-3
 
 Currents = tuple[float, float, float]
 

@@ -26,7 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from hdrive_hil.control.strategies import Measurement, Strategy
+from hdrive_hil.control.strategies import CURRENT_STEP_A, Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError, TransportError
 from hdrive_hil.link import sequences
@@ -60,8 +60,6 @@ _SEQUENCE_ANSWER_WAIT_S = 0.02
 #: Default closed-loop hold before a move, in cycles (0.2 s at 1 kHz): see
 #: :attr:`LoopOptions.hold_cycles`.
 HOLD_CYCLES = 200
-#: Setpoint current resolution (DBC ``CurrentY1`` scale): the loop sends what the bus carries.
-_CURRENT_STEP_A = 1e-3
 
 
 class RunInterruptedError(HdriveError):
@@ -135,7 +133,7 @@ class RunResult:
 
 
 def _quantise(currents: tuple[float, float, float]) -> tuple[float, float, float]:
-    q = _CURRENT_STEP_A
+    q = CURRENT_STEP_A  # the loop sends what the bus carries
     return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
 
 
@@ -296,8 +294,7 @@ def run_move(
             # j < hold: the hold, the strategy closed-loop at rest on the move's first sample,
             # not recorded; then cycle k = j - hold of the move
             for j in range(hold + n):
-                if stop is not None and stop.requested:
-                    raise KeyboardInterrupt
+                _check_stop(stop)
                 k = j - hold
                 if lockstep:
                     lateness = math.nan
