@@ -33,9 +33,11 @@ from hdrive_hil.link import sequences
 from hdrive_hil.link.answers import Answers
 from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.cycle import CycleStep
 from hdrive_hil.loop.interrupt import StopRequest
 from hdrive_hil.loop.realtime import Pacer, prepare_realtime, restore_realtime
 from hdrive_hil.loop.record import RunRecord, result_record
+from hdrive_hil.loop.settings import loop_settings
 from hdrive_hil.loop.stats import CycleStats, TimingSummary
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
 from hdrive_hil.model.params import HDriveParams
@@ -132,11 +134,6 @@ class RunResult:
         return bool(self.record["completed"])
 
 
-def _quantise(currents: tuple[float, float, float]) -> tuple[float, float, float]:
-    q = CURRENT_STEP_A  # the loop sends what the bus carries
-    return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
-
-
 def answer_wait_s(options: LoopOptions, dt_s: float) -> float:
     """How long one start-up cycle (first answers, enable, fault reset) waits for answers."""
     return (
@@ -189,12 +186,102 @@ def _check_start(meas: Measurement, plan: Plan, tol_m: float) -> None:
             )
 
 
+def _start(link: HostLink, options: LoopOptions, plan: Plan, meas: Measurement) -> None:
+    """First answers, fault reset where one shows a fault, enable, the settle cycles and the
+    start check; ``meas`` ends with the last settle cycle's encoders.
+
+    One zero-current cycle comes first, and the enable is decided by the answers' bits, so a
+    lockstep run always spends the same number of setpoints (plant cycles) before the move.
+    """
+    dt = link.cycle_s
+    lockstep = options.lockstep
+    wait = answer_wait_s(options, dt)
+    first = first_answers(link, options.start_timeout_s, wait)
+    _check_stop(options.stop)
+    # in lockstep the drives' state machines advance per setpoint, not per second: the
+    # sequences get the start timeout (a loaded machine must not time out an enable)
+    seq_s = options.start_timeout_s if lockstep else _SEQUENCE_TIMEOUT_S
+    try:
+        if first.fault.any():
+            sequences.fault_reset(link, timeout_s=seq_s, answer_wait_s=wait)
+        sequences.enable(link, timeout_s=seq_s, answer_wait_s=wait)
+    except HdriveError as err:
+        raise StartError(f"cannot enable the drives: {err}") from err
+    timeout = options.lockstep_timeout_s if lockstep else dt
+    for _ in range(max(1, options.settle_cycles)):
+        _check_stop(options.stop)
+        a = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout)
+        if a.complete:
+            for ax in range(3):
+                meas.pos_m[ax] = float(a.pos_m[ax])
+                meas.vel_mps[ax] = float(a.vel_mps[ax])
+    _check_start(meas, plan, options.start_tolerance_m)
+
+
+def _cycles(
+    link: HostLink,
+    step: CycleStep,
+    n: int,
+    options: LoopOptions,
+    stats: CycleStats,
+    lost_at_move: list[int],
+) -> None:
+    """The hold and the ``n`` move cycles through ``step``.  ``lost_at_move[0]`` is set to the
+    link's lost-answer count when the move begins (answers lost in the hold are not the
+    move's), also when a stop ends the cycles.
+
+    In real time each cycle starts at an absolute deadline and collects answers until shortly
+    before the next, and the frame log is written in the slack before the next deadline; in
+    lockstep a cycle waits for its answers and the log is flushed every 64 cycles.
+    """
+    dt = link.cycle_s
+    lockstep = options.lockstep
+    stop = options.stop
+    timeout = options.lockstep_timeout_s
+    hold = step.hold
+    clock = time.monotonic
+    truth = link.truth
+    pacer = Pacer(dt)
+    flush = link.transport.flush_log
+    link.transport.defer_log()
+    window = options.answer_window * dt
+    currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    if not lockstep:
+        pacer.start(clock() + dt)
+    try:
+        for j in range(hold + n):
+            _check_stop(stop)
+            k = j - hold
+            if k == 0:
+                lost_at_move[0] = link.stats.missing
+            if lockstep:
+                lateness = math.nan
+                answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)
+            else:
+                _, deadline, lateness = pacer.wait()
+                answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
+            t_rx = clock()
+            sent = currents
+            currents = step.step(
+                j, sent, answers, (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad), link.tracker
+            )
+            if k >= 0:
+                stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
+            if not lockstep:
+                flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
+            elif k >= 0 and k % 64 == 0:
+                flush()
+    finally:
+        stats.missed_deadlines = pacer.missed
+
+
 def run_move(
     link: HostLink,
     strategy: Strategy,
     plan: Plan,
     params: HDriveParams,
     options: LoopOptions = LoopOptions(),
+    on_start: Callable[[dict[str, Any]], None] | None = None,
 ) -> RunResult:
     """Enable the drives, run ``plan`` with ``strategy``, safe-stop; return the result.
 
@@ -209,6 +296,10 @@ def run_move(
     params : HDriveParams
         Parameters the strategy is tuned with.
     options : LoopOptions
+    on_start : callable, optional
+        Called once with the run's settings (:func:`loop_settings`) after the strategy is
+        prepared and before any frame is sent, so that a log's sidecar holds them even when
+        the run is killed.
 
     Returns
     -------
@@ -228,117 +319,49 @@ def run_move(
     dt = link.cycle_s
     if not math.isclose(plan.dt_s, dt, rel_tol=1e-9):
         raise StartError(f"the move is sampled every {plan.dt_s} s, the bus cycle is {dt} s")
+    return _run_move(link, strategy, plan, params, options, on_start)
+
+
+def _run_move(
+    link: HostLink,
+    strategy: Strategy,
+    plan: Plan,
+    params: HDriveParams,
+    options: LoopOptions,
+    on_start: Callable[[dict[str, Any]], None] | None,
+) -> RunResult:
+    dt = link.cycle_s
     hold = max(0, options.hold_cycles)
     # the strategy sees the hold as part of its plan: cycle j of it is cycle j - hold of the move
     strategy.prepare(with_lead_in(plan, hold), params, dt)
     strategy.reset()
+    if on_start is not None:
+        on_start(loop_settings(strategy, plan, options, dt, params))
     n = plan.n
     rows = RunRecord(n)
     # what depends on k alone is recorded once, not in the cycle (rows.n says how far), and
-    # before the drives are enabled: for a 10-minute plan the copy takes longer than the
-    # drives' 5 ms watchdog
+    # before the drives are enabled: for a long plan the copy takes longer than the drives'
+    # setpoint watchdog
     rows.t_s[:] = plan.t_s
     rows.ref_m[:] = plan.pos_m.T
     stats = CycleStats(n)
     supervisor = Supervisor(options.limits, dt, params.limits.max_skew_m)
-    meas = Measurement()
+    step = CycleStep(strategy, supervisor, rows, hold, CURRENT_STEP_A)
     lockstep = options.lockstep
-    stop = options.stop
-    timeout = options.lockstep_timeout_s if lockstep else None
-    clock = time.monotonic
-    truth = link.truth
     completed = False
     reason = "completed"
     setup = None
     interrupted: BaseException | None = None
-    lost0 = link.stats.missing
+    lost = [link.stats.missing]
     watch = link.watch_heartbeats
     link.watch_heartbeats = not lockstep  # a lockstep mock's heartbeats run in plant time
     try:
         if not lockstep and options.realtime_setup:
             setup = prepare_realtime()  # before enabling: it may take longer than a watchdog
-        # one zero-current cycle first: a fault reset only where an answer shows a fault, and
-        # an enable decided by the answers' bits, so a lockstep run always spends the same
-        # number of setpoints (plant cycles) before the move
-        wait = answer_wait_s(options, dt)
-        first = first_answers(link, options.start_timeout_s, wait)
-        _check_stop(stop)
-        # in lockstep the drives' state machines advance per setpoint, not per second: the
-        # sequences get the start timeout (a loaded machine timed out 0.5 s enables)
-        seq_s = options.start_timeout_s if lockstep else _SEQUENCE_TIMEOUT_S
-        try:
-            if first.fault.any():
-                sequences.fault_reset(link, timeout_s=seq_s, answer_wait_s=wait)
-            sequences.enable(link, timeout_s=seq_s, answer_wait_s=wait)
-        except HdriveError as err:
-            raise StartError(f"cannot enable the drives: {err}") from err
-        for _ in range(max(1, options.settle_cycles)):
-            _check_stop(stop)
-            a = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=timeout or dt)
-            if a.complete:
-                for ax in range(3):
-                    meas.pos_m[ax] = float(a.pos_m[ax])
-                    meas.vel_mps[ax] = float(a.vel_mps[ax])
-        _check_start(meas, plan, options.start_tolerance_m)
-        pacer = Pacer(dt)
-        transport = link.transport
-        transport.defer_log()
-        flush = transport.flush_log
-        window = options.answer_window * dt
-        currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        pos, vel = meas.pos_m, meas.vel_mps
-        lost0 = link.stats.missing
-        if not lockstep:
-            pacer.start(clock() + dt)
-        try:
-            # j < hold: the hold, the strategy closed-loop at rest on the move's first sample,
-            # not recorded; then cycle k = j - hold of the move
-            for j in range(hold + n):
-                _check_stop(stop)
-                k = j - hold
-                if lockstep:
-                    lateness = math.nan
-                    answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)
-                else:
-                    _, deadline, lateness = pacer.wait()
-                    answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
-                t_rx = clock()
-                if k < 0:
-                    supervisor.check_sent(k, currents)
-                    supervisor.check_answers(k, answers, pos, vel, link.tracker)
-                    currents = _quantise(strategy.update(j, meas))
-                    supervisor.check_currents(k, currents)
-                    if k == -1:
-                        lost0 = link.stats.missing  # answers lost in the hold are not the move's
-                    if not lockstep:
-                        flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
-                    continue
-                # the row first (with the answers as they came), so that the cycle that
-                # makes the supervisor stop is in the record too
-                rows.current_a[k] = currents
-                rows.pos_m[k] = answers.pos_m
-                rows.vel_mps[k] = answers.vel_mps
-                rows.arrived[k] = answers.arrived
-                rows.truth[k] = (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad)
-                rows.n = k + 1
-                supervisor.check_sent(k, currents)
-                supervisor.check_answers(k, answers, pos, vel, link.tracker)
-                rows.pos_m[k] = pos  # a missing answer: the prediction the strategy used
-                rows.vel_mps[k] = vel
-                currents = _quantise(strategy.update(j, meas))
-                rows.yaw_est_rad[k] = strategy.yaw_est_rad
-                supervisor.check_currents(k, currents)
-                stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
-                if k % 10 == 0:
-                    supervisor.check_drives(link.tracker)
-                if lockstep:
-                    if k % 64 == 0:
-                        flush()
-                else:  # the frame log is written in the slack before the next deadline
-                    flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
-            completed = True
-        finally:
-            stats.missed_deadlines = pacer.missed
+        _start(link, options, plan, step.meas)
+        lost[0] = link.stats.missing
+        _cycles(link, step, n, options, stats, lost)
+        completed = True
     except SafetyStopError as err:
         reason = str(err)
     except TransportError as err:  # the bus failed mid-run (e.g. the interface went down)
@@ -352,8 +375,7 @@ def run_move(
         link.safe_stop()
         link.transport.flush_log()
         link.watch_heartbeats = watch
-    link_counts = link.stats.as_dict()
-    frames_lost = link.stats.missing - lost0
+    frames_lost = link.stats.missing - lost[0]
     stats.answers_lost = frames_lost
     timing = None if lockstep else stats.summary()
     record = result_record(
@@ -365,7 +387,7 @@ def run_move(
         frames_lost=frames_lost,
         timing=timing,
     )
-    result = RunResult(record, rows, link_counts, supervisor.bridged, timing)
+    result = RunResult(record, rows, link.stats.as_dict(), supervisor.bridged, timing)
     if interrupted is not None:
         err2 = RunInterruptedError("interrupted: drives stopped (zero current, disabled)")
         err2.result = result  # type: ignore[attr-defined]

@@ -1,0 +1,148 @@
+"""One control cycle, after the answers came: the step every run shares.
+
+``run`` (real time and lockstep), ``simulate`` (the in-process machine over a virtual bus),
+``replay`` (the answers read back from a frame log) and the control tests and benches all hand
+the answers of cycle ``k`` to :meth:`CycleStep.step`, which
+
+1. writes row ``k`` of the record with the answers as they came (so the cycle that makes the
+   supervisor stop is recorded too),
+2. lets the supervisor check the current sent in the cycle, the answers (one missing answer
+   bridged by a prediction, two stop) and, every ten cycles, the drives' status,
+3. asks the strategy for the currents of the next cycle and rounds them to what the Setpoint
+   frame carries (the DBC's current step), and
+4. lets the supervisor check those.
+
+The hold before the move (see :attr:`~hdrive_hil.loop.runner.LoopOptions.hold_cycles`) runs the
+same checks and the same strategy, without a record row.  How the answers are obtained (paced,
+lockstep, or from a log) is the caller's business; what is done with them is this module's
+alone, so a replayed run recomputes exactly the currents the run sent.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+from hdrive_hil.control.strategies import Measurement, Strategy
+from hdrive_hil.loop.record import RunRecord
+from hdrive_hil.loop.supervisor import Supervisor
+
+__all__ = ["DRIVE_CHECK_EVERY", "AnswersLike", "CycleStep", "quantise"]
+
+Currents = tuple[float, float, float]
+
+#: The drives' status is checked every this many move cycles (Status frames come slower).
+DRIVE_CHECK_EVERY = 10
+
+
+class AnswersLike(Protocol):
+    """The fields of a cycle's answers the step reads (:class:`~hdrive_hil.link.answers.Answers`
+    on a bus, a recorded cycle in a replay)."""
+
+    arrived: Any
+    fault: Any
+    pos_m: Any
+    vel_mps: Any
+
+
+def quantise(currents: Currents, step_a: float) -> Currents:
+    """``currents`` rounded to the Setpoint frame's resolution ``step_a``: what the bus carries,
+    so the record, the strategy's memory of what it sent, and the drives agree."""
+    q = step_a
+    return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
+
+
+class CycleStep:
+    """Supervisor, strategy, setpoint and record of one cycle (see the module docstring).
+
+    Parameters
+    ----------
+    strategy : Strategy
+        Prepared on the plan with the hold as its lead-in (cycle ``j`` of the strategy is
+        cycle ``j - hold`` of the move).
+    supervisor : Supervisor
+    rows : RunRecord
+        The move's record; row ``k`` is written in move cycle ``k``.
+    hold : int
+        Cycles of the closed-loop hold before move cycle 0.
+    current_step_a : float
+        Resolution of the Setpoint frame's currents.
+
+    Attributes
+    ----------
+    meas : Measurement
+        The measurement the strategy is handed (the supervisor's bridged positions and
+        velocities: it is refilled in place).
+    """
+
+    __slots__ = ("current_step_a", "hold", "meas", "rows", "strategy", "supervisor")
+
+    def __init__(
+        self,
+        strategy: Strategy,
+        supervisor: Supervisor,
+        rows: RunRecord,
+        hold: int,
+        current_step_a: float,
+    ) -> None:
+        self.strategy = strategy
+        self.supervisor = supervisor
+        self.rows = rows
+        self.hold = hold
+        self.current_step_a = current_step_a
+        self.meas = Measurement()
+
+    def step(
+        self,
+        j: int,
+        sent: Currents,
+        answers: AnswersLike,
+        truth: tuple[float, float, float, float],
+        tracker: Any,
+    ) -> Currents:
+        """Cycle ``j`` of hold and move: record, check, and return the next cycle's currents.
+
+        Parameters
+        ----------
+        j : int
+            Cycle from the start of the hold (move cycle ``k = j - hold``).
+        sent : (float, float, float)
+            The currents sent with this cycle's setpoint.
+        answers : AnswersLike
+            The cycle's encoder answers (``arrived`` says which came).
+        truth : (float, float, float, float)
+            True Y1, Y2, X and yaw of the emulator (NaN on real drives), for the record.
+        tracker : DriveTracker
+            The drives' latest status, for the fault check.
+
+        Raises
+        ------
+        SafetyStopError
+            The supervisor stopped the run (the row of this cycle is recorded).
+        """
+        k = j - self.hold
+        sup = self.supervisor
+        meas = self.meas
+        pos, vel = meas.pos_m, meas.vel_mps
+        if k < 0:
+            sup.check_sent(k, sent)
+            sup.check_answers(k, answers, pos, vel, tracker)
+            currents = quantise(self.strategy.update(j, meas), self.current_step_a)
+            sup.check_currents(k, currents)
+            return currents
+        rows = self.rows
+        rows.current_a[k] = sent
+        rows.pos_m[k] = answers.pos_m
+        rows.vel_mps[k] = answers.vel_mps
+        rows.arrived[k] = answers.arrived
+        rows.truth[k] = truth
+        rows.n = k + 1
+        sup.check_sent(k, sent)
+        sup.check_answers(k, answers, pos, vel, tracker)
+        rows.pos_m[k] = pos  # a missing answer: the prediction the strategy uses
+        rows.vel_mps[k] = vel
+        currents = quantise(self.strategy.update(j, meas), self.current_step_a)
+        rows.yaw_est_rad[k] = self.strategy.yaw_est_rad
+        sup.check_currents(k, currents)
+        if k % DRIVE_CHECK_EVERY == 0:
+            sup.check_drives(tracker)
+        return currents
