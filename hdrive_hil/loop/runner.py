@@ -40,6 +40,7 @@ from hdrive_hil.loop.record import RunRecord, result_record
 from hdrive_hil.loop.settings import loop_settings
 from hdrive_hil.loop.stats import CycleStats, TimingSummary
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
+from hdrive_hil.model.numerics import single_threaded_blas
 from hdrive_hil.model.params import HDriveParams
 
 __all__ = [
@@ -319,7 +320,8 @@ def run_move(
     dt = link.cycle_s
     if not math.isclose(plan.dt_s, dt, rel_tol=1e-9):
         raise StartError(f"the move is sampled every {plan.dt_s} s, the bus cycle is {dt} s")
-    return _run_move(link, strategy, plan, params, options, on_start)
+    with single_threaded_blas():
+        return _run_move(link, strategy, plan, params, options, on_start)
 
 
 def _run_move(
