@@ -11,6 +11,7 @@ repetition: it is not recorded in ``repetitions``.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -56,15 +57,21 @@ class JointExcitation:
         self.x_m: list[float] = []
 
     def run(
-        self, link: HostLink, strategy: Strategy, params: HDriveParams, options: LoopOptions
+        self,
+        link: HostLink,
+        strategy: Strategy,
+        params: HDriveParams,
+        options: LoopOptions,
+        on_start: Callable[[dict[str, Any]], None] | None = None,
     ) -> RunResult:
         """One dwell on the drives of ``link``, ``strategy`` prepared with ``params``; a
-        completed dwell's record is kept for :meth:`fit`."""
+        completed dwell's record is kept for :meth:`fit`.  ``on_start`` is
+        :func:`~hdrive_hil.loop.runner.run_move`'s."""
         config = dataclasses.replace(self.config, seed=self.config.seed + len(self.records))
         noise = excitation_noise(config, link.cycle_s)
         excited = ExcitedStrategy(strategy, noise, max(0, options.hold_cycles))
         dwell = dwell_plan(self.plan, config.cycles + TAIL_CYCLES)
-        result = run_move(link, excited, dwell, params, options)
+        result = run_move(link, excited, dwell, params, options, on_start)
         if result.completed:
             rows = result.rows
             n = rows.n

@@ -17,10 +17,13 @@ from numpy.typing import NDArray
 from hdrive_hil.loop.stats import TimingSummary
 from hdrive_hil.protocol.enums import AXES
 
-__all__ = ["RESULT_KEYS", "SIGNALS", "RunRecord", "result_record"]
+__all__ = ["RECORD_SCHEMA", "RESULT_KEYS", "SIGNALS", "RunRecord", "result_record"]
 
+#: Version of the result record's layout (its keys and their meaning): a reader refuses others.
+RECORD_SCHEMA = 1
 #: Keys of the JSON result record, in order.
 RESULT_KEYS: tuple[str, ...] = (
+    "schema",
     "completed",
     "reason",
     "duration_s",
@@ -157,6 +160,7 @@ def result_record(
     skew = _peak(pos[:, 0] - pos[:, 1]) if n else None
     none_timing = {"p50": None, "p99": None, "p999": None, "max": None}
     return {
+        "schema": RECORD_SCHEMA,
         "completed": bool(completed),
         "reason": reason,
         "duration_s": _round(n * dt_s, 9),

@@ -1,41 +1,31 @@
-"""Replay a raw frame log: decode it again and reproduce the run's result record.
+"""Replay a raw frame log: rerun the run's cycles on its logged answers.
 
 A log written by ``simulate``/``run --log`` holds every frame the host sent and received, in
-the order the host handled them.  :func:`replay` reads it with :class:`can.LogReader`, feeds
-it through the link's own receiving half (:class:`~hdrive_hil.link.dispatch.FrameDispatcher`,
-E2E-checked with the project's codecs) cycle by cycle, each host ``Setpoint`` opening a
-cycle, and the supervisor's answer checks (one missing answer bridged, two stop, faults,
-skew), then reduces the move's cycles with the same :func:`~hdrive_hil.loop.record.
-result_record` the run used.
+the order the host handled them, and its sidecar ``<stem>.json`` holds the run's settings,
+written before the first frame (:mod:`hdrive_hil.loop.settings`).  :func:`replay` reads the
+frames with :class:`can.LogReader`, feeds them through the link's own receiving half
+(:class:`~hdrive_hil.link.dispatch.FrameDispatcher`, E2E-checked with the project's codecs)
+cycle by cycle, each host ``Setpoint`` opening a cycle, rebuilds the strategy from the
+settings, and pushes every cycle of the hold and the move through the run's own
+:class:`~hdrive_hil.loop.cycle.CycleStep`: the supervisor's checks, the strategy's update,
+the record row.  The currents the rerun computes must be the ones the next logged Setpoint
+carries; a log whose frames are not the run its settings describe shows as
+:attr:`Replay.setpoint_mismatches`.
 
-Where the move is in the log: a run enables the drives (``ENABLE`` setpoints), sends
-:attr:`~hdrive_hil.loop.runner.LoopOptions.settle_cycles` zero-current setpoints and
-:attr:`~hdrive_hil.loop.runner.LoopOptions.hold_cycles` setpoints of the closed-loop hold,
-then one setpoint per cycle of the move, and ends with the safe stop's ``DISABLE``.  The
-move's cycles are the setpoints after the settle and hold cycles that follow the last
-``ENABLE``, up to the next ``DISABLE``; with ``--repeat`` the log holds every repetition
-and its return moves, and the last one is replayed (the one the top-level record and the
-signal log describe).
+Where the run is in the log: a run enables the drives (``ENABLE`` setpoints), sends its settle
+cycles (zero current) and its hold, then one setpoint per cycle of the move, and ends with the
+safe stop's ``DISABLE``.  The last group of ``ENABLE`` setpoints starts the last run, whose
+settings the sidecar holds (with ``--repeat`` the last repetition; in a killed series the run
+in progress).  Moves and return moves replay; a joint-excitation dwell is refused.
 
-What the frames determine: the commanded currents (the Setpoints), the encoder answers and
-which of them arrived before the next Setpoint (``frames_lost``), the supervisor's stop, and
-the emulator-only truth (``Truth_*`` frames of the mock: the true beam yaw of
-``peak_yaw_rad``; null on real drives, which send none).  What they do not: the plan, so
-the tracking reference comes from the move file when given (``move=``: sampled as the run
-sampled it, exact), else from the ``ref_*`` columns of ``<stem>.signals.csv`` beside the log
-(printed to 9 significant digits: ``rms_tracking_error_m`` then agrees to about 1e-7
-relative), and ``completed`` compares the cycles with the plan's length; the strategy's name
-comes from ``<stem>.json`` when present; the observer's estimate and the timing fields are
-not on the bus (null).  An interrupted run cannot be told from a completed one without the
-plan.
+A log without settings (written by an older hdrive-hil, or its sidecar lost) is refused in one
+line rather than guessed at.  The timing fields are not in the frames (null).
 """
 
 from __future__ import annotations
 
 import copy
 import csv
-import json
-import math
 import struct
 import zlib
 from collections.abc import Iterator
@@ -48,34 +38,42 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdrive_hil.control.moves import load_move
+from hdrive_hil.control.strategies import CURRENT_STEP_A, make_strategy
+from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.dispatch import FrameDispatcher
 from hdrive_hil.link.states import DriveStatus
+from hdrive_hil.loop.cycle import CycleStep
 from hdrive_hil.loop.record import RunRecord, result_record
-from hdrive_hil.loop.runner import LoopOptions
-from hdrive_hil.loop.session import SETTLE_S
+from hdrive_hil.loop.settings import (
+    SCHEMA_VERSION,
+    SettingsError,
+    params_from_record,
+    plan_digest,
+    read_sidecar,
+    sidecar_path,
+)
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
-from hdrive_hil.model.params import load_params
+from hdrive_hil.model.numerics import single_threaded_blas
+from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.enums import Control
 from hdrive_hil.protocol.protocol import FrameReceiver, Protocol
 from hdrive_hil.protocol.timing import cycle_time_s
 
-__all__ = ["FRAME_FIELDS", "SIGNALS_REL_TOL", "Replay", "ReplayError", "read_signals", "replay"]
+__all__ = ["FRAME_FIELDS", "Replay", "ReplayError", "read_signals", "replay"]
 
 #: Fields of the result record that the frames (and the plan) determine.
 FRAME_FIELDS: tuple[str, ...] = (
     "completed",
     "cycles",
     "peak_yaw_rad",
+    "peak_yaw_est_rad",
     "peak_skew_m",
     "rms_tracking_error_m",
     "max_current_a",
     "frames_lost",
 )
-#: Relative agreement of ``rms_tracking_error_m`` when the reference is the signal log's
-#: (9 significant digits per sample: measured 1e-7 to 3e-7 on the standard moves).
-SIGNALS_REL_TOL = 1e-6
 
 
 class ReplayError(HdriveError):
@@ -222,20 +220,20 @@ class Replay:
     Attributes
     ----------
     record : dict
-        The result record rebuilt from the frames (keys of
-        :data:`~hdrive_hil.loop.record.RESULT_KEYS`).
+        The result record rebuilt from the frames and the settings (keys of
+        :data:`~hdrive_hil.loop.record.RESULT_KEYS`; the timing fields null).
     rows : RunRecord
-        The per-cycle record rebuilt from the frames (``yaw_est_rad`` NaN).
+        The per-cycle record rebuilt from the frames, with the rerun strategy's estimates.
     reference : str
-        Where the tracking reference came from (``"move FILE"`` or ``"signals FILE"``).
+        Where the run's settings came from.
     logged : dict or None
-        The record ``<stem>.json`` beside the log, if any.
+        The result record ``<stem>.json`` beside the log, if the run finished writing it
+        (a killed run leaves only its settings there).
     frames : int
         Frames read from the log.
-    reference_rel_tol : float
-        Relative tolerance of ``rms_tracking_error_m`` in :meth:`differences`: 0 (exact)
-        with the move's plan, :data:`SIGNALS_REL_TOL` with the signal log's 9-digit
-        reference.
+    setpoint_mismatches : int
+        Cycles whose rerun currents differ from the currents the next logged Setpoint
+        carries: 0 when the log is the run the settings describe.
     """
 
     record: dict[str, Any]
@@ -243,27 +241,21 @@ class Replay:
     reference: str
     logged: dict[str, Any] | None
     frames: int
-    reference_rel_tol: float = 0.0
+    setpoint_mismatches: int = 0
 
     def differences(self) -> dict[str, tuple[Any, Any]]:
-        """Frame-determined fields whose replayed value differs from the logged record's:
-        name -> (replayed, logged).  Empty without a logged record."""
+        """Fields whose replayed value differs from the logged record's: name -> (replayed,
+        logged); ``setpoints`` -> (mismatched cycles, 0) when the rerun strategy sent other
+        currents than the log holds."""
+        out: dict[str, tuple[Any, Any]] = {}
+        if self.setpoint_mismatches:
+            out["setpoints"] = (self.setpoint_mismatches, 0)
         if self.logged is None:
-            return {}
-        out = {}
+            return out
         for k in FRAME_FIELDS:
             mine, logged = self.record.get(k), self.logged.get(k)
-            if mine == logged:
-                continue
-            if (
-                k == "rms_tracking_error_m"
-                and self.reference_rel_tol > 0
-                and isinstance(mine, float)
-                and isinstance(logged, float)
-                and math.isclose(mine, logged, rel_tol=self.reference_rel_tol)
-            ):
-                continue
-            out[k] = (mine, logged)
+            if mine != logged:
+                out[k] = (mine, logged)
         return out
 
 
@@ -275,27 +267,33 @@ def replay(
     settle_cycles: int | None = None,
     hold_cycles: int | None = None,
 ) -> Replay:
-    """Decode the raw frame log ``log`` and rebuild its run's result record.
+    """Decode the raw frame log ``log`` and rerun its last run's cycles on the logged answers.
+
+    The run's settings come from the sidecar ``<stem>.json`` (written before the run's first
+    frame, so a killed run has them): the strategy is rebuilt and prepared on the same plan
+    with the same controller parameters, and every logged cycle of the hold and the move goes
+    through the run's own :class:`~hdrive_hil.loop.cycle.CycleStep`.  The currents it computes
+    must be the ones the next logged Setpoint carries (:attr:`Replay.setpoint_mismatches`).
 
     Parameters
     ----------
     log : path
         A frame log written by ``--log`` (any format :class:`can.LogReader` reads).
     move : path, optional
-        The move file that ran: the reference is its plan, sampled exactly as the run did.
-        Default: the ``ref_*`` columns of ``<stem>.signals.csv``.
+        The move file, when it is no longer where the settings say (its plan must have the
+        settings' digest).
     params : path, optional
-        The parameter file the run used (the move is checked against its limits).
-    settle_cycles : int, optional
-        Zero-current cycles between the enable and the hold (default: the loop's).
-    hold_cycles : int, optional
-        Closed-loop hold cycles before the move (default: the loop's).
+        Unused: the controller's parameters are in the settings (kept for callers).
+    settle_cycles, hold_cycles : int, optional
+        Override the settings' (for a log whose settings are known to be wrong).
 
     Raises
     ------
     ReplayError
-        Unreadable log, no move in it.
+        Unreadable log, no settings beside it, no move in it, a move file that is not the
+        run's.
     """
+    del params
     path = Path(log)
     if not path.is_file():
         raise ReplayError(f"frame log {path} does not exist")
@@ -306,85 +304,106 @@ def replay(
         frames += 1
         dispatcher.feed(msg)
     dispatcher.close()
-    defaults = LoopOptions()
-    settle = max(1, defaults.settle_cycles if settle_cycles is None else settle_cycles)
-    settle += max(0, defaults.hold_cycles if hold_cycles is None else hold_cycles)
-    start, end = _move_segment(dispatcher.cycles, settle)
-    move_cycles = dispatcher.cycles[start:end]
-
-    signals_path = path.with_name(path.stem + ".signals.csv")
-    signals = read_signals(signals_path) if signals_path.is_file() else None
-    dt = cycle_time_s(proto, "Setpoint", "replay")
-    if signals is not None and signals.n > 1:
-        t = signals.columns["t"]
-        dt_csv = float((t[-1] - t[0]) / (signals.n - 1))
-        if not math.isclose(dt_csv, dt, rel_tol=1e-6):
-            dt = dt_csv  # a run at another --rate
-    t_s: NDArray[np.float64]
-    ref_m: NDArray[np.float64]
-    if move is not None:
-        plan = load_move(Path(move), load_params(params)).plan(dt, settle_s=SETTLE_S)
-        t_s, ref_m, planned = plan.t_s, plan.pos_m.T, plan.n
-        reference = f"move {move}"
-    elif signals is not None:
-        t_s = signals.columns["t"]
-        ref_m = np.column_stack([signals.columns[f"ref_{a}"] for a in ("y1", "y2", "x")])
-        planned = signals.n
-        reference = f"signals {signals_path}"
-    else:  # no plan: the cycles are what the log holds, the tracking error is unknown
-        t_s = np.arange(len(move_cycles), dtype=float) * dt
-        ref_m = np.full((len(move_cycles), 3), np.nan)
-        planned = len(move_cycles)
-        reference = "none (no --move, no signal log: rms_tracking_error_m is null)"
-    n_cap = max(planned, len(move_cycles))
-    rows = RunRecord(n_cap)
-    m = min(len(t_s), n_cap)
-    rows.t_s[:m] = t_s[:m]
-    rows.ref_m[:m] = ref_m[:m]
-
-    supervisor = Supervisor(SupervisorLimits(), dt, load_params(params).limits.max_skew_m)
-    pos, vel = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
-    pre = dispatcher.cycles[start - 1] if start > 0 else None
-    if pre is not None and all(pre.arrived):
-        pos, vel = list(pre.pos_m), list(pre.vel_mps)
-    reason = "completed"
-    stopped = False
-    lost = 0
-    for k, c in enumerate(move_cycles):
-        rows.current_a[k] = c.currents_a
-        rows.pos_m[k] = c.pos_m
-        rows.vel_mps[k] = c.vel_mps
-        rows.arrived[k] = c.arrived
-        rows.truth[k] = c.truth
-        rows.n = k + 1
-        lost += 3 - sum(c.arrived)
-        try:
-            supervisor.check_sent(k, c.currents_a)
-            supervisor.check_answers(k, _AnswersView(c), pos, vel, c.status)  # type: ignore[arg-type]
-            rows.pos_m[k] = pos
-            rows.vel_mps[k] = vel
-            if k % 10 == 0:
-                supervisor.check_drives(c.status)  # type: ignore[arg-type]
-        except SafetyStopError as err:
-            reason, stopped = str(err), True
-            break
-    logged = _logged_record(path.with_name(path.stem + ".json"))
-    completed = not stopped and rows.n == planned
+    sidecar = _sidecar(path)
+    settings = sidecar.get("settings")
+    if not isinstance(settings, dict):
+        raise ReplayError(
+            f"{sidecar_path(path)} holds no run settings: the log cannot be replayed "
+            "(it was written without them, by an older hdrive-hil)"
+        )
+    if settings.get("schema") != SCHEMA_VERSION:
+        raise ReplayError(
+            f"{sidecar_path(path)}: settings schema {settings.get('schema')!r}, this hdrive-hil "
+            f"reads {SCHEMA_VERSION}"
+        )
+    settle = int(settings["settle_cycles"] if settle_cycles is None else max(1, settle_cycles))
+    hold = int(settings["hold_cycles"] if hold_cycles is None else max(0, hold_cycles))
+    first, end = _move_segment(dispatcher.cycles, settle)
+    cycles = dispatcher.cycles[first:end]
+    dt = 1.0 / float(settings["rate_hz"])
+    model = params_from_record(settings["model"])
+    plan = _plan(settings, model, dt, move)
+    strategy = make_strategy(str(settings["strategy"]), **settings.get("strategy_options", {}))
+    n = plan.n
+    rows = RunRecord(max(n, len(cycles) - hold))
+    rows.t_s[:n] = plan.t_s
+    rows.ref_m[:n] = plan.pos_m.T
+    limits = SupervisorLimits(**settings["limits"])
+    supervisor = Supervisor(limits, dt, float(settings["limits"]["skew_limit_m"]))
+    with single_threaded_blas():
+        strategy.prepare(with_lead_in(plan, hold), model, dt)
+        strategy.reset()
+        step = CycleStep(strategy, supervisor, rows, hold, CURRENT_STEP_A)
+        for c in dispatcher.cycles[first - settle : first]:  # the settle: the start position
+            if all(c.arrived):
+                step.meas.pos_m[:] = c.pos_m
+                step.meas.vel_mps[:] = c.vel_mps
+        reason, stopped, mismatches, lost = _rerun(step, cycles, hold)
+    completed = not stopped and rows.n == n
     if not stopped and not completed:
-        reason = f"ended after {rows.n} of {planned} cycles"
-    strategy = (logged or {}).get("strategy")
+        reason = f"ended after {rows.n} of {n} cycles"
     record = result_record(
         rows,
-        strategy=strategy if isinstance(strategy, str) else "",
+        strategy=strategy.name,
         completed=completed,
         reason=reason,
         dt_s=dt,
         frames_lost=lost,
     )
-    if not isinstance(strategy, str):
-        record["strategy"] = None
-    tol = SIGNALS_REL_TOL if move is None else 0.0
-    return Replay(record, rows, reference, logged, frames, tol)
+    logged = sidecar if "completed" in sidecar else None
+    return Replay(record, rows, f"settings {sidecar_path(path)}", logged, frames, mismatches)
+
+
+def _sidecar(path: Path) -> dict[str, Any]:
+    try:
+        value = read_sidecar(path)
+    except SettingsError as err:
+        raise ReplayError(str(err)) from err
+    if value is None:
+        raise ReplayError(
+            f"{sidecar_path(path)} does not exist: the log cannot be replayed without the "
+            "run's settings"
+        )
+    return value
+
+
+def _plan(
+    settings: dict[str, Any], model: HDriveParams, dt: float, move: str | Path | None
+) -> Plan:
+    """The plan the run's strategy was prepared on, rebuilt from the settings' recipe."""
+    from hdrive_hil.loop.session import return_plan
+
+    run = settings.get("run", {"kind": "move"})
+    kind = run.get("kind", "move")
+    if kind not in ("move", "return"):
+        raise ReplayError(f"the log's last run is a {kind} run: only moves and returns replay")
+    info = settings["move"]
+    file = Path(move) if move is not None else Path(info["file"])
+    if not file.is_file():
+        raise ReplayError(f"the run's move file {file} does not exist (give it with --move)")
+    plan = load_move(file, model).plan(dt, settle_s=float(info["settle_s"]))
+    if kind == "return":
+        plan = return_plan(plan, dt)
+    if plan_digest(plan) != settings["plan"]["digest"]:
+        raise ReplayError(f"the move file {file} is not the run's: its plan differs")
+    return plan
+
+
+def _rerun(step: CycleStep, cycles: list[_Cycle], hold: int) -> tuple[str, bool, int, int]:
+    """Push the logged cycles of hold and move through ``step``: the reason the run ended,
+    whether the supervisor stopped it, how many computed currents differ from the next logged
+    Setpoint's, the answers lost in the move."""
+    reason, stopped, mismatches, lost = "completed", False, 0, 0
+    for j, c in enumerate(cycles):
+        if j >= hold:
+            lost += 3 - sum(c.arrived)
+        try:
+            currents = step.step(j, c.currents_a, _AnswersView(c), c.truth, c.status)
+        except SafetyStopError as err:
+            return str(err), True, mismatches, lost
+        if j + 1 < len(cycles) and currents != cycles[j + 1].currents_a:
+            mismatches += 1
+    return reason, stopped, mismatches, lost
 
 
 class _AnswersView:
@@ -395,13 +414,3 @@ class _AnswersView:
     def __init__(self, c: _Cycle) -> None:
         self.arrived, self.fault = c.arrived, c.fault
         self.pos_m, self.vel_mps = c.pos_m, c.vel_mps
-
-
-def _logged_record(path: Path) -> dict[str, Any] | None:
-    if not path.is_file():
-        return None
-    try:
-        value = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as err:
-        raise ReplayError(f"cannot read the result record {path}: {err}") from err
-    return value if isinstance(value, dict) else None

@@ -14,7 +14,6 @@ Y joint stiffnesses from an excitation dwell at the move's start after each retu
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,12 +31,15 @@ from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.machines import open_machine
 from hdrive_hil.loop.record import SIGNALS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
-from hdrive_hil.model.params import HDriveParams, load_params
+from hdrive_hil.loop.settings import file_digest, write_sidecar
+from hdrive_hil.model.numerics import single_threaded_blas
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, HDriveParams, load_params
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.timing import cycle_time_s
 
 __all__ = [
     "MAX_REPEAT",
+    "RunSettings",
     "RunSpec",
     "gentle_move",
     "return_plan",
@@ -57,6 +59,45 @@ _RETURN_J_MPS3 = 100.0
 
 #: ``progress(done, total)``: repetitions done of the total, called between runs.
 Progress = Callable[[int, int], None]
+
+
+class RunSettings:
+    """Each run's settings, written into the log's sidecar before the run's first frame.
+
+    ``base`` holds what the session knows (the files and their digests, the plant); the loop
+    adds its own part (:func:`~hdrive_hil.loop.settings.loop_settings`) through the hook of
+    :meth:`hook`, and ``run`` says which run of the session it is (a repetition of the move,
+    a return move, a joint-excitation dwell).
+    """
+
+    def __init__(self, spec: RunSpec, plant: dict[str, Any]) -> None:
+        params_file = DEFAULT_PARAMS_PATH if spec.params is None else spec.params
+        self.log = spec.log
+        self.base: dict[str, Any] = {
+            "move": {
+                "file": str(spec.move),
+                "digest": file_digest(spec.move),
+                "settle_s": SETTLE_S,
+            },
+            "params_file": {
+                "file": None if spec.params is None else str(spec.params),
+                "digest": file_digest(params_file),
+            },
+            "plant": plant,
+            "repeat": spec.repeat,
+            "learn": spec.learn,
+        }
+        self.current: dict[str, Any] | None = None
+
+    def hook(self, **run: Any) -> Callable[[dict[str, Any]], None]:
+        """The ``on_start`` of one run (``run``: its kind and number)."""
+
+        def on_start(loop: dict[str, Any]) -> None:
+            self.current = {**loop, **self.base, "run": run}
+            if self.log is not None:
+                write_sidecar(self.log, {"settings": self.current})
+
+        return on_start
 
 
 @dataclass(frozen=True)
@@ -139,8 +180,14 @@ def simulate(
         HostLink.open(machine.interface, machine.channel, proto=proto, log_path=spec.log) as link,
     ):
         options = LoopOptions(lockstep=True)
+        settings = RunSettings(
+            spec,
+            {"machine": "mock", "perturb": perturb, "seed": seed, "faults": faults},
+        )
         result = _logged(
-            spec, lambda: _repetitions(spec, link, strategy, plan, params, options, progress)
+            spec,
+            settings,
+            lambda: _repetitions(spec, link, strategy, plan, params, options, settings, progress),
         )
     return result
 
@@ -177,8 +224,11 @@ def run_on_bus(
             link.answer_timeout_s = link.cycle_s
         params, plan, strategy = _prepare(spec, link.cycle_s)
         options = LoopOptions(lockstep=lockstep, realtime_setup=realtime_setup, stop=stop)
+        settings = RunSettings(spec, {"interface": interface, "channel": channel})
         result = _logged(
-            spec, lambda: _repetitions(spec, link, strategy, plan, params, options, progress)
+            spec,
+            settings,
+            lambda: _repetitions(spec, link, strategy, plan, params, options, settings, progress),
         )
     return result
 
@@ -207,6 +257,7 @@ def _repetitions(
     plan: Plan,
     params: HDriveParams,
     options: LoopOptions,
+    settings: RunSettings,
     progress: Progress | None = None,
 ) -> RunResult:
     """Run the move ``spec.repeat`` times (return moves between, learning if asked); the
@@ -214,9 +265,26 @@ def _repetitions(
     run) and, when learning, ``learned`` (the identified values each run was prepared with).
 
     A repetition that does not complete (a safety stop) ends the series: its result is
-    returned.
+    returned.  The identification between runs, like the runs, uses one BLAS thread
+    (:func:`~hdrive_hil.model.numerics.single_threaded_blas`): the learned values must not
+    depend on the process's thread count either.
     """
-    result = run_move(link, strategy, plan, params, options)
+    with single_threaded_blas():
+        return _series(spec, link, strategy, plan, params, options, settings, progress)
+
+
+def _series(
+    spec: RunSpec,
+    link: HostLink,
+    strategy: Strategy,
+    plan: Plan,
+    params: HDriveParams,
+    options: LoopOptions,
+    settings: RunSettings,
+    progress: Progress | None,
+) -> RunResult:
+    hook = settings.hook
+    result = run_move(link, strategy, plan, params, options, hook(kind="move", repetition=1))
     if progress is not None:
         progress(1, spec.repeat)
     if spec.repeat == 1:
@@ -232,21 +300,24 @@ def _repetitions(
             ident = identify([r.rows for r in results], params, link.cycle_s)
             model, values = ident.params, ident.values
             strategy.use_identified_model()
-        homing = run_move(link, strategy, back, model, options)
+        rep = len(results) + 1
+        homing = run_move(link, strategy, back, model, options, hook(kind="return", repetition=rep))
         if not homing.completed:
             result = homing
             result.record["reason"] = f"return move: {homing.record['reason']}"
             break
         if joints is not None:
             # the joint stiffnesses from an excitation dwell at the start (not a repetition)
-            excited = joints.run(link, strategy, model, options)
+            excited = joints.run(
+                link, strategy, model, options, hook(kind="excitation", repetition=rep)
+            )
             if not excited.completed:
                 result = excited
                 result.record["reason"] = f"joint excitation: {excited.record['reason']}"
                 break
             fit = joints.fit(model, link.cycle_s)
             model, values = fit.params, {**(values or {}), **fit.values}
-        result = run_move(link, strategy, plan, model, options)
+        result = run_move(link, strategy, plan, model, options, hook(kind="move", repetition=rep))
         results.append(result)
         learned.append(values)
         if progress is not None:
@@ -258,7 +329,7 @@ def _repetitions(
     return result
 
 
-def _logged(spec: RunSpec, run: Callable[[], RunResult]) -> RunResult:
+def _logged(spec: RunSpec, settings: RunSettings, run: Callable[[], RunResult]) -> RunResult:
     """Run, then write the decoded log and the record beside the raw log, also when the run
     was interrupted (what was recorded is never lost)."""
     try:
@@ -266,18 +337,20 @@ def _logged(spec: RunSpec, run: Callable[[], RunResult]) -> RunResult:
     except RunInterruptedError as err:
         partial = getattr(err, "result", None)
         if spec.log is not None and partial is not None:
-            write_logs(spec.log, partial)
+            write_logs(spec.log, partial, settings.current)
         raise
     if spec.log is not None:
-        write_logs(spec.log, result)
+        write_logs(spec.log, result, settings.current)
     return result
 
 
-def write_logs(log: Path, result: RunResult) -> tuple[Path, Path]:
+def write_logs(
+    log: Path, result: RunResult, settings: dict[str, Any] | None = None
+) -> tuple[Path, Path]:
     """Write the decoded signal log (CSV with a units row) and the JSON result record beside
-    the raw frame log ``log``; return their paths."""
+    the raw frame log ``log`` (with ``settings``, the last run's, under ``"settings"``: what
+    ``replay`` needs); return their paths."""
     signals = log.with_name(log.stem + ".signals.csv")
-    record = log.with_name(log.stem + ".json")
     rows: RunRecord = result.rows
     with signals.open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
@@ -285,5 +358,7 @@ def write_logs(log: Path, result: RunResult) -> tuple[Path, Path]:
         w.writerow([unit for _, unit in SIGNALS])
         for row in rows.table():
             w.writerow([f"{v:.9g}" for v in row])
-    record.write_text(json.dumps(result.record, indent=2) + "\n", encoding="utf-8")
-    return signals, record
+    sidecar = dict(result.record)
+    if settings is not None:
+        sidecar["settings"] = settings
+    return signals, write_sidecar(log, sidecar)

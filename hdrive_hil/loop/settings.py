@@ -39,7 +39,8 @@ __all__ = [
     "write_sidecar",
 ]
 
-#: Version of the result record and the settings record; a reader refuses other versions.
+#: Version of the settings record (the result record's is ``RECORD_SCHEMA``): a reader
+#: refuses other versions.
 SCHEMA_VERSION = 1
 
 

@@ -172,7 +172,7 @@ class Harness:
         """
         from hdrive_hil.control.moves import load_move
         from hdrive_hil.control.strategies import make_strategy
-        from hdrive_hil.loop.session import write_logs
+        from hdrive_hil.loop.session import RunSettings, RunSpec, write_logs
         from hdrive_hil.model.params import load_params
 
         if self.link is None:
@@ -190,9 +190,12 @@ class Harness:
         if log is None:
             result = run_move(self.link, make_strategy(strategy), plan, machine, options)
         else:
+            spec = RunSpec(path, strategy, param_path, Path(log))
+            settings = RunSettings(spec, {"interface": self.interface, "channel": self.channel})
+            on_start = settings.hook(kind="move", repetition=1)
             with HostLink.open(self.interface, self.channel, fd=self.fd, log_path=log) as own:
-                result = run_move(own, make_strategy(strategy), plan, machine, options)
-            write_logs(Path(log), result)
+                result = run_move(own, make_strategy(strategy), plan, machine, options, on_start)
+            write_logs(Path(log), result, settings.current)
         hil = HilResult(result.record, result.rows)
         self.runs.append(hil)
         return hil

@@ -1,6 +1,7 @@
-"""``replay`` rebuilds the result record from the raw frames alone (plus the plan), for every
-log format, over the in-process bus and over the loopback emulation against the mock
-process; ``plot`` draws a run; the logs open in cantools and python-can."""
+"""``replay`` reruns a run's cycles on its raw frames with the settings written before its
+first frame, for every log format, over the in-process bus and over the loopback emulation
+against the mock process, and for a run killed half-way; it refuses a log without settings;
+``plot`` draws a run; the logs open in cantools and python-can."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from click.testing import CliRunner
 from hdrive_hil.cli.plot import plot
 from hdrive_hil.cli.replay import replay as replay_cmd
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR
-from hdrive_hil.loop.replay import FRAME_FIELDS, SIGNALS_REL_TOL, ReplayError, replay
+from hdrive_hil.loop.replay import FRAME_FIELDS, ReplayError, replay
 from hdrive_hil.loop.session import RunSpec, run_on_bus, simulate
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,18 +35,90 @@ def test_replay_of_a_simulated_run_equals_its_record(tmp_path: Path, suffix: str
     log = tmp_path / f"run{suffix}"
     result = simulate(RunSpec(MOVE, "independent", log=log))
     assert result.completed
-    again = replay(log, move=MOVE)
-    # exact: the same decoded floats go through the same result_record
+    again = replay(log)
+    # exact: the same decoded answers go through the same cycle step and result_record
     assert _frame_fields(again.record) == _frame_fields(result.record)
-    assert again.record["strategy"] == "independent"  # from run.json beside the log
-    assert again.record["peak_yaw_est_rad"] is None  # not on the bus
+    assert again.record["strategy"] == "independent"  # from the settings beside the log
+    assert again.setpoint_mismatches == 0  # every rerun current is the one the log carries
     assert again.differences() == {}
     assert again.record["peak_yaw_rad"] > 5e-5  # independent yaws: a real number, not 0
-    # without the move: the signal log's 9-digit reference, within SIGNALS_REL_TOL
-    approx = replay(log)
-    rms, rms0 = approx.record["rms_tracking_error_m"], result.record["rms_tracking_error_m"]
-    assert rms == pytest.approx(rms0, rel=SIGNALS_REL_TOL)
-    assert approx.differences() == {}
+
+
+@pytest.mark.parametrize("strategy", ["independent", "master-slave", "cross-coupled",
+                                      "decoupled", "observer"])  # fmt: skip
+def test_simulate_and_replay_give_equal_records(tmp_path: Path, strategy: str) -> None:
+    """Every strategy: the replayed record is the run's, the observer's estimate included
+    (the strategy is rerun on the logged answers), on a perturbed plant."""
+    log = tmp_path / "s.blf"
+    result = simulate(RunSpec(MOVE, strategy, log=log), perturb=0.1, seed=3)
+    again = replay(log)
+    timing = {"missed_deadlines", "lateness_us", "compute_us"}
+    assert {k: v for k, v in again.record.items() if k not in timing} == {
+        k: v for k, v in result.record.items() if k not in timing
+    }
+    assert again.setpoint_mismatches == 0
+    if strategy == "observer":
+        assert again.record["peak_yaw_est_rad"] > 0
+
+
+def test_replay_detects_a_log_that_is_not_its_settings_run(tmp_path: Path) -> None:
+    """Settings that name another strategy than the one that ran: the rerun currents differ
+    from the logged Setpoints, and the CLI says so with exit 1."""
+    log = tmp_path / "w.blf"
+    simulate(RunSpec(MOVE, "independent", log=log))
+    side = tmp_path / "w.json"
+    record = json.loads(side.read_text())
+    record["settings"]["strategy"] = "cross-coupled"
+    side.write_text(json.dumps(record))
+    again = replay(log)
+    assert again.setpoint_mismatches > 100
+    assert "setpoints" in again.differences()
+    res = CliRunner().invoke(replay_cmd, [str(log)])
+    assert res.exit_code == 1 and "setpoints" in res.output
+
+
+def test_replay_refuses_a_log_without_settings(tmp_path: Path) -> None:
+    log = tmp_path / "n.blf"
+    simulate(RunSpec(MOVE, "independent", log=log))
+    (tmp_path / "n.json").unlink()
+    with pytest.raises(ReplayError, match="settings"):
+        replay(log)
+    res = CliRunner().invoke(replay_cmd, [str(log)])
+    assert res.exit_code == 2
+    assert res.output.count("\n") == 1 and "settings" in res.output
+    side = tmp_path / "n.json"
+    side.write_text(json.dumps({"completed": True}))  # a record of an older hdrive-hil
+    with pytest.raises(ReplayError, match="no run settings"):
+        replay(log)
+
+
+def test_a_run_killed_half_way_replays_from_its_settings(tmp_path: Path) -> None:
+    """SIGKILL of a simulate half-way through the move: the sidecar holds the settings
+    written before the first frame (no result record), and the frames logged so far replay
+    with the rerun strategy sending exactly the logged currents."""
+    log = tmp_path / "k.log"  # candump's text format: written line by line
+    code = (
+        "import sys; from pathlib import Path\n"
+        "from hdrive_hil.loop.session import RunSpec, simulate\n"
+        f"simulate(RunSpec(Path({str(MOVE)!r}), 'observer', log=Path({str(log)!r})))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO)
+    try:
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            if log.is_file() and log.stat().st_size > 450_000:  # about half-way through the move
+                break
+            time.sleep(0.05)
+        proc.kill()
+    finally:
+        proc.wait(timeout=10)
+    side = json.loads((tmp_path / "k.json").read_text())
+    assert "settings" in side and "completed" not in side
+    again = replay(log)
+    assert again.logged is None
+    assert again.setpoint_mismatches == 0
+    assert 0 < again.record["cycles"] < side["settings"]["plan"]["cycles"]
+    assert again.record["completed"] is False
 
 
 def test_replay_reproduces_a_safety_stop(tmp_path: Path) -> None:
@@ -53,7 +126,7 @@ def test_replay_reproduces_a_safety_stop(tmp_path: Path) -> None:
     result = simulate(RunSpec(MOVE, "observer", log=log),
                       faults="encoder-jump:axis=Y1,um=40000,t=0.5")  # fmt: skip
     assert not result.completed and "SKEW" in result.record["reason"].upper()
-    again = replay(log, move=MOVE)
+    again = replay(log)
     assert again.record["completed"] is False
     assert again.record["reason"] == result.record["reason"]
     assert _frame_fields(again.record) == _frame_fields(result.record)

@@ -98,7 +98,9 @@ def test_skew_trip_ends_in_a_safe_stop(tmp_path: Path) -> None:
     assert at - 100 < rec["cycles"] < at + 100  # type: ignore[operator]
     _assert_safe_stopped(log)
     saved = json.loads(log.with_name("skew.json").read_text())
+    settings = saved.pop("settings")  # the sidecar: the record and the run's settings
     assert saved == rec
+    assert settings["strategy"] == "independent" and settings["plant"]["faults"]
 
 
 def test_drive_fault_ends_in_a_safe_stop(tmp_path: Path) -> None:
