@@ -50,7 +50,7 @@ from scipy import signal
 
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.errors import ControlError
-from hdrive_hil.model import _equations as eq
+from hdrive_hil.model import equations as eq
 from hdrive_hil.model.dynamics import friction_force
 from hdrive_hil.model.params import HDriveParams, MotorParams
 

@@ -47,7 +47,7 @@ from scipy import linalg, signal
 from hdrive_hil.control.strategies import CURRENT_LOOP_HZ
 from hdrive_hil.errors import ControlError
 from hdrive_hil.loop.record import RunRecord
-from hdrive_hil.model import _equations as eq
+from hdrive_hil.model import equations as eq
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
 __all__ = ["PARAMETERS", "Identification", "identify"]

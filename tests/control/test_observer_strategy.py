@@ -15,7 +15,7 @@ from hdrive_hil.control.strategies import STRATEGIES, make_strategy
 from hdrive_hil.errors import ControlError
 from hdrive_hil.loop import session
 from hdrive_hil.loop.session import RunSpec, simulate
-from hdrive_hil.model import _equations as eq
+from hdrive_hil.model import equations as eq
 from hdrive_hil.model import load_params
 from hdrive_hil.model.dynamics import friction_force, motor_force
 
