@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from hdrive_hil.errors import HdriveError
-from hdrive_hil.loop.plotting import _pyplot  # matplotlib on Agg, lazily
+from hdrive_hil.plotting import pyplot
 
 __all__ = ["plot_peak_yaw"]
 
@@ -20,7 +20,7 @@ def plot_peak_yaw(
 ) -> Path:
     """Box plots of the peak beam yaw (urad, log scale) per strategy, one panel per move,
     every run a dot beside its box (the outliers are the point of a robustness sweep)."""
-    plt = _pyplot()
+    plt = pyplot()
     moves = list(dict.fromkeys(r["move"] for r in rows))
     strategies = list(dict.fromkeys(r["strategy"] for r in rows))
     if not moves:

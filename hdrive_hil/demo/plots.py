@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hdrive_hil.loop.plotting import _pyplot
+from hdrive_hil.plotting import pyplot
 
 if TYPE_CHECKING:
     from hdrive_hil.demo.run import DemoRun
@@ -30,7 +30,7 @@ def plot_move(move: str, runs: Sequence[DemoRun], path: Path) -> Path:
        the estimate, so the estimate's error is visible at its own scale;
     5. the commanded currents.
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(5, 1, figsize=(9, 12), sharex=True)
     for i, run in enumerate(runs):
         rows = run.result.rows

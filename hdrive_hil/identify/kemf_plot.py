@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hdrive_hil.identify.kemf import KemfError
+from hdrive_hil.plotting import pyplot
 
 if TYPE_CHECKING:
     from hdrive_hil.identify.kemf import KemfResult
@@ -35,13 +36,7 @@ def plot_kemf(result: KemfResult, path: str | Path, title: str = "") -> None:
     OSError
         The file cannot be written.
     """
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as err:
-        raise KemfError("--plot needs matplotlib: pip install 'hdrive-hil[plot]'") from err
+    plt = pyplot(KemfError, "--plot")
     fit = result.fit
     step = max(1, len(fit.pos_m) // _MAX_POINTS)
     x_mm = fit.pos_m[::step] * 1e3

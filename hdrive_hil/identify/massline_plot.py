@@ -6,23 +6,12 @@ matplotlib is imported lazily (the ``plot`` extra); nothing else in the identifi
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from hdrive_hil.identify.jog import JogResult
 from hdrive_hil.identify.massline import IdentifyError, accelerance
-
-
-def _pyplot() -> Any:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise IdentifyError("plotting needs matplotlib: pip install 'hdrive-hil[plot]'") from err
-    return plt
+from hdrive_hil.plotting import pyplot
 
 
 def plot_identification(res: JogResult, path: str | Path) -> Path:
@@ -36,7 +25,7 @@ def plot_identification(res: JogResult, path: str | Path) -> Path:
     """
     if res.frf is None or res.fit is None:
         raise IdentifyError("identify: the jog did not complete, there is no FRF to plot")
-    plt = _pyplot()
+    plt = pyplot(IdentifyError)
     frf, fit = res.frf, res.fit
     dt = res.jog.plan.dt_s
     show = frf.freqs_hz <= 0.4 / dt  # the ZOH reference vanishes at Nyquist

@@ -6,31 +6,19 @@ Nothing else in :mod:`hdrive_hil.loop` imports matplotlib; these functions write
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.compare import Comparison
+from hdrive_hil.plotting import pyplot
 
 __all__ = ["plot_comparison"]
-
-
-def _pyplot() -> Any:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise HdriveError("plotting needs matplotlib: pip install 'hdrive-hil[plot]'") from err
-    return plt
 
 
 def plot_comparison(comparison: Comparison, path: str | Path) -> Path:
     """True beam yaw against time per strategy, one panel per move; where a strategy
     estimates the yaw (the observer), its estimate dashed beside the truth."""
-    plt = _pyplot()
+    plt = pyplot()
     moves = list(dict.fromkeys(move for move, _ in comparison.results))
     fig, axes = plt.subplots(len(moves), 1, figsize=(9, 2.6 * len(moves)), squeeze=False)
     for ax, move in zip(axes[:, 0], moves, strict=True):

@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from hdrive_hil.errors import HdriveError
-from hdrive_hil.loop.plotting import _pyplot
 from hdrive_hil.loop.record import SIGNALS
 from hdrive_hil.loop.replay import Signals, read_signals, replay
+from hdrive_hil.plotting import pyplot
 
 __all__ = ["load_run_signals", "plot_run"]
 
@@ -75,7 +75,7 @@ def plot_run(log: str | Path, out: str | Path | None = None, *, title: str | Non
     path = Path(log)
     stem = path.name[: -len(".signals.csv")] if path.name.endswith(".signals.csv") else path.stem
     target = Path(out) if out is not None else path.with_name(stem + ".png")
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(4, 1, figsize=(9, 9.5), sharex=True)
     t = c["t"]
     _positions(axes[0], t, c)

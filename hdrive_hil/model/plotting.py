@@ -14,17 +14,7 @@ import numpy as np
 from hdrive_hil.errors import ModelError
 from hdrive_hil.model.frf import FrfReport, mode_participation, model_frf
 from hdrive_hil.model.params import HDriveParams
-
-
-def _pyplot() -> Any:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ModelError("plotting needs matplotlib: pip install 'hdrive-hil[plot]'") from err
-    return plt
+from hdrive_hil.plotting import pyplot
 
 
 def _accel_db(f: Any, g: Any) -> Any:
@@ -36,7 +26,7 @@ def plot_frf(report: FrfReport, path: str | Path) -> Path:
 
     The flat low-frequency part is the mass line ``a = K/m``; peaks are the resonances.
     """
-    plt = _pyplot()
+    plt = pyplot(ModelError)
     fig, axes = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     for ax, ch, title in (
         (axes[0], "x", "X: i_x -> x"),
@@ -66,7 +56,7 @@ def plot_second_peak(params: HDriveParams, positions_m: Sequence[float], path: s
     Left: accelerance of the Y common-mode channel; right: peak accelerance of each mode alone
     (``w_n |r| / zeta``) against the X position.
     """
-    plt = _pyplot()
+    plt = pyplot(ModelError)
     rep = model_frf(params, positions_m)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.8))
     for p in rep.points:
@@ -103,7 +93,7 @@ def plot_thesis_cases(params: HDriveParams, path: str | Path, duration_s: float 
     """The thesis's three input cases: implicit vs fixed-step Y1, Y2 and yaw."""
     from hdrive_hil.model.integrate import FixedStepPlant, simulate, thesis_cases
 
-    plt = _pyplot()
+    plt = pyplot(ModelError)
     cases = thesis_cases(params, duration_s)
     fig, axes = plt.subplots(len(cases), 2, figsize=(11, 8))
     for row, c in zip(axes, cases, strict=True):
