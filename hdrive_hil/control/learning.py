@@ -38,7 +38,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,11 +46,10 @@ from scipy import linalg, signal
 
 from hdrive_hil.control.strategies import CURRENT_LOOP_HZ
 from hdrive_hil.errors import ControlError
-from hdrive_hil.loop.record import RunRecord
 from hdrive_hil.model import equations as eq
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
-__all__ = ["PARAMETERS", "Identification", "identify"]
+__all__ = ["PARAMETERS", "Identification", "RecordedRun", "identify"]
 
 FloatArray = NDArray[np.float64]
 
@@ -73,6 +72,30 @@ _EDGE = 20
 #: from independent's runs drifts there (y_x50, perturb 0.1 seed 1: m_x 7.7, 6.6, 1.6, then
 #: -28 kg by the fourth identification); the observer's stay within a few % of the truth.
 BOUND_SD = 5.0
+
+
+class RecordedRun(Protocol):
+    """What the fit reads of one recorded run (the loop's run record has these attributes).
+
+    Learning sits below the loop that records the runs, so it names only the arrays it needs
+    instead of the loop's record type.
+
+    Attributes
+    ----------
+    n : int
+        Cycles recorded.
+    pos_m : ndarray, shape (>= n, 3)
+        Encoder position per cycle and axis (bus order Y1, Y2, X).
+    current_a : ndarray, shape (>= n, 3)
+        Setpoint current sent in each cycle.
+    arrived : ndarray of bool, shape (>= n, 3)
+        The axis's answer arrived in time (otherwise ``pos_m`` holds a prediction).
+    """
+
+    n: int
+    pos_m: FloatArray
+    current_a: FloatArray
+    arrived: NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -143,7 +166,7 @@ def _ripple(pos: FloatArray, m: MotorParams) -> FloatArray:
     return np.asarray(1.0 + m.ripple_6th * np.cos(6.0 * (th + m.phase_offset_rad)))
 
 
-def _run_equations(rows: RunRecord, p: HDriveParams, dt: float) -> tuple[FloatArray, FloatArray]:
+def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[FloatArray, FloatArray]:
     """Regressor matrix and target of one run: rows Y1 eqs, Y2 eqs, X eqs (each n)."""
     n = rows.n
     ok = rows.arrived[:n].all(axis=1)
@@ -212,13 +235,13 @@ def _run_equations(rows: RunRecord, p: HDriveParams, dt: float) -> tuple[FloatAr
 
 
 def identify(
-    runs: Sequence[RunRecord], params: HDriveParams, dt_s: float, *, rcond: float = 1e-2
+    runs: Sequence[RecordedRun], params: HDriveParams, dt_s: float, *, rcond: float = 1e-2
 ) -> Identification:
     """Fit the parameters of :data:`PARAMETERS` to recorded runs (see the module docstring).
 
     Parameters
     ----------
-    runs : sequence of RunRecord
+    runs : sequence of RecordedRun
         Recorded runs on the same machine (any moves; more runs, more data).
     params : HDriveParams
         The nominal model: the prior's mean and every parameter that is not identified.
