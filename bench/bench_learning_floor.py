@@ -37,7 +37,7 @@ import numpy as np
 from hdrive_hil.control.joint_ident import KEYS, JointFit
 from hdrive_hil.control.learning import identify
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
-from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.machines import open_machine

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.link import HostLink
 from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move

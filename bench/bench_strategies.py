@@ -22,7 +22,8 @@ import numpy as np
 
 from hdrive_hil.control.moves import standard_moves
 from hdrive_hil.control.offline import closed_loop
-from hdrive_hil.control.strategies import STRATEGIES, Measurement, make_strategy
+from hdrive_hil.control.registry import STRATEGIES, make_strategy
+from hdrive_hil.control.strategies import Measurement
 from hdrive_hil.model import load_params
 
 DT_S = 1e-3

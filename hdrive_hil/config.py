@@ -197,7 +197,7 @@ def _interface(value: Any) -> str:
 
 
 def _strategy(value: Any) -> str:
-    from hdrive_hil.control.strategies import STRATEGIES
+    from hdrive_hil.control.registry import STRATEGIES
 
     name = _text(value)
     if name not in STRATEGIES:

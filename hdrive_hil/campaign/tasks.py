@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from hdrive_hil.control.moves import load_move
-from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.session import RunSpec, simulate
 from hdrive_hil.model.params import load_params

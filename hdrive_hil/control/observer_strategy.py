@@ -49,7 +49,6 @@ from hdrive_hil.control.strategies import (
     Measurement,
     Strategy,
     _clamp,
-    _register,
 )
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, retune_axis
@@ -70,7 +69,6 @@ def _filtered(values: list[float], tuning: AxisTuning) -> list[float]:
     return [filt.update(v) for v in values]
 
 
-@_register
 class ObserverStrategy(Strategy):
     """Anti-tilt feedforward from the model, skew axis, yaw damping, disturbance feedforward
     (see the module docstring).

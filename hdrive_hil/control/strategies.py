@@ -3,7 +3,7 @@
 The interface every strategy implements (the loop, ``simulate`` and the offline check use
 nothing else)::
 
-    s = make_strategy("independent")
+    s = make_strategy("independent")    # hdrive_hil.control.registry: every strategy by name
     s.prepare(plan, params, dt_s)       # before the move: tuning, references, feedforward
     s.reset()                           # back to the state at the start of the plan
     i_y1_a, i_y2_a, i_x_a = s.update(k, meas)    # every cycle k = 0, 1, ...
@@ -41,8 +41,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
-from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -55,10 +53,12 @@ from hdrive_hil.model.params import HDriveParams
 
 __all__ = [
     "CURRENT_LOOP_HZ",
-    "STRATEGIES",
+    "CrossCoupled",
+    "Decoupled",
+    "Independent",
+    "MasterSlave",
     "Measurement",
     "Strategy",
-    "make_strategy",
 ]
 
 #: Bandwidth of the drives' current loop the default feedforward lead accounts for.
@@ -168,19 +168,10 @@ class Strategy(ABC):
         return k if k < n else n - 1
 
 
-_REGISTRY: dict[str, type[Strategy]] = {}
-
-
-def _register(cls: type[Strategy]) -> type[Strategy]:
-    _REGISTRY[cls.name] = cls
-    return cls
-
-
 def _clamp(v: float, lim: float) -> float:
     return lim if v > lim else -lim if v < -lim else v
 
 
-@_register
 class Independent(Strategy):
     """One PID per motor (the industrial default)."""
 
@@ -211,7 +202,6 @@ class Independent(Strategy):
         return (i1, i2, ix)
 
 
-@_register
 class MasterSlave(Independent):
     """Y1 follows the plan, Y2 follows Y1's measured position.
 
@@ -265,7 +255,6 @@ class MasterSlave(Independent):
         return (i1, i2, ix)
 
 
-@_register
 class CrossCoupled(Independent):
     """Independent loops plus a skew loop feeding both Y motors with opposite signs.
 
@@ -318,7 +307,6 @@ class CrossCoupled(Independent):
         return (_clamp(i1 - us, lim), _clamp(i2 + us, lim), ix)
 
 
-@_register
 class Decoupled(Strategy):
     """Mean position and skew (yaw times d) as two axes (Aerotech-style), plus X.
 
@@ -387,24 +375,11 @@ class Decoupled(Strategy):
         return (_clamp(uc - ud, lim), _clamp(uc + ud, lim), ix)
 
 
-#: Every strategy by name (read-only view; the observer strategy joins it in the next issue).
-STRATEGIES: Mapping[str, type[Strategy]] = MappingProxyType(_REGISTRY)
+def __getattr__(name: str) -> Any:
+    """``STRATEGIES`` and ``make_strategy`` for code that imports them from here: they live in
+    :mod:`hdrive_hil.control.registry`, which imports this module (looked up on first use)."""
+    if name in ("STRATEGIES", "make_strategy"):
+        from hdrive_hil.control import registry
 
-
-def make_strategy(name: str, **options: Any) -> Strategy:
-    """A new strategy by name (``options`` go to its constructor).
-
-    Raises
-    ------
-    ControlError
-        Unknown name (the message lists the known ones).
-    """
-    cls = _REGISTRY.get(name)
-    if cls is None:
-        raise ControlError(f"unknown strategy {name!r}; choose from {', '.join(sorted(_REGISTRY))}")
-    return cls(**options)
-
-
-# The observer strategy lives in its own module (it needs the anti-tilt inverse dynamics);
-# importing it here registers it, so every user of the registry sees it.
-from hdrive_hil.control import observer_strategy as _observer_strategy  # noqa: E402, F401
+        return getattr(registry, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from hdrive_hil.control.moves import load_move
-from hdrive_hil.control.strategies import STRATEGIES, make_strategy
+from hdrive_hil.control.registry import STRATEGIES, make_strategy
 from hdrive_hil.loop.runner import RunResult
 from hdrive_hil.loop.session import RunSpec, simulate
 from hdrive_hil.model.params import load_params

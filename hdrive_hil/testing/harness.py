@@ -171,7 +171,7 @@ class Harness:
             Bad move or strategy, the drives do not answer or cannot be enabled.
         """
         from hdrive_hil.control.moves import load_move
-        from hdrive_hil.control.strategies import make_strategy
+        from hdrive_hil.control.registry import make_strategy
         from hdrive_hil.loop.session import write_logs
         from hdrive_hil.model.params import load_params
 
@@ -202,7 +202,7 @@ class Harness:
         elsewhere (the previous test's move ended there).  Nothing happens when the drives do
         not answer or the Y carriages disagree by more than the start tolerance: the run
         itself then says why it cannot start."""
-        from hdrive_hil.control.strategies import make_strategy
+        from hdrive_hil.control.registry import make_strategy
         from hdrive_hil.link.builders import ZERO_CURRENTS
 
         link = self.link

@@ -11,7 +11,7 @@ import pytest
 
 from hdrive_hil.control.antitilt import antitilt_feedforward
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
-from hdrive_hil.control.strategies import STRATEGIES, make_strategy
+from hdrive_hil.control.registry import STRATEGIES, make_strategy
 from hdrive_hil.errors import ControlError
 from hdrive_hil.loop import session
 from hdrive_hil.loop.session import RunSpec, simulate

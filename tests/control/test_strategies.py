@@ -12,7 +12,8 @@ import pytest
 from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move, standard_moves
 from hdrive_hil.control.offline import OfflineResult, closed_loop
-from hdrive_hil.control.strategies import STRATEGIES, Measurement, make_strategy
+from hdrive_hil.control.registry import STRATEGIES, make_strategy
+from hdrive_hil.control.strategies import Measurement
 from hdrive_hil.control.tuning import structural_resonances, tune, tune_axis
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import load_params

@@ -26,7 +26,7 @@ from hdrive_hil.control.joint_ident import (
     model_plant,
 )
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
-from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.machines import open_machine

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from hdrive_hil.cli import cli
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
 from hdrive_hil.control.offline import closed_loop
-from hdrive_hil.control.strategies import make_strategy
+from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.loop.record import RESULT_KEYS
 from hdrive_hil.loop.runner import HOLD_CYCLES
 from hdrive_hil.loop.session import SETTLE_S, RunSpec, simulate

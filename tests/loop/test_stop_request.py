@@ -12,7 +12,8 @@ import can
 import pytest
 
 from hdrive_hil.control.moves import load_move
-from hdrive_hil.control.strategies import Measurement, make_strategy
+from hdrive_hil.control.registry import make_strategy
+from hdrive_hil.control.strategies import Measurement
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.interrupt import StopRequest, stop_on_signals
 from hdrive_hil.loop.machines import open_machine
