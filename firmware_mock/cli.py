@@ -22,6 +22,7 @@ from hdrive_hil.cli._common import (
     example,
     user_errors,
 )
+from hdrive_hil.model.params import nominal_params
 
 __all__ = ["mock"]
 
@@ -85,9 +86,9 @@ DEFAULT_RT_SPIN_US = 300.0
 @click.option(
     "--watchdog-ms",
     type=FiniteFloat(min=0),
-    default=5.0,
+    default=nominal_params().drive.watchdog_s * 1e3,
     show_default=True,
-    help="Setpoint watchdog time in ms (wall clock; 0 disables it).",
+    help="Setpoint watchdog time in ms (wall clock; 0 disables it; default: the drives').",
 )
 @click.option(
     "--log",

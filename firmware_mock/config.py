@@ -7,11 +7,12 @@ DBC edit changes the mock's rates with it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hdrive_hil.errors import HdriveError
+from hdrive_hil.model.params import nominal_params
 from hdrive_hil.protocol.dbc import DRIVES
 from hdrive_hil.protocol.timing import cycle_time_s
 
@@ -72,11 +73,13 @@ class MockConfig:
     seed: int = 0
     plant_params: Path | None = None
     faults: str = ""
-    watchdog_s: float = 0.005
+    watchdog_s: float = field(default_factory=lambda: nominal_params().drive.watchdog_s)
     log_path: Path | None = None
     duration_s: float | None = None
     plant_dt_s: float = 1e-4
-    current_bandwidth_hz: float = 1500.0
+    current_bandwidth_hz: float = field(
+        default_factory=lambda: nominal_params().drive.current_bandwidth_hz
+    )
     dc_bus_v: float = 48.0
     temperature_degc: float = 35.0
 

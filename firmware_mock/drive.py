@@ -52,24 +52,17 @@ from hdrive_hil.protocol.enums import Control, DriveState, FaultCode
 __all__ = ["Drive", "DriveConfig", "skew_exceeded"]
 
 
-@dataclass(frozen=True)
-class DriveConfig:
-    """Fixed properties of one drive.
+@dataclass(frozen=True, kw_only=True)
+class DriveConfig(DriveLimits):
+    """Fixed properties of one drive: the emulation's :class:`DriveLimits` (current limit,
+    travel, current-loop step and bandwidth, encoder resolution) and the firmware's own.
 
     Attributes
     ----------
     name : str
         ``Y1``, ``Y2`` or ``X``.
-    current_limit_a : float
-        Peak phase current limit (drive-side saturation).
-    travel_min_m, travel_max_m : float
-        Travel range of the encoder position.
     k_f_n_per_a : float
         Thrust constant the firmware assumes (for the quick-stop braking current).
-    dt_s : float
-        Step of the current loop (the plant step).
-    bandwidth_hz : float
-        Current-loop bandwidth.
     overtravel_m : float
         Distance beyond a travel limit at which the drive faults (TRAVEL_LIMIT).
     quick_stop_damping_ns_per_m : float
@@ -78,33 +71,14 @@ class DriveConfig:
         Speed below which the quick stop is complete.
     quick_stop_timeout_s : float
         The quick stop completes after this time at the latest.
-    encoder_resolution_m : float
-        Encoder quantisation.
     """
 
     name: str
-    current_limit_a: float
-    travel_min_m: float
-    travel_max_m: float
     k_f_n_per_a: float
-    dt_s: float = 1e-4
-    bandwidth_hz: float = 1500.0
     overtravel_m: float = 0.005
     quick_stop_damping_ns_per_m: float = 800.0
     quick_stop_still_mps: float = 0.002
     quick_stop_timeout_s: float = 0.5
-    encoder_resolution_m: float = 1e-6
-
-    def limits(self) -> DriveLimits:
-        """The emulation's part of the configuration."""
-        return DriveLimits(
-            current_limit_a=self.current_limit_a,
-            travel_min_m=self.travel_min_m,
-            travel_max_m=self.travel_max_m,
-            dt_s=self.dt_s,
-            bandwidth_hz=self.bandwidth_hz,
-            encoder_resolution_m=self.encoder_resolution_m,
-        )
 
 
 _POWERED = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
@@ -163,7 +137,7 @@ class Drive:
         self.state = DriveState.NOT_READY_TO_SWITCH_ON
         self.fault_code = FaultCode.NONE
         self.setpoint_a = 0.0
-        self.emulation = DriveEmulation(config.limits())
+        self.emulation = DriveEmulation(config)
         self.saturated = False
         self.limit_active = False
         self.skew_warning = False

@@ -45,8 +45,6 @@ import numpy as np
 
 from hdrive_hil.control.learning import BOUND_SD
 from hdrive_hil.control.strategies import (
-    CURRENT_LOOP_HZ,
-    CURRENT_STEP_A,
     Currents,
     Measurement,
     Strategy,
@@ -56,6 +54,7 @@ from hdrive_hil.control.tuning import MachineTuning
 from hdrive_hil.model.dynamics import FloatArray
 from hdrive_hil.model.linear import ComplexArray, linearize
 from hdrive_hil.model.params import HDriveParams
+from hdrive_hil.protocol.scales import current_step_a
 
 __all__ = [
     "BOUND_SD",
@@ -116,7 +115,8 @@ def excitation_noise(config: ExcitationConfig, dt_s: float) -> FloatArray:
     band = sosfiltfilt(sos, raw, axis=0)[200:-200]
     band *= config.rms_a / np.std(band, axis=0)
     lim = 3.0 * config.rms_a
-    out = np.round(np.clip(band, -lim, lim) / CURRENT_STEP_A) * CURRENT_STEP_A
+    step_a = current_step_a()
+    out = np.round(np.clip(band, -lim, lim) / step_a) * step_a
     return np.asarray(out, dtype=np.float64)
 
 
@@ -295,10 +295,11 @@ def model_plant(
     """The model's 2x2 FRF Y currents -> Y encoders as the record sees it, shape (n_f, 2, 2).
 
     The plant linearised at ``x_m`` without friction, plus a viscous damping per carriage,
-    the drives' first-order current loop (:data:`CURRENT_LOOP_HZ`) in series, discretised with
-    the setpoint held over the cycle (zero-order hold) and sampled at the cycle's end, which is
-    how row ``k``'s current reaches row ``k``'s encoders (checked on the nominal plant: the
-    phase agrees within 0.2 rad up to 380 Hz, one more cycle of delay is 1.3 rad off).
+    the drives' first-order current loop (``params.drive.current_bandwidth_hz``) in series,
+    discretised with the setpoint held over the cycle (zero-order hold) and sampled at the
+    cycle's end, which is how row ``k``'s current reaches row ``k``'s encoders (checked on the
+    nominal plant: the phase agrees within 0.2 rad up to 380 Hz, one more cycle of delay is
+    1.3 rad off).
     """
     from scipy.linalg import expm
 
@@ -308,7 +309,7 @@ def model_plant(
     for k, axis in enumerate(("y1", "y2")):
         f_mat[6:, 6 + k] -= g[6:, k] / params.motor(axis).k_f_n_per_a * float(damping_ns_per_m[k])
     n = f_mat.shape[0]
-    wc = 2.0 * math.pi * CURRENT_LOOP_HZ
+    wc = 2.0 * math.pi * params.drive.current_bandwidth_hz
     aug = np.zeros((n + 4, n + 4))
     aug[:n, :n] = f_mat * dt_s
     aug[:n, n : n + 2] = g * dt_s

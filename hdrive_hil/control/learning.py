@@ -44,7 +44,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
-from hdrive_hil.control.strategies import CURRENT_LOOP_HZ
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
 from hdrive_hil.model.params import HDriveParams, MotorParams
@@ -147,10 +146,10 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
     return np.array(mean), np.array(sd)
 
 
-def _applied_current(cmd: FloatArray, dt: float) -> FloatArray:
+def _applied_current(cmd: FloatArray, dt: float, bandwidth_hz: float) -> FloatArray:
     """Mean current of each cycle interval ``[T_j, T_j+1]`` (setpoint ``cmd[j]`` through the
     first-order current loop, from rest)."""
-    w = 2.0 * math.pi * CURRENT_LOOP_HZ * dt
+    w = 2.0 * math.pi * bandwidth_hz * dt
     decay = math.exp(-w)
     gain = (1.0 - decay) / w
     out = np.empty_like(cmd)
@@ -176,7 +175,7 @@ def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[Float
         if n < 2 * _EDGE + 10:
             raise ControlError(f"learning: a run of {n} complete cycles is too short to learn from")
     pos = rows.pos_m[:n]
-    ibar = _applied_current(rows.current_a[:n], dt)
+    ibar = _applied_current(rows.current_a[:n], dt, p.drive.current_bandwidth_hz)
     # samples s = 1 .. n-2: centred accelerations and the current over [T_s-1, T_s+1]
     acc = (pos[2:] - 2.0 * pos[1:-1] + pos[:-2]) / dt**2
     vel = (pos[2:] - pos[:-2]) / (2.0 * dt)

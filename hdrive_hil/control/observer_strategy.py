@@ -44,7 +44,6 @@ from hdrive_hil.control.antitilt import Feedforward, antitilt_feedforward
 from hdrive_hil.control.axis import AxisController, AxisTuning
 from hdrive_hil.control.filters import Biquad, first_order_lowpass
 from hdrive_hil.control.strategies import (
-    CURRENT_LOOP_HZ,
     Currents,
     Measurement,
     Strategy,
@@ -56,10 +55,7 @@ from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.observer import Observer
 
-__all__ = ["ENCODER_COUNT_M", "ObserverStrategy"]
-
-#: Encoder count (the DBC's position resolution); the drives floor the true position to it.
-ENCODER_COUNT_M = 1e-6
+__all__ = ["ObserverStrategy"]
 
 
 def _filtered(values: list[float], tuning: AxisTuning) -> list[float]:
@@ -98,8 +94,9 @@ class ObserverStrategy(Strategy):
         Damp with the observer's yaw rate instead of the encoders'.
     cogging : bool
         Compensate the model's cogging and thrust ripple in the feedforward.
-    encoder_count_m : float
+    encoder_count_m : float, optional
         Encoder count; half of it is added to the Y encoders (0: read them as they come).
+        Default: the machine's, ``params.drive.encoder_resolution_m`` of :meth:`prepare`.
     oversample : int
         Fine-grid points per cycle of the feedforward's inverse dynamics.
     """
@@ -128,7 +125,7 @@ class ObserverStrategy(Strategy):
         observer: bool = True,
         yaw_from_observer: bool = False,
         cogging: bool = True,
-        encoder_count_m: float = ENCODER_COUNT_M,
+        encoder_count_m: float | None = None,
         oversample: int = 20,
         skew_bandwidth_hz: float | None = DEFAULT_SKEW_BANDWIDTH_HZ,
         disturbance_ff: float = DEFAULT_DISTURBANCE_FF,
@@ -143,7 +140,9 @@ class ObserverStrategy(Strategy):
                          ("disturbance_lp_hz", disturbance_lp_hz)):  # fmt: skip
             if hz is not None and not (math.isfinite(hz) and hz > 0):
                 raise ControlError(f"observer: {what} must be > 0, got {hz}")
-        if not (math.isfinite(encoder_count_m) and encoder_count_m >= 0):
+        if encoder_count_m is not None and not (
+            math.isfinite(encoder_count_m) and encoder_count_m >= 0
+        ):
             raise ControlError(f"observer: encoder_count_m must be >= 0, got {encoder_count_m}")
         self.antitilt = antitilt
         self.yaw_damping = yaw_damping if antitilt else 0.0
@@ -153,7 +152,8 @@ class ObserverStrategy(Strategy):
         self.use_observer = observer or yaw_from_observer or self.disturbance_ff > 0.0
         self.yaw_from_observer = yaw_from_observer
         self.cogging = cogging
-        self.half_count_m = 0.5 * encoder_count_m
+        self.encoder_count_m = encoder_count_m
+        self.half_count_m = 0.0 if encoder_count_m is None else 0.5 * encoder_count_m
         self.oversample = oversample
         #: the skew axis C_s and C_y on the skew (taken back out), or None
         self.skew: tuple[AxisController, AxisController] | None = None
@@ -177,9 +177,11 @@ class ObserverStrategy(Strategy):
 
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
         """The shared tuning, the anti-tilt inverse of ``plan``, the observer's gains."""
+        if self.encoder_count_m is None:
+            self.half_count_m = 0.5 * params.drive.encoder_resolution_m
         super().prepare(plan, params, dt_s)
         lead = (
-            1.5 * dt_s + 1.0 / (2.0 * math.pi * CURRENT_LOOP_HZ)
+            1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
             if self.ff_lead_s is None
             else self.ff_lead_s
         )

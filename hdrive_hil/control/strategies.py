@@ -14,7 +14,8 @@ until the observer of the next issue fills it; a strategy that needs it sets
 ``uses_estimate``).  ``update`` returns the currents that the drives apply from the next cycle
 on; ``k`` past the end of the plan holds its last sample.  The feedforward is prepared with
 the loop's delay already applied (``ff_lead_s``, default one cycle of bus + half a cycle of
-hold + the 1.5 kHz current loop's time constant), so the cycle only indexes lists of floats.
+hold + the time constant of the drives' current loop, ``params.drive``), so the cycle only
+indexes lists of floats.
 
 All four baselines share one tuning (:func:`hdrive_hil.control.tuning.tune`, same bandwidth,
 rule, filters and feedforward), so only the coupling differs:
@@ -52,7 +53,6 @@ from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import HDriveParams
 
 __all__ = [
-    "CURRENT_LOOP_HZ",
     "CrossCoupled",
     "Decoupled",
     "Independent",
@@ -60,12 +60,6 @@ __all__ = [
     "Measurement",
     "Strategy",
 ]
-
-#: Bandwidth of the drives' current loop the default feedforward lead accounts for.
-CURRENT_LOOP_HZ = 1500.0
-#: Setpoint current resolution, A (the DBC's ``CurrentY1``/``CurrentY2``/``CurrentX`` scale,
-#: checked by tests/protocol/test_current_step.py): what the bus can carry.
-CURRENT_STEP_A = 1e-3
 
 Currents = tuple[float, float, float]
 
@@ -127,7 +121,7 @@ class Strategy(ABC):
             raise ControlError(f"strategy: plan sampled at {plan.dt_s} s, loop at {dt_s} s")
         self.tuning = self.tune(params, dt_s)
         lead = (
-            1.5 * dt_s + 1.0 / (2.0 * math.pi * CURRENT_LOOP_HZ)
+            1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
             if self.ff_lead_s is None
             else self.ff_lead_s
         )
@@ -376,8 +370,14 @@ class Decoupled(Strategy):
 
 
 def __getattr__(name: str) -> Any:
-    """``STRATEGIES`` and ``make_strategy`` for code that imports them from here: they live in
-    :mod:`hdrive_hil.control.registry`, which imports this module (looked up on first use)."""
+    """Names that live elsewhere, for code that imports them from here (looked up on first
+    use): ``STRATEGIES`` and ``make_strategy`` of :mod:`hdrive_hil.control.registry` (which
+    imports this module), ``CURRENT_STEP_A``, the DBC's setpoint current step
+    (:func:`hdrive_hil.protocol.scales.current_step_a`)."""
+    if name == "CURRENT_STEP_A":
+        from hdrive_hil.protocol.scales import current_step_a
+
+        return current_step_a()
     if name in ("STRATEGIES", "make_strategy"):
         from hdrive_hil.control import registry
 

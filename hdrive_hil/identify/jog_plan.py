@@ -20,6 +20,7 @@ from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.protocol.enums import Y1, Y2, X
+from hdrive_hil.protocol.scales import current_step_a
 
 __all__ = [
     "DEFAULT_NOISE_A",
@@ -194,9 +195,11 @@ def jog_plan(
     return JogPlan(plan=plan, windows=tuple(windows), stroke_m=(min(stops), max(stops)))
 
 
-def make_noise(n: int, rms_a: float, seed: int, step_a: float = 1e-3) -> Any:
+def make_noise(n: int, rms_a: float, seed: int, step_a: float | None = None) -> Any:
     """Seeded Gaussian noise: ``n`` samples of RMS ``rms_a`` before clipping at 3 sigma,
-    rounded to ``step_a`` (the setpoint's resolution)."""
+    rounded to ``step_a`` (default: the setpoint's resolution, the DBC's current scale)."""
+    if step_a is None:
+        step_a = current_step_a()
     rng = np.random.default_rng(seed)
     raw = np.clip(rng.standard_normal(n) * rms_a, -3.0 * rms_a, 3.0 * rms_a)
     return np.round(raw / step_a) * step_a

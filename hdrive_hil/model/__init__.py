@@ -28,6 +28,7 @@ from hdrive_hil.model.integrate import FixedStepPlant, SimResult, simulate, thes
 from hdrive_hil.model.linear import StateSpace, linearize
 from hdrive_hil.model.params import (
     DEFAULT_PARAMS_PATH,
+    DriveParams,
     FrictionParams,
     HDriveParams,
     JointParams,
@@ -41,6 +42,7 @@ __all__ = [
     "INPUT_NAMES",
     "OUTPUT_NAMES",
     "STATE_NAMES",
+    "DriveParams",
     "FixedStepPlant",
     "FrfReport",
     "FrictionParams",

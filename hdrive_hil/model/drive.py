@@ -10,11 +10,14 @@ Per axis (:class:`DriveEmulation`), pure and without any bus or state machine:
 * **current reference** (:meth:`DriveEmulation.reference_a`): the commanded current clipped to
   the current limit (peak phase current, ``limits.max_current_a``), and set to zero when it
   would push the axis further beyond a travel limit (current back inwards is allowed);
-* **current loop** (:meth:`DriveEmulation.step`): first order with bandwidth ``f_bw`` (1.5 kHz),
+* **current loop** (:meth:`DriveEmulation.step`): first order with bandwidth ``f_bw``,
   discretised exactly for the plant step ``dt``: ``i <- i_ref + (i - i_ref) exp(-2 pi f_bw dt)``,
   so its step response is ``i_ref (1 - exp(-2 pi f_bw t))`` at every plant step;
 * **encoder** (:meth:`DriveEmulation.encoder_counts`): the true position plus an offset, floored
-  to whole counts of ``encoder_resolution_m`` (1 um), as a real scale reads.
+  to whole counts of ``encoder_resolution_m``, as a real scale reads.
+
+Both properties default to the parameter file's ``[drive]`` section (the nominal
+``hdrive_params.toml``), the one place they are written.
 
 :func:`run_steps` advances the three axes' current loops and a plant together, one plant step
 at a time with the currents of that step: the mock's hot loop and an offline simulation's.
@@ -24,8 +27,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
+
+from hdrive_hil.model.params import nominal_params
 
 __all__ = ["DriveEmulation", "DriveLimits", "run_steps"]
 
@@ -56,17 +61,20 @@ class DriveLimits:
     dt_s : float
         Step of the current loop (the plant step), s.
     bandwidth_hz : float
-        Current-loop bandwidth (first order), Hz.
+        Current-loop bandwidth (first order), Hz; default: the nominal parameters'
+        ``drive.current_bandwidth_hz``.
     encoder_resolution_m : float
-        Encoder quantisation, m per count.
+        Encoder quantisation, m per count; default: ``drive.encoder_resolution_m``.
     """
 
     current_limit_a: float
     travel_min_m: float
     travel_max_m: float
     dt_s: float = 1e-4
-    bandwidth_hz: float = 1500.0
-    encoder_resolution_m: float = 1e-6
+    bandwidth_hz: float = field(default_factory=lambda: nominal_params().drive.current_bandwidth_hz)
+    encoder_resolution_m: float = field(
+        default_factory=lambda: nominal_params().drive.encoder_resolution_m
+    )
 
 
 class DriveEmulation:

@@ -9,6 +9,7 @@ so a typo in a parameter file never turns into a silently wrong simulation.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -84,6 +85,25 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class DriveParams:
+    """The drives' own properties that the bus does not carry (the same for the three).
+
+    Attributes
+    ----------
+    current_bandwidth_hz : float
+        Bandwidth of the drives' first-order current loop, Hz.
+    encoder_resolution_m : float
+        Encoder count, m: the drives floor the true position to whole counts.
+    watchdog_s : float
+        Setpoint watchdog: a powered drive without a valid setpoint for this long faults.
+    """
+
+    current_bandwidth_hz: float
+    encoder_resolution_m: float
+    watchdog_s: float
+
+
+@dataclass(frozen=True)
 class HDriveParams:
     """All parameters of the model (SI units), immutable.
 
@@ -107,6 +127,7 @@ class HDriveParams:
     friction_y2: FrictionParams
     friction_x: FrictionParams
     limits: Limits
+    drive: DriveParams
     x_carriage_com_offset_m: float = 0.0
     x_thrust_offset_m: float = 0.0
     source: str = field(default="", compare=False)
@@ -252,6 +273,11 @@ _SPEC: dict[str, dict[str, tuple[str, str]]] = {
         "max_skew_m": ("m", "pos"),
         "move_time_s": ("s", "pos"),
     },
+    "drive": {
+        "current_bandwidth_hz": ("Hz", "pos"),
+        "encoder_resolution_m": ("m", "pos"),
+        "watchdog_s": ("s", "pos"),
+    },
 }
 _SUBTABLES = {"joints": ("y1", "y2"), "motor": AXES, "friction": AXES}
 
@@ -353,6 +379,7 @@ def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParam
             y_max_m=g["y_max_m"],
             **lim,
         ),
+        drive=DriveParams(**_section(doc, "drive")),
         source=source,
     )
 
@@ -376,3 +403,13 @@ def load_params(path: str | Path | None = None) -> HDriveParams:
     except tomllib.TOMLDecodeError as err:
         raise ParamsError(f"params: {p} is not valid TOML: {err}") from err
     return params_from_dict(doc, source=str(p))
+
+
+@functools.cache
+def nominal_params() -> HDriveParams:
+    """The shipped nominal parameters (:func:`load_params` of the default file, loaded once).
+
+    What code without a parameter file of its own takes a machine's fact from (e.g. a drive's
+    default current-loop bandwidth): the file is the one place such a value is written.
+    """
+    return load_params()

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
@@ -32,6 +32,7 @@ from hdrive_hil.model.drive import DriveLimits
 from hdrive_hil.model.dynamics import STATE_NAMES, FloatArray
 from hdrive_hil.model.linear import StateSpace, linearize
 from hdrive_hil.model.params import HDriveParams
+from hdrive_hil.protocol.scales import velocity_step_mps
 
 __all__ = [
     "AUG_STATE_NAMES",
@@ -81,7 +82,8 @@ class ObserverTuning:
     encoder_resolution_m : float
         Position quantum; R = resolution^2 / 12 (uniform quantisation).
     velocity_resolution_mps : float
-        Velocity quantum of the encoder frame; R = resolution^2 / 12.
+        Velocity quantum of the encoder frame (default: the DBC's ``Velocity`` scale);
+        R = resolution^2 / 12.
     use_velocity : bool
         Use the encoders' velocities as measurements besides the positions.
     velocity_noise_scale : float
@@ -95,7 +97,7 @@ class ObserverTuning:
     disturbance_n_per_sqrt_s: tuple[float, float, float] = (30.0, 30.0, 30.0)
     force_noise_n_sqrt_s: tuple[float, float, float] = (0.05, 0.05, 0.05)
     encoder_resolution_m: float = _DRIVE.encoder_resolution_m
-    velocity_resolution_mps: float = 1e-6
+    velocity_resolution_mps: float = field(default_factory=velocity_step_mps)
     use_velocity: bool = True
     velocity_noise_scale: float = 1.0
     known_friction: bool = True

@@ -37,11 +37,10 @@ from hdrive_hil.observer.design import (
     design,
 )
 from hdrive_hil.observer.forces import KnownForces
+from hdrive_hil.protocol.scales import current_step_a
 
 __all__ = ["Estimate", "Observer"]
 
-#: Setpoint current resolution (DBC ``CurrentY1`` scale): what the drives receive.
-CURRENT_STEP_A = 1e-3
 #: Default spacing of the scheduling grid (see docs/observer.md: interpolation error).
 GRID_STEP_M = 0.01
 #: The grid extends this far beyond the plan's X range (tracking error, overshoot).
@@ -241,7 +240,7 @@ class Observer:
         z = self._z
         known = self.known
         pp, pv = self._prev_p, self._prev_v
-        lim, q, h = self._ilim, CURRENT_STEP_A, self._half_count
+        lim, q, h = self._ilim, current_step_a(), self._half_count
         use_v = self._nm == 6
         for a in range(3):
             i = float(applied_currents_a[a])

@@ -45,8 +45,16 @@ DEFAULT_INTERFACE = "loopback"
 #: Setpoint watchdog of a lockstep mock: a loaded machine may take longer than the drives'
 #: 5 ms between two lockstep cycles, which is no lost host.
 LOCKSTEP_WATCHDOG_MS = 2000.0
-#: The drives' own watchdog (the mock's default), for a real-time mock.
-DRIVE_WATCHDOG_MS = 5.0
+
+
+def drive_watchdog_ms() -> float:
+    """The drives' own setpoint watchdog, ms (the parameter file's ``drive.watchdog_s``): a
+    real-time mock's.  Read when a mock starts, so loading the plugin imports no model."""
+    from hdrive_hil.model.params import nominal_params
+
+    return nominal_params().drive.watchdog_s * 1e3
+
+
 #: How long the mock may take to start (inside user-mode-linux: many seconds).
 MOCK_READY_TIMEOUT_S = 60.0
 
@@ -194,7 +202,7 @@ def hil_bus(hil_settings: HilSettings) -> Iterator[HilBus]:
         interface,
         channel,
         lockstep=lockstep,
-        watchdog_ms=LOCKSTEP_WATCHDOG_MS if lockstep else DRIVE_WATCHDOG_MS,
+        watchdog_ms=LOCKSTEP_WATCHDOG_MS if lockstep else drive_watchdog_ms(),
         ready_timeout_s=MOCK_READY_TIMEOUT_S,
     )
     atexit.register(mock.close)  # a session that dies without its teardown

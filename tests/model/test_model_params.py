@@ -26,7 +26,7 @@ def test_nominal_file_every_value_has_unit_and_source() -> None:
             n += 1
             assert set(entry) == {"value", "unit", "source"}
             assert entry["source"].strip()
-    assert n == 38
+    assert n == 41
 
 
 def test_nominal_values_match_the_thesis() -> None:
