@@ -38,19 +38,17 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, signal
 
-from hdrive_hil.control.strategies import CURRENT_LOOP_HZ
 from hdrive_hil.errors import ControlError
-from hdrive_hil.loop.record import RunRecord
-from hdrive_hil.model import _equations as eq
+from hdrive_hil.model import equations as eq
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
-__all__ = ["PARAMETERS", "Identification", "identify"]
+__all__ = ["PARAMETERS", "Identification", "RecordedRun", "identify"]
 
 FloatArray = NDArray[np.float64]
 
@@ -73,6 +71,30 @@ _EDGE = 20
 #: from independent's runs drifts there (y_x50, perturb 0.1 seed 1: m_x 7.7, 6.6, 1.6, then
 #: -28 kg by the fourth identification); the observer's stay within a few % of the truth.
 BOUND_SD = 5.0
+
+
+class RecordedRun(Protocol):
+    """What the fit reads of one recorded run (the loop's run record has these attributes).
+
+    Learning sits below the loop that records the runs, so it names only the arrays it needs
+    instead of the loop's record type.
+
+    Attributes
+    ----------
+    n : int
+        Cycles recorded.
+    pos_m : ndarray, shape (>= n, 3)
+        Encoder position per cycle and axis (bus order Y1, Y2, X).
+    current_a : ndarray, shape (>= n, 3)
+        Setpoint current sent in each cycle.
+    arrived : ndarray of bool, shape (>= n, 3)
+        The axis's answer arrived in time (otherwise ``pos_m`` holds a prediction).
+    """
+
+    n: int
+    pos_m: FloatArray
+    current_a: FloatArray
+    arrived: NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -124,10 +146,10 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
     return np.array(mean), np.array(sd)
 
 
-def _applied_current(cmd: FloatArray, dt: float) -> FloatArray:
+def _applied_current(cmd: FloatArray, dt: float, bandwidth_hz: float) -> FloatArray:
     """Mean current of each cycle interval ``[T_j, T_j+1]`` (setpoint ``cmd[j]`` through the
     first-order current loop, from rest)."""
-    w = 2.0 * math.pi * CURRENT_LOOP_HZ * dt
+    w = 2.0 * math.pi * bandwidth_hz * dt
     decay = math.exp(-w)
     gain = (1.0 - decay) / w
     out = np.empty_like(cmd)
@@ -143,7 +165,7 @@ def _ripple(pos: FloatArray, m: MotorParams) -> FloatArray:
     return np.asarray(1.0 + m.ripple_6th * np.cos(6.0 * (th + m.phase_offset_rad)))
 
 
-def _run_equations(rows: RunRecord, p: HDriveParams, dt: float) -> tuple[FloatArray, FloatArray]:
+def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[FloatArray, FloatArray]:
     """Regressor matrix and target of one run: rows Y1 eqs, Y2 eqs, X eqs (each n)."""
     n = rows.n
     ok = rows.arrived[:n].all(axis=1)
@@ -153,7 +175,7 @@ def _run_equations(rows: RunRecord, p: HDriveParams, dt: float) -> tuple[FloatAr
         if n < 2 * _EDGE + 10:
             raise ControlError(f"learning: a run of {n} complete cycles is too short to learn from")
     pos = rows.pos_m[:n]
-    ibar = _applied_current(rows.current_a[:n], dt)
+    ibar = _applied_current(rows.current_a[:n], dt, p.drive.current_bandwidth_hz)
     # samples s = 1 .. n-2: centred accelerations and the current over [T_s-1, T_s+1]
     acc = (pos[2:] - 2.0 * pos[1:-1] + pos[:-2]) / dt**2
     vel = (pos[2:] - pos[:-2]) / (2.0 * dt)
@@ -212,13 +234,13 @@ def _run_equations(rows: RunRecord, p: HDriveParams, dt: float) -> tuple[FloatAr
 
 
 def identify(
-    runs: Sequence[RunRecord], params: HDriveParams, dt_s: float, *, rcond: float = 1e-2
+    runs: Sequence[RecordedRun], params: HDriveParams, dt_s: float, *, rcond: float = 1e-2
 ) -> Identification:
     """Fit the parameters of :data:`PARAMETERS` to recorded runs (see the module docstring).
 
     Parameters
     ----------
-    runs : sequence of RunRecord
+    runs : sequence of RecordedRun
         Recorded runs on the same machine (any moves; more runs, more data).
     params : HDriveParams
         The nominal model: the prior's mean and every parameter that is not identified.

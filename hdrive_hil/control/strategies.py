@@ -3,7 +3,7 @@
 The interface every strategy implements (the loop, ``simulate`` and the offline check use
 nothing else)::
 
-    s = make_strategy("independent")
+    s = make_strategy("independent")    # hdrive_hil.control.registry: every strategy by name
     s.prepare(plan, params, dt_s)       # before the move: tuning, references, feedforward
     s.reset()                           # back to the state at the start of the plan
     i_y1_a, i_y2_a, i_x_a = s.update(k, meas)    # every cycle k = 0, 1, ...
@@ -14,7 +14,8 @@ until the observer of the next issue fills it; a strategy that needs it sets
 ``uses_estimate``).  ``update`` returns the currents that the drives apply from the next cycle
 on; ``k`` past the end of the plan holds its last sample.  The feedforward is prepared with
 the loop's delay already applied (``ff_lead_s``, default one cycle of bus + half a cycle of
-hold + the 1.5 kHz current loop's time constant), so the cycle only indexes lists of floats.
+hold + the time constant of the drives' current loop, ``params.drive``), so the cycle only
+indexes lists of floats.
 
 All four baselines share one tuning (:func:`hdrive_hil.control.tuning.tune`, same bandwidth,
 rule, filters and feedforward), so only the coupling differs:
@@ -41,8 +42,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
-from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -54,18 +53,13 @@ from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import HDriveParams
 
 __all__ = [
-    "CURRENT_LOOP_HZ",
-    "STRATEGIES",
+    "CrossCoupled",
+    "Decoupled",
+    "Independent",
+    "MasterSlave",
     "Measurement",
     "Strategy",
-    "make_strategy",
 ]
-
-#: Bandwidth of the drives' current loop the default feedforward lead accounts for.
-CURRENT_LOOP_HZ = 1500.0
-#: Setpoint current resolution, A (the DBC's ``CurrentY1``/``CurrentY2``/``CurrentX`` scale,
-#: checked by tests/protocol/test_current_step.py): what the bus can carry.
-CURRENT_STEP_A = 1e-3
 
 Currents = tuple[float, float, float]
 
@@ -127,7 +121,7 @@ class Strategy(ABC):
             raise ControlError(f"strategy: plan sampled at {plan.dt_s} s, loop at {dt_s} s")
         self.tuning = self.tune(params, dt_s)
         lead = (
-            1.5 * dt_s + 1.0 / (2.0 * math.pi * CURRENT_LOOP_HZ)
+            1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
             if self.ff_lead_s is None
             else self.ff_lead_s
         )
@@ -168,19 +162,10 @@ class Strategy(ABC):
         return k if k < n else n - 1
 
 
-_REGISTRY: dict[str, type[Strategy]] = {}
-
-
-def _register(cls: type[Strategy]) -> type[Strategy]:
-    _REGISTRY[cls.name] = cls
-    return cls
-
-
 def _clamp(v: float, lim: float) -> float:
     return lim if v > lim else -lim if v < -lim else v
 
 
-@_register
 class Independent(Strategy):
     """One PID per motor (the industrial default)."""
 
@@ -211,7 +196,6 @@ class Independent(Strategy):
         return (i1, i2, ix)
 
 
-@_register
 class MasterSlave(Independent):
     """Y1 follows the plan, Y2 follows Y1's measured position.
 
@@ -265,7 +249,6 @@ class MasterSlave(Independent):
         return (i1, i2, ix)
 
 
-@_register
 class CrossCoupled(Independent):
     """Independent loops plus a skew loop feeding both Y motors with opposite signs.
 
@@ -318,7 +301,6 @@ class CrossCoupled(Independent):
         return (_clamp(i1 - us, lim), _clamp(i2 + us, lim), ix)
 
 
-@_register
 class Decoupled(Strategy):
     """Mean position and skew (yaw times d) as two axes (Aerotech-style), plus X.
 
@@ -387,24 +369,17 @@ class Decoupled(Strategy):
         return (_clamp(uc - ud, lim), _clamp(uc + ud, lim), ix)
 
 
-#: Every strategy by name (read-only view; the observer strategy joins it in the next issue).
-STRATEGIES: Mapping[str, type[Strategy]] = MappingProxyType(_REGISTRY)
+def __getattr__(name: str) -> Any:
+    """Names that live elsewhere, for code that imports them from here (looked up on first
+    use): ``STRATEGIES`` and ``make_strategy`` of :mod:`hdrive_hil.control.registry` (which
+    imports this module), ``CURRENT_STEP_A``, the DBC's setpoint current step
+    (:func:`hdrive_hil.protocol.scales.current_step_a`)."""
+    if name == "CURRENT_STEP_A":
+        from hdrive_hil.protocol.scales import current_step_a
 
+        return current_step_a()
+    if name in ("STRATEGIES", "make_strategy"):
+        from hdrive_hil.control import registry
 
-def make_strategy(name: str, **options: Any) -> Strategy:
-    """A new strategy by name (``options`` go to its constructor).
-
-    Raises
-    ------
-    ControlError
-        Unknown name (the message lists the known ones).
-    """
-    cls = _REGISTRY.get(name)
-    if cls is None:
-        raise ControlError(f"unknown strategy {name!r}; choose from {', '.join(sorted(_REGISTRY))}")
-    return cls(**options)
-
-
-# The observer strategy lives in its own module (it needs the anti-tilt inverse dynamics);
-# importing it here registers it, so every user of the registry sees it.
-from hdrive_hil.control import observer_strategy as _observer_strategy  # noqa: E402, F401
+        return getattr(registry, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
