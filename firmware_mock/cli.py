@@ -13,7 +13,8 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import (
+from hdrive_hil.model.params import nominal_params
+from hdrive_hil.options import (
     FiniteFloat,
     OneLineErrors,
     UserError,
@@ -22,7 +23,6 @@ from hdrive_hil.cli._common import (
     example,
     user_errors,
 )
-from hdrive_hil.model.params import nominal_params
 
 __all__ = ["mock"]
 

@@ -33,7 +33,7 @@ MOCK = "firmware_mock"
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors", "plotting", "protocol", "transport", "model"),
     ("link", "control", "observer"),
-    ("loop", "config"),
+    ("loop", "config", "options"),
     ("identify", "campaign", "demo", "testing"),
     ("cli",),
 )
