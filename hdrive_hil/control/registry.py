@@ -31,7 +31,8 @@ STRATEGIES: Mapping[str, type[Strategy]] = MappingProxyType(
 
 
 def make_strategy(name: str, **options: Any) -> Strategy:
-    """A new strategy by name (``options`` go to its constructor).
+    """A new strategy by name (``options`` go to its constructor and are kept as its
+    ``options`` attribute: a run's settings record them, so ``replay`` can make it again).
 
     Raises
     ------
@@ -43,4 +44,6 @@ def make_strategy(name: str, **options: Any) -> Strategy:
         raise ControlError(
             f"unknown strategy {name!r}; choose from {', '.join(sorted(STRATEGIES))}"
         )
-    return cls(**options)
+    strategy = cls(**options)
+    strategy.options = dict(options)
+    return strategy

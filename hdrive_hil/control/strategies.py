@@ -108,6 +108,8 @@ class Strategy(ABC):
     ) -> None:
         self.bandwidth_hz = bandwidth_hz
         self.ff_lead_s = ff_lead_s
+        #: The keyword arguments the strategy was made with (``make_strategy`` sets them).
+        self.options: dict[str, Any] = {}
         self.tuning: MachineTuning | None = None
         self.n = 0
         # prepared per-cycle references (lists of floats, bus order rows)
@@ -367,19 +369,3 @@ class Decoupled(Strategy):
         ix = self.cx.update(r[2][i], v[2][i], self.ff_x * a[2][i], p[2], pv[2])
         lim = self.lim
         return (_clamp(uc - ud, lim), _clamp(uc + ud, lim), ix)
-
-
-def __getattr__(name: str) -> Any:
-    """Names that live elsewhere, for code that imports them from here (looked up on first
-    use): ``STRATEGIES`` and ``make_strategy`` of :mod:`hdrive_hil.control.registry` (which
-    imports this module), ``CURRENT_STEP_A``, the DBC's setpoint current step
-    (:func:`hdrive_hil.protocol.scales.current_step_a`)."""
-    if name == "CURRENT_STEP_A":
-        from hdrive_hil.protocol.scales import current_step_a
-
-        return current_step_a()
-    if name in ("STRATEGIES", "make_strategy"):
-        from hdrive_hil.control import registry
-
-        return getattr(registry, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

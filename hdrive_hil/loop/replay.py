@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdrive_hil.control.moves import load_move
-from hdrive_hil.control.strategies import CURRENT_STEP_A, make_strategy
+from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.dispatch import FrameDispatcher
@@ -59,6 +59,7 @@ from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.enums import Control
 from hdrive_hil.protocol.protocol import FrameReceiver, Protocol
+from hdrive_hil.protocol.scales import current_step_a
 from hdrive_hil.protocol.timing import cycle_time_s
 
 __all__ = ["FRAME_FIELDS", "Replay", "ReplayError", "read_signals", "replay"]
@@ -333,7 +334,7 @@ def replay(
     with single_threaded_blas():
         strategy.prepare(with_lead_in(plan, hold), model, dt)
         strategy.reset()
-        step = CycleStep(strategy, supervisor, rows, hold, CURRENT_STEP_A)
+        step = CycleStep(strategy, supervisor, rows, hold, current_step_a())
         for c in dispatcher.cycles[first - settle : first]:  # the settle: the start position
             if all(c.arrived):
                 step.meas.pos_m[:] = c.pos_m

@@ -1,6 +1,6 @@
 """The control cycle: one move of one strategy through the host link, with the supervisor.
 
-One cycle ``k`` (``../shared/ARCHITECTURE.md``)::
+One cycle ``k`` (``docs/architecture.md``)::
 
     link.cycle(setpoint of the currents computed in cycle k - 1)   -> encoder answers of k
     supervisor.check_answers (bridge one missing answer, faults, skew)
@@ -26,7 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from hdrive_hil.control.strategies import CURRENT_STEP_A, Measurement, Strategy
+from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError, TransportError
 from hdrive_hil.link import sequences
@@ -42,6 +42,7 @@ from hdrive_hil.loop.stats import CycleStats, TimingSummary
 from hdrive_hil.loop.supervisor import SafetyStopError, Supervisor, SupervisorLimits
 from hdrive_hil.model.numerics import single_threaded_blas
 from hdrive_hil.model.params import HDriveParams
+from hdrive_hil.protocol.scales import current_step_a
 
 __all__ = [
     "LoopOptions",
@@ -58,7 +59,7 @@ _LOG_MARGIN_S = 100e-6
 #: Real time: how long enable / fault reset may take (the drives' own time).
 _SEQUENCE_TIMEOUT_S = 0.5
 #: Longest wait for the answers of one enable/fault-reset cycle in real time: the drives are
-#: not powered yet, so a slow bus (user-mode-linux answers in 1-10 ms) costs nothing there.
+#: not powered yet, so a slow bus (user-mode-linux's, docs/reliability.md) costs nothing there.
 _SEQUENCE_ANSWER_WAIT_S = 0.02
 #: Default closed-loop hold before a move, in cycles (0.2 s at 1 kHz): see
 #: :attr:`LoopOptions.hold_cycles`.
@@ -348,7 +349,7 @@ def _run_move(
     rows.ref_m[:] = plan.pos_m.T
     stats = CycleStats(n)
     supervisor = Supervisor(options.limits, dt, params.limits.max_skew_m)
-    step = CycleStep(strategy, supervisor, rows, hold, CURRENT_STEP_A)
+    step = CycleStep(strategy, supervisor, rows, hold, current_step_a())
     lockstep = options.lockstep
     completed = False
     reason = "completed"

@@ -1,5 +1,5 @@
-"""One run from files and names: what ``simulate`` and ``run`` (and later ``sweep`` and the
-pytest plugin) call.  Loads the parameters and the move, builds the strategy, opens the link
+"""One run from files and names: what ``simulate``, ``run``, ``sweep`` and the pytest plugin
+call.  Loads the parameters and the move, builds the strategy, opens the link
 (to an emulated machine in this process, or to a bus), runs the loop, writes the logs.
 
 With ``repeat > 1`` the same move runs ``repeat`` times on the same machine over the same link;
@@ -22,7 +22,8 @@ from typing import Any
 
 from hdrive_hil.control.learning import identify
 from hdrive_hil.control.moves import load_move
-from hdrive_hil.control.strategies import Strategy, make_strategy
+from hdrive_hil.control.registry import make_strategy
+from hdrive_hil.control.strategies import Strategy
 from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
@@ -109,7 +110,7 @@ class RunSpec:
     move : Path
         Move file (TOML waypoints).
     strategy : str
-        Strategy name (``hdrive_hil.control.strategies.STRATEGIES``).
+        Strategy name (``hdrive_hil.control.registry.STRATEGIES``).
     params : Path or None
         Nominal machine parameters (the controller's model; the emulated plant starts from
         them too).

@@ -8,7 +8,7 @@ import pytest
 
 from firmware_mock.config import MockConfig
 from firmware_mock.drive import DriveConfig
-from hdrive_hil.control import strategies
+from hdrive_hil.loop.cycle import quantise
 from hdrive_hil.model.drive import DriveLimits
 from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, nominal_params
 from hdrive_hil.observer.design import ObserverTuning
@@ -29,8 +29,10 @@ def test_bus_steps_are_the_dbc_scales(message: str, signal: str, step: object) -
     assert db.get_message_by_name(message).get_signal_by_name(signal).scale == step()  # type: ignore[operator]
 
 
-def test_current_step_alias_is_the_dbc_scale() -> None:
-    assert strategies.CURRENT_STEP_A == current_step_a() == 1e-3
+def test_the_cycle_rounds_to_the_dbc_current_step() -> None:
+    step = current_step_a()
+    assert step == 1e-3
+    assert quantise((0.12345, -0.0004999, 3.9996), step) == (0.123, -0.0, 4.0)
 
 
 def test_drive_facts_are_the_parameter_files() -> None:
