@@ -184,7 +184,9 @@ def in_process(cycles: int) -> None:
         for _ in range(cycles)
     ]  # fmt: skip
     channel = f"bench-inproc-{uuid.uuid4().hex[:8]}"
-    config = MockConfig(interface="virtual", channel=channel, lockstep=True, watchdog_s=0.0)
+    config = MockConfig(
+        interface="virtual", channel=channel, lockstep=True, lockstep_watchdog_s=0.0
+    )
     with open_transport("virtual", channel) as bus:
         emulator = Emulator(config, proto, bus)
         emulator.start()

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import click
 
+from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, WATCHDOG_S
 from hdrive_hil.cli._common import (
     FiniteFloat,
     OneLineErrors,
@@ -30,6 +31,16 @@ __all__ = ["mock"]
 RT_PRIORITY = 40
 #: ``--spin-us`` of ``--rt``: covers this VM's wake-up latency (100-300 us) before the setpoint.
 DEFAULT_RT_SPIN_US = 300.0
+
+
+def _lockstep_watchdog_s(watchdog_ms: float | None, lockstep_watchdog_ms: float | None) -> float:
+    """The lockstep watchdog time: ``--lockstep-watchdog-ms``, else a ``--watchdog-ms`` given
+    alone (it named the lockstep watchdog before the two were separate), else the default."""
+    if lockstep_watchdog_ms is not None:
+        return lockstep_watchdog_ms * 1e-3
+    if watchdog_ms is not None:
+        return watchdog_ms * 1e-3
+    return LOCKSTEP_WATCHDOG_S
 
 
 @click.command(
@@ -85,9 +96,17 @@ DEFAULT_RT_SPIN_US = 300.0
 @click.option(
     "--watchdog-ms",
     type=FiniteFloat(min=0),
-    default=5.0,
-    show_default=True,
-    help="Setpoint watchdog time in ms (wall clock; 0 disables it).",
+    default=None,
+    help="Setpoint watchdog time in ms in real time (wall clock; 0 disables it); given "
+    f"without --lockstep-watchdog-ms it sets the lockstep one too  [default: {WATCHDOG_S * 1e3:g}]",
+)
+@click.option(
+    "--lockstep-watchdog-ms",
+    type=FiniteFloat(min=0),
+    default=None,
+    help="Setpoint watchdog time in ms with --lockstep (wall clock; 0 disables it): long, "
+    "since a slow host only slows a lockstep run; it catches a host that is gone  "
+    f"[default: {LOCKSTEP_WATCHDOG_S * 1e3:g}, or --watchdog-ms]",
 )
 @click.option(
     "--log",
@@ -135,7 +154,8 @@ def mock(
     params_path: Path | None,
     plant_params: Path | None,
     faults: str,
-    watchdog_ms: float,
+    watchdog_ms: float | None,
+    lockstep_watchdog_ms: float | None,
     log_path: Path | None,
     duration_s: float | None,
     rt: bool,
@@ -165,7 +185,8 @@ def mock(
             seed=seed,
             plant_params=params_path,
             faults=faults,
-            watchdog_s=watchdog_ms * 1e-3,
+            watchdog_s=WATCHDOG_S if watchdog_ms is None else watchdog_ms * 1e-3,
+            lockstep_watchdog_s=_lockstep_watchdog_s(watchdog_ms, lockstep_watchdog_ms),
             log_path=log_path,
             duration_s=duration_s,
         )

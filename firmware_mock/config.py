@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, WATCHDOG_S
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.protocol.dbc import DRIVES
 from hdrive_hil.protocol.timing import cycle_time_s
@@ -49,7 +50,10 @@ class MockConfig:
     faults : str
         ``--faults`` spec (see :mod:`firmware_mock.faults`).
     watchdog_s : float
-        Watchdog time; 0 disables the watchdog.
+        Watchdog time in real time; 0 disables the watchdog.
+    lockstep_watchdog_s : float
+        Watchdog time in lockstep (see
+        :data:`~firmware_mock.watchdog.LOCKSTEP_WATCHDOG_S`); 0 disables it.
     log_path : Path or None
         Frame log (format from the suffix).
     duration_s : float or None
@@ -72,7 +76,8 @@ class MockConfig:
     seed: int = 0
     plant_params: Path | None = None
     faults: str = ""
-    watchdog_s: float = 0.005
+    watchdog_s: float = WATCHDOG_S
+    lockstep_watchdog_s: float = LOCKSTEP_WATCHDOG_S
     log_path: Path | None = None
     duration_s: float | None = None
     plant_dt_s: float = 1e-4
@@ -85,8 +90,17 @@ class MockConfig:
             raise MockConfigError(f"--perturb must be in [0, 1), got {self.perturb}")
         if self.watchdog_s < 0:
             raise MockConfigError(f"--watchdog-ms must be >= 0, got {self.watchdog_s * 1e3:g}")
+        if self.lockstep_watchdog_s < 0:
+            raise MockConfigError(
+                f"--lockstep-watchdog-ms must be >= 0, got {self.lockstep_watchdog_s * 1e3:g}"
+            )
         if self.duration_s is not None and self.duration_s <= 0:
             raise MockConfigError(f"--duration must be > 0, got {self.duration_s:g}")
+
+    @property
+    def active_watchdog_s(self) -> float:
+        """The watchdog time of the mode the mock runs in (0: disabled)."""
+        return self.lockstep_watchdog_s if self.lockstep else self.watchdog_s
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,8 @@ The parts: :mod:`~firmware_mock.firmware` (drives, plant, tick), :mod:`~firmware
 Heartbeats: one BOOTUP heartbeat per drive at start; then every ``heartbeat_s`` of plant time.
 In lockstep, while no setpoint has arrived for a heartbeat period of wall time, heartbeats are
 also sent on the wall clock, so a host can discover an idle mock; these are the only frames of
-a lockstep run that depend on the wall clock (with the watchdog's).
+a lockstep run that depend on the wall clock (with the watchdog's, whose lockstep time,
+``lockstep_watchdog_s``, is long enough that only a host that is gone trips it).
 """
 
 from __future__ import annotations

@@ -82,7 +82,7 @@ class InProcessMock:
             seed=seed,
             plant_params=params_path,
             faults=faults,
-            watchdog_s=watchdog_s,
+            lockstep_watchdog_s=watchdog_s,
         )
         self.start_m = start_m
         self.stats: EmulatorStats | None = None

@@ -15,8 +15,13 @@ backlog); a superseded setpoint younger than the watchdog time is still answered
 encoders at that instant, so a host loses no answer to one late pass.
 
 **Watchdog** (wall clock in both modes).  An armed drive (OPERATION_ENABLED or
-QUICK_STOP_ACTIVE) that has not seen a valid setpoint for ``watchdog_s`` goes to FAULT /
-COMM_TIMEOUT.  The watchdog counts from each setpoint's receive timestamp (when the kernel or
+QUICK_STOP_ACTIVE) that has not seen a valid setpoint for the watchdog time goes to FAULT /
+COMM_TIMEOUT.  The time is the mode's (:attr:`~firmware_mock.config.MockConfig.
+active_watchdog_s`): ``watchdog_s`` in real time, the much longer ``lockstep_watchdog_s`` in
+lockstep, where a slow host only slows the run and the watchdog is there for a host that is
+gone.
+
+The watchdog counts from each setpoint's receive timestamp (when the kernel or
 the emulated bus took it in), not from when the loop read it.  A setpoint that waited longer
 than ``watchdog_s`` before being read is *stale*: it is still acted upon, but it does not feed
 the watchdog, so a host that stopped is noticed however far behind the mock has fallen.
@@ -79,6 +84,8 @@ class Receiver:
         self._estop_id = proto.codec("EStop").frame_id
         #: Monotonic time at which the newest valid setpoint arrived (its receive timestamp).
         self.last_setpoint: float | None = None
+        #: The watchdog time of the mode (0: disabled).
+        self.watchdog_s = config.active_watchdog_s
         self._stale_after_s = config.watchdog_s if config.watchdog_s > 0 else float("inf")
 
     # -- frames ---------------------------------------------------------------------------------
@@ -183,7 +190,7 @@ class Receiver:
     # -- watchdog -------------------------------------------------------------------------------
     def watchdog_deadline(self) -> float | None:
         """Monotonic time at which the watchdog expires, or None if it is not running."""
-        wd = self.config.watchdog_s
+        wd = self.watchdog_s
         if wd <= 0 or self.last_setpoint is None or self.firmware.crashed:
             return None
         d1, d2, dx = self.firmware.drives

@@ -43,4 +43,4 @@ def test_lockstep_run_checks_no_heartbeats_and_restores_the_check(
 def test_the_in_process_machine_has_no_wall_clock_watchdog() -> None:
     from firmware_mock.inprocess import InProcessMock
 
-    assert InProcessMock().config.watchdog_s == 0.0
+    assert InProcessMock().config.active_watchdog_s == 0.0

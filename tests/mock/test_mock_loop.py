@@ -17,6 +17,7 @@ import pytest
 from firmware_mock.config import MockConfig
 from firmware_mock.emulator import Emulator, StopFlag
 from firmware_mock.stats import EmulatorStats, LagMonitor
+from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, WATCHDOG_S
 from hdrive_hil.protocol.enums import Control, DriveState
 from hdrive_hil.transport import open_transport
 
@@ -106,6 +107,38 @@ def test_a_fresh_setpoint_feeds_the_watchdog(rig) -> None:
     assert emulator.stats.stale == 0
 
 
+def test_the_watchdog_time_is_the_modes(proto) -> None:
+    channel = f"test-loop-{uuid.uuid4().hex[:8]}"
+    with open_transport("virtual", channel) as mock_bus:
+        for lockstep, expected_s in ((False, WATCHDOG_S), (True, LOCKSTEP_WATCHDOG_S)):
+            config = MockConfig(interface="virtual", channel=channel, lockstep=lockstep)
+            assert Emulator(config, proto, mock_bus).receiver.watchdog_s == expected_s
+
+
+@pytest.mark.parametrize(
+    ("args", "expected_s"),
+    [
+        ((), (WATCHDOG_S, LOCKSTEP_WATCHDOG_S)),
+        (("--watchdog-ms", "20"), (0.020, 0.020)),  # alone it sets the lockstep one too
+        (("--lockstep-watchdog-ms", "3000"), (WATCHDOG_S, 3.0)),
+        (("--watchdog-ms", "20", "--lockstep-watchdog-ms", "0"), (0.020, 0.0)),
+    ],
+)
+def test_the_cli_sets_each_modes_watchdog(
+    monkeypatch: pytest.MonkeyPatch, args: tuple[str, ...], expected_s: tuple[float, float]
+) -> None:
+    from click.testing import CliRunner
+
+    import firmware_mock.emulator
+    from firmware_mock.cli import mock
+
+    seen: list[MockConfig] = []
+    monkeypatch.setattr(firmware_mock.emulator, "run_mock", lambda config, **_: seen.append(config))
+    result = CliRunner().invoke(mock, ["-i", "virtual", "-c", "unused", "--lockstep", *args])
+    assert result.exit_code == 0, result.output
+    assert (seen[0].watchdog_s, seen[0].lockstep_watchdog_s) == pytest.approx(expected_s)
+
+
 def test_falling_behind_is_reported_at_most_once_per_second() -> None:
     stats = EmulatorStats()
     out = io.StringIO()
@@ -125,8 +158,8 @@ def test_falling_behind_is_reported_at_most_once_per_second() -> None:
 
 def test_summary_counts_unknown_and_malformed_frames(proto) -> None:
     channel = f"test-loop-{uuid.uuid4().hex[:8]}"
-    config = MockConfig(interface="virtual", channel=channel, lockstep=True, watchdog_s=0.0,
-                        duration_s=0.3)  # fmt: skip
+    config = MockConfig(interface="virtual", channel=channel, lockstep=True,
+                        lockstep_watchdog_s=0.0, duration_s=0.3)  # fmt: skip
     hb_host = proto.codec("Heartbeat_HOST")
     with open_transport("virtual", channel) as mock_bus, open_transport("virtual", channel) as host:
         emulator = Emulator(config, proto, mock_bus)
