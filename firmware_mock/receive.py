@@ -21,10 +21,14 @@ active_watchdog_s`): ``watchdog_s`` in real time, the much longer ``lockstep_wat
 lockstep, where a slow host only slows the run and the watchdog is there for a host that is
 gone.
 
-The watchdog counts from each setpoint's receive timestamp (when the kernel or
+In real time the watchdog counts from each setpoint's receive timestamp (when the kernel or
 the emulated bus took it in), not from when the loop read it.  A setpoint that waited longer
 than ``watchdog_s`` before being read is *stale*: it is still acted upon, but it does not feed
 the watchdog, so a host that stopped is noticed however far behind the mock has fallen.
+
+In lockstep the watchdog counts from when the setpoint was read, however long it waited: the
+host sends the next setpoint only after the answers to this one, so while it waited unread the
+host was waiting for the mock, and a mock that was not running must not blame the host for it.
 """
 
 from __future__ import annotations
@@ -82,7 +86,8 @@ class Receiver:
         self.rx = proto.receiver(["EStop", "Setpoint", "Heartbeat_HOST"])
         self._setpoint_id = proto.codec("Setpoint").frame_id
         self._estop_id = proto.codec("EStop").frame_id
-        #: Monotonic time at which the newest valid setpoint arrived (its receive timestamp).
+        #: Monotonic time from which the watchdog counts: the newest valid setpoint's arrival
+        #: (real time) or read (lockstep).
         self.last_setpoint: float | None = None
         #: The watchdog time of the mode (0: disabled).
         self.watchdog_s = config.active_watchdog_s
@@ -161,11 +166,17 @@ class Receiver:
         self.lag.queue_delay(delay_s)
         if delay_s > fw.timing.cycle_s:
             stats.late += 1
-        if delay_s > self._stale_after_s:
-            stats.stale += 1
-        # the watchdog counts from when the frame arrived, not from when it was read: a stale
-        # setpoint leaves the deadline in the past, so it cannot keep a silent host's drives on
-        received = now - delay_s
+        if self.config.lockstep:
+            # the host has been waiting for this setpoint's answers since it arrived: the wait
+            # was the mock's, so the watchdog counts from now
+            received = now
+        else:
+            if delay_s > self._stale_after_s:
+                stats.stale += 1
+            # the watchdog counts from when the frame arrived, not from when it was read: a
+            # stale setpoint leaves the deadline in the past, so it cannot keep a silent host's
+            # drives on
+            received = now - delay_s
         if self.last_setpoint is None or received > self.last_setpoint:
             self.last_setpoint = received
         fw.operational = True

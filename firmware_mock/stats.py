@@ -33,8 +33,9 @@ class EmulatorStats:
     superseded : int
         Valid setpoints not acted upon because a newer one was already waiting (real time).
     stale : int
-        Setpoints older than the watchdog time when read: acted upon, but they did not feed
-        the watchdog.
+        Real time: setpoints older than the watchdog time when read; acted upon, but they
+        did not feed the watchdog.  In lockstep a setpoint read late still feeds it (see
+        :mod:`firmware_mock.receive`) and is counted as late only.
     late : int
         Setpoints that waited in the receive queue for more than one cycle.
     max_queue_delay_s : float

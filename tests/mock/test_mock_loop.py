@@ -107,6 +107,26 @@ def test_a_fresh_setpoint_feeds_the_watchdog(rig) -> None:
     assert emulator.stats.stale == 0
 
 
+def test_in_lockstep_a_setpoint_read_late_still_feeds_the_watchdog(proto) -> None:
+    # the lockstep host waits for each setpoint's answers: one that waited unread was the
+    # mock's delay, not the host's silence, so the watchdog counts from its read
+    channel = f"test-loop-{uuid.uuid4().hex[:8]}"
+    config = MockConfig(interface="virtual", channel=channel, lockstep=True,
+                        lockstep_watchdog_s=0.005)  # fmt: skip
+    with open_transport("virtual", channel) as mock_bus:
+        emulator = Emulator(config, proto, mock_bus)
+        emulator.start()
+        tx = proto.sender("Setpoint")
+        t0 = time.monotonic()
+        enable(emulator, tx, t0)
+        emulator.receiver.on_frames([setpoint(tx, stamp_s=time.time() - 0.050)], t0 + 0.004)
+        assert emulator.stats.late >= 1 and emulator.stats.stale == 0
+        emulator.receiver.check_watchdog(t0 + 0.0085)
+        assert all(d.state is DriveState.OPERATION_ENABLED for d in emulator.drives)
+        emulator.receiver.check_watchdog(t0 + 0.0091)
+        assert all(d.state is DriveState.FAULT for d in emulator.drives)
+
+
 def test_the_watchdog_time_is_the_modes(proto) -> None:
     channel = f"test-loop-{uuid.uuid4().hex[:8]}"
     with open_transport("virtual", channel) as mock_bus:
