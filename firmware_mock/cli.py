@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.model.params import nominal_params
+from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, realtime_watchdog_s
 from hdrive_hil.options import (
     FiniteFloat,
     OneLineErrors,
@@ -31,6 +31,16 @@ __all__ = ["mock"]
 RT_PRIORITY = 40
 #: ``--spin-us`` of ``--rt``: covers this VM's wake-up latency (100-300 us) before the setpoint.
 DEFAULT_RT_SPIN_US = 300.0
+
+
+def _lockstep_watchdog_s(watchdog_ms: float | None, lockstep_watchdog_ms: float | None) -> float:
+    """The lockstep watchdog time: ``--lockstep-watchdog-ms``, else a ``--watchdog-ms`` given
+    alone (it named the lockstep watchdog before the two were separate), else the default."""
+    if lockstep_watchdog_ms is not None:
+        return lockstep_watchdog_ms * 1e-3
+    if watchdog_ms is not None:
+        return watchdog_ms * 1e-3
+    return LOCKSTEP_WATCHDOG_S
 
 
 @click.command(
@@ -86,9 +96,18 @@ DEFAULT_RT_SPIN_US = 300.0
 @click.option(
     "--watchdog-ms",
     type=FiniteFloat(min=0),
-    default=nominal_params().drive.watchdog_s * 1e3,
-    show_default=True,
-    help="Setpoint watchdog time in ms (wall clock; 0 disables it; default: the drives').",
+    default=None,
+    help="Setpoint watchdog time in ms in real time (wall clock; 0 disables it); given "
+    "without --lockstep-watchdog-ms it sets the lockstep one too  [default: the drives', "
+    "drive.watchdog_s of the parameter file]",
+)
+@click.option(
+    "--lockstep-watchdog-ms",
+    type=FiniteFloat(min=0),
+    default=None,
+    help="Setpoint watchdog time in ms with --lockstep (wall clock; 0 disables it): long, "
+    "since a slow host only slows a lockstep run; it catches a host that is gone  "
+    f"[default: {LOCKSTEP_WATCHDOG_S * 1e3:g}, or --watchdog-ms]",
 )
 @click.option(
     "--log",
@@ -136,7 +155,8 @@ def mock(
     params_path: Path | None,
     plant_params: Path | None,
     faults: str,
-    watchdog_ms: float,
+    watchdog_ms: float | None,
+    lockstep_watchdog_ms: float | None,
     log_path: Path | None,
     duration_s: float | None,
     rt: bool,
@@ -166,7 +186,8 @@ def mock(
             seed=seed,
             plant_params=params_path,
             faults=faults,
-            watchdog_s=watchdog_ms * 1e-3,
+            watchdog_s=realtime_watchdog_s() if watchdog_ms is None else watchdog_ms * 1e-3,
+            lockstep_watchdog_s=_lockstep_watchdog_s(watchdog_ms, lockstep_watchdog_ms),
             log_path=log_path,
             duration_s=duration_s,
         )
