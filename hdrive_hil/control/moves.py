@@ -46,6 +46,8 @@ __all__ = [
     "feasible_accel_mps2",
     "load_move",
     "parse_move",
+    "resolve_move",
+    "standard_move_names",
     "standard_moves",
 ]
 
@@ -207,6 +209,32 @@ def load_move(path: str | Path, params: HDriveParams) -> Move:
     except tomllib.TOMLDecodeError as err:
         raise MoveError(f"move {p}: not valid TOML: {err}") from err
     return parse_move(doc, params, str(p))
+
+
+def standard_move_names() -> list[str]:
+    """The names of the standard moves (``moves/*.toml`` file stems), sorted."""
+    return sorted(p.stem for p in STANDARD_MOVES_DIR.glob("*.toml"))
+
+
+def resolve_move(move: str | Path) -> Path:
+    """A move file: a path, or the name of a standard move (``"y_x90"`` -> ``moves/y_x90.toml``).
+
+    A name is what a script or a test writes instead of a path; an existing file always wins,
+    so a file of the same name in the current folder is never shadowed by the standard one.
+
+    Raises
+    ------
+    MoveError
+        Neither a file nor a standard move's name (the message lists the standard ones).
+    """
+    path = Path(move)
+    if path.is_file():
+        return path
+    standard = STANDARD_MOVES_DIR / f"{path.stem}.toml"
+    if path.parent == Path(".") and standard.is_file():
+        return standard
+    names = ", ".join(standard_move_names())
+    raise MoveError(f"move {move}: no such file nor standard move (standard: {names})")
 
 
 def standard_moves(params: HDriveParams, directory: Path | None = None) -> list[Move]:

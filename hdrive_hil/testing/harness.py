@@ -13,6 +13,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from hdrive_hil.control.moves import resolve_move
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
@@ -67,26 +68,6 @@ lateness_us, compute_us
     def __repr__(self) -> str:
         fields = ", ".join(f"{k}={self._record[k]!r}" for k in RESULT_KEYS[:6] if k in self._record)
         return f"HilResult({fields}, ...)"
-
-
-def resolve_move(move: str | Path) -> Path:
-    """A move file: a path, or the name of a standard move (``"y_x90"`` -> ``moves/y_x90.toml``).
-
-    Raises
-    ------
-    HdriveError
-        Neither a file nor a standard move's name.
-    """
-    from hdrive_hil.control.moves import STANDARD_MOVES_DIR
-
-    path = Path(move)
-    if path.is_file():
-        return path
-    standard = STANDARD_MOVES_DIR / f"{path.stem}.toml"
-    if path.parent == Path(".") and standard.is_file():
-        return standard
-    names = ", ".join(sorted(p.stem for p in STANDARD_MOVES_DIR.glob("*.toml")))
-    raise HdriveError(f"move {move}: no such file nor standard move (standard: {names})")
 
 
 class Harness:
