@@ -13,6 +13,7 @@ from hdrive_hil.cli._common import (
     config_option,
     example,
     progress_bar,
+    require_plotting,
     user_errors,
 )
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
@@ -65,6 +66,7 @@ def compare(
 ) -> None:
     """Run every strategy on each move (simulate: in-process, lockstep) and print peak yaw,
     peak skew, RMS tracking error, max current and the ratios to independent."""
+    require_plotting(plot_path)
     with user_errors():
         from hdrive_hil.loop.compare import BASELINE, default_strategies
         from hdrive_hil.loop.compare import compare as run_compare

@@ -9,7 +9,13 @@ from typing import Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, config_option, example, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    config_option,
+    example,
+    require_package,
+    user_errors,
+)
 from hdrive_hil.cli._outputs import check_output_dir
 
 
@@ -59,6 +65,7 @@ def demo(
     emulation): the mock drives in their own process, the standard moves with independent and
     observer over CAN, a back-EMF measurement and a short real-time run; print a summary and
     write plots and logs into one folder."""
+    require_package("matplotlib", "demo")  # its plots come last, after a minute of runs
     with user_errors():
         from hdrive_hil.demo.run import run_demo
 

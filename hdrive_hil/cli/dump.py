@@ -14,6 +14,7 @@ from hdrive_hil.cli._common import (
     config_option,
     dbc_option,
     example,
+    require_log_format,
     user_errors,
 )
 
@@ -65,6 +66,7 @@ def dump(
     receiver's statistics (accepted, unknown IDs, E2E rejections by reason).
     Only listens: it never sends a frame.
     """
+    require_log_format(log_path)
     from hdrive_hil.protocol import load_protocol
     from hdrive_hil.transport import open_transport
 

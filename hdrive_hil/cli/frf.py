@@ -6,7 +6,13 @@ import json
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, config_option, example, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    config_option,
+    example,
+    require_plotting,
+    user_errors,
+)
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 
@@ -77,6 +83,7 @@ def frf(
     Channels: x (i_x -> x), y (both Y motors driven equally -> y1), y1 and y2 (one Y motor
     alone).  accel_per_amp is read from the low-frequency mass line at the beam centre.
     """
+    require_plotting(plot_path)
     check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
     with user_errors():
         from hdrive_hil.model.frf import model_frf

@@ -16,6 +16,8 @@ from hdrive_hil.cli._common import (
     config_option,
     example,
     require_arm,
+    require_log_format,
+    require_plotting,
     user_errors,
 )
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED, EXIT_SAFETY_STOP
@@ -89,6 +91,8 @@ def identify(
     Exit 0 identified, 2 bad input (nothing moved), 3 a safety stop, 130 interrupted; the drives get
     zero current and DISABLE on every way out.
     """
+    require_log_format(log_path)
+    require_plotting(plot_path)
     with user_errors():
         from hdrive_hil.identify.jog import run_jog
         from hdrive_hil.identify.jog_plan import JogConfig

@@ -27,6 +27,7 @@ from hdrive_hil.cli._common import (
     example,
     progress_enabled,
     require_arm,
+    require_plotting,
     user_errors,
 )
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
@@ -95,6 +96,7 @@ def analyze(
     csv_path: Path, pole_pitch_m: float | None, as_json: bool, plot_path: Path | None
 ) -> None:
     """Analyse a recording: CSV with a header row t,x,u_ab[,u_bc] (s, m, V)."""
+    require_plotting(plot_path)
     check_output_file(plot_path, "--plot", PLOT_SUFFIXES)
     with user_errors():
         from hdrive_hil.identify.kemf_record import analyze_recording, read_csv
@@ -182,6 +184,7 @@ def measure(
     stderr (a terminal, not under --quiet): time, distance travelled, pole pitches passed,
     samples.  Ctrl-C ends the recording early; what was recorded is still analysed.
     """
+    require_plotting(plot_path)
     if out_path is None:
         out_path = Path(f"kemf-{axis.lower()}-{time.strftime('%Y%m%d-%H%M%S')}.csv")
     check_output_file(out_path, "--out")

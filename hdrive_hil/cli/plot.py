@@ -6,7 +6,13 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import config_option, example, user_errors
+from hdrive_hil.cli._common import (
+    config_option,
+    example,
+    require_log_format,
+    require_package,
+    user_errors,
+)
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
 
 
@@ -31,9 +37,11 @@ def plot(log: Path, out_path: Path | None) -> None:
     beam yaw (the mock's Truth frames) against the observer's estimate, and the currents.
 
     LOG is the raw frame log (its <stem>.signals.csv is used when present, else the frames
-    are decoded again, without the estimate) or the signal log itself.  Needs matplotlib
-    (pip install 'hdrive-hil[plot]').
+    are decoded again, without the estimate) or the signal log itself.  Needs matplotlib.
     """
+    require_package("matplotlib", "plot")
+    if not log.with_name(log.stem + ".signals.csv").is_file():
+        require_log_format(log, "reading")  # the frames are decoded again
     check_output_file(out_path, "--out", PLOT_SUFFIXES)
     with user_errors():
         from hdrive_hil.loop.run_plot import plot_run

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import config_option, example, user_errors
+from hdrive_hil.cli._common import config_option, example, require_log_format, user_errors
 
 #: Exit code when a frame-determined field differs from the record logged beside the log.
 EXIT_DIFFERS = 1
@@ -53,6 +53,7 @@ def replay(log: Path, move_path: Path | None, params_path: Path | None, as_json:
     When <stem>.json is beside the log, every frame-determined field is compared with it:
     exit 1 if one differs (each named on stderr).
     """
+    require_log_format(log, "reading")
     with user_errors():
         from hdrive_hil.loop.replay import replay as replay_log
 

@@ -12,6 +12,7 @@ from hdrive_hil.cli._common import (
     bus_options,
     example,
     require_arm,
+    require_log_format,
     user_errors,
 )
 from hdrive_hil.cli._runs import (
@@ -74,6 +75,7 @@ def run(
     out: end of the move, safety stop (exit 3, one line why), Ctrl-C or SIGTERM (exit 130).
     On a hardware interface it needs --arm (vcan, loopback and virtual do not).
     """
+    require_log_format(log_path)
     with user_errors():
         from hdrive_hil.loop.interrupt import stop_on_signals
         from hdrive_hil.loop.runner import RunInterruptedError

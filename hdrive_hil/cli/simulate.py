@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, example, user_errors
+from hdrive_hil.cli._common import FiniteFloat, example, require_log_format, user_errors
 from hdrive_hil.cli._runs import (
     EXIT_INTERRUPTED,
     announce,
@@ -59,6 +59,7 @@ def simulate(
     lockstep, so the result record equals ``run --lockstep`` against ``hdrive-hil mock
     --lockstep`` (timing fields aside).  Exit 3 after a safety stop.
     """
+    require_log_format(log_path)
     with user_errors():
         from hdrive_hil.loop.runner import RunInterruptedError
         from hdrive_hil.loop.session import RunSpec

@@ -13,7 +13,15 @@ from typing import Any
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, UserError, config_option, example, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    UserError,
+    config_option,
+    example,
+    require_package,
+    require_plotting,
+    user_errors,
+)
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_dir, check_output_file
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED
 
@@ -179,6 +187,8 @@ def sweep(
     and strategy, ratios to independent on the same seeds) also after Ctrl-C.  Exit 1 when a
     run failed twice (each is listed with its seed), 130 when interrupted.
     """
+    require_package("distributed", "sweep", "dask[distributed]", "'dask[distributed]'")
+    require_plotting(plot_path)
     if scheduler is not None and workers is not None:
         raise UserError("--workers sizes the local cluster; the scheduler's workers are its own")
     if scheduler is not None and not scheduler.strip():

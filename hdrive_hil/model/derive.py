@@ -28,6 +28,7 @@ Motor, cogging and friction forces act on ``y1``, ``y2`` and ``x`` only and are 
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from pathlib import Path
 from typing import Any
@@ -297,8 +298,17 @@ def generate() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Write (or with ``--check`` compare) the generated files; return a process exit code."""
+    """Write (or with ``--check`` compare) the generated files; return a process exit code.
+
+    Without sympy it says so in one line and returns 2 before deriving anything.
+    """
     args = sys.argv[1:] if argv is None else argv
+    if importlib.util.find_spec("sympy") is None:
+        print(
+            "hdrive-hil: error: regenerating the equations needs sympy (pip install sympy)",
+            file=sys.stderr,
+        )
+        return 2
     files = generate_files()
     if "--check" in args:
         stale = [p for p, t in files.items() if not p.exists() or p.read_text("utf-8") != t]
