@@ -55,7 +55,7 @@ def _result_tables(args: argparse.Namespace, params: Any, moves: list[Any], y90:
     )  # fmt: skip
     r = closed_loop(make_strategy("independent"), y90.plan(DT_S, SETTLE_S), params)
     print(f"\nindependent, y_x90: peak yaw / (a x) = {r.peak_yaw_rad / (a * x):.3e} rad/(m/s^2 m)"
-          "   (REFERENCE 6: about 1.3e-4)")  # fmt: skip
+          "   (docs/control.md, measured on the model: about 1.3e-4)")  # fmt: skip
 
     print(f"\nstable runs on {args.seeds} plants perturbed by {args.perturb} x {len(moves)} moves")
     plants = [params.perturbed(args.perturb, s) for s in range(args.seeds)]

@@ -13,7 +13,7 @@ Two pieces emulate that:
   carriage then goes is the plant's business: friction, cogging and the coupled beam all act.
 * :class:`BemfSampler`: the drive's ADC.  At each sample it takes the plant's true position and
   velocity, gets the open-circuit line voltages ``u_ab``, ``u_bc`` from the model's back-EMF
-  (K_phase of the plant parameters, convention of REFERENCE.md), and adds what a real
+  (K_phase of the plant parameters, convention of docs/model.md section 3), and adds what a real
   measurement has: a constant ADC offset per channel, white noise and a 5th harmonic.
 
 Everything random is drawn from generators seeded by ``--seed``, so lockstep runs repeat.

@@ -2,11 +2,12 @@
 
 Pure functions on arrays; no bus, no files (recording and CSV: :mod:`.kemf_record`).
 
-Convention (``REFERENCE.md`` section 1): ``theta_e = pi x / tau`` (electrical period
-``2 tau``), phase flux linkage ``lambda_a = Lambda cos(theta_e + p)``, ``K_phase = pi Lambda /
-tau``; the line voltage ``u_ab = e_a - e_b`` has amplitude ``sqrt(3) K_phase |v|`` and its time
-integral, the line-to-line flux, amplitude ``sqrt(3) Lambda``, so ``K_phase = pi A /
-(sqrt(3) tau)`` for a line-flux amplitude ``A``; the thrust constant is ``K_f = 1.5 K_phase``.
+Convention (``docs/model.md`` section 3, after the thesis's ch. 2.2.2): ``theta_e = pi x /
+tau`` (electrical period ``2 tau``), phase flux linkage ``lambda_a = Lambda cos(theta_e + p)``,
+``K_phase = pi Lambda / tau``; the line voltage ``u_ab = e_a - e_b`` has amplitude ``sqrt(3)
+K_phase |v|`` and its time integral, the line-to-line flux, amplitude ``sqrt(3) Lambda``, so
+``K_phase = pi A / (sqrt(3) tau)`` for a line-flux amplitude ``A``; the thrust constant is
+``K_f = 1.5 K_phase``.
 
 Method (the thesis's, ch. 2.2.2, made robust):
 

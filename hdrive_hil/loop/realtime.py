@@ -3,8 +3,8 @@
 A 1 kHz loop in CPython on a general-purpose kernel holds its deadlines only with help:
 ``SCHED_FIFO`` so that ordinary processes cannot pre-empt it, CPU affinity so it does not
 migrate, locked memory so it does not page-fault, and no cyclic garbage collection inside the
-cycle (measured here: SCHED_FIFO + sleep + a 200 us spin tail gives p99.9 lateness 35 us;
-SCHED_OTHER + plain sleep 165 us p99 and 0.5 ms max, ``../shared/REFERENCE.md`` section 5).
+cycle (a plain sleep under SCHED_OTHER is late by hundreds of microseconds; the measured
+lateness of both is in ``docs/reliability.md``, "The project's machines").
 
 :func:`prepare_realtime` asks for each of these and falls back with one warning each where the
 process may not (no root, no ``CAP_SYS_NICE``, a container); :class:`Pacer` waits for absolute

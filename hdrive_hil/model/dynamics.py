@@ -109,7 +109,7 @@ def back_emf(
 ) -> PhaseEmf:
     """Phase EMFs of a LiMMS moving at ``vel_mps`` over position ``pos_m`` (arrays allowed).
 
-    Convention (REFERENCE.md): ``theta_e = pi pos / tau``, flux linkage
+    Convention (``docs/model.md`` section 3): ``theta_e = pi pos / tau``, flux linkage
     ``lambda_a = Lambda cos(theta_e + p)`` (b, c shifted by -/+120 deg), ``K_phase = pi Lambda /
     tau`` and ``e_a = d lambda_a / dt = -K_phase v sin(theta_e + p)``.  An optional 5th
     harmonic of relative amplitude ``h5_ratio`` (default: the motor's ``emf_h5_ratio``) adds

@@ -22,7 +22,8 @@ SETTLE_S = 0.3
 #: Stated tracking bounds of the shared 30 Hz tuning on the standard moves (gantry point).
 RMS_BOUND_M = 60e-6
 MAX_BOUND_M = 200e-6
-#: REFERENCE.md 6: independent loops, jerk-limited Y move: about 1.3e-4 rad per (m/s^2 x m).
+#: Measured on the model (docs/control.md): independent loops, jerk-limited Y move: about
+#: 1.3e-4 rad per (m/s^2 x m).
 YAW_PER_ACC_X = 1.3e-4
 
 

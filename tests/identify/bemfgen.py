@@ -2,7 +2,7 @@
 
 A three-phase motor with its own pole pitch, K_phase, phase, 5th harmonic, ADC offset, noise
 and quantisation, moved along random cosine strokes, sampled at ``rate_hz``.  The phase EMFs
-are written out here from the convention of REFERENCE.md section 1 (``e_k = -K v (sin(th_k)
+are written out here from the convention of docs/model.md section 3 (``e_k = -K v (sin(th_k)
 + h5 sin(5 th_k))`` with ``th_k = pi x / tau + p - k 2 pi / 3``), not taken from
 ``hdrive_hil.model``, so a shared mistake cannot cancel.
 """
