@@ -5,9 +5,9 @@ does not disturb the next's timing or memory), reads the figures from the lines 
 and prints one line per figure: the group, the figure, its value, its target and ``OK`` or
 ``MISS`` (``info`` for a figure without a target of its own).  ``--quick`` passes shorter
 options (fewer cycles, a 10 s real-time loop, 100,000 fuzz frames); the soak always runs in its
-short form (30 s; ``python bench/bench_soak.py`` is the 10-minute run).  A benchmark that is
-not there (``bench_kemf.py`` before the kemf analysis existed) is listed as skipped; one that
-fails says how.  ``--raw`` also echoes every script's own output.  Exit 1 if a script failed
+short form (30 s; ``python bench/bench_soak.py`` is the 10-minute run).  A benchmark script
+that is missing is listed as skipped; one that fails says how.  ``--raw`` also echoes every
+script's own output.  Exit 1 if a script failed
 or printed none of its figures, else 0 (a MISS is a finding, not an error: real-time figures
 on a shared machine miss under load).
 

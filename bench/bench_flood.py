@@ -23,7 +23,7 @@ sender process on the loopback emulation.  One line per figure: lateness p50/p99
 the deadline, missed deadlines, cycles with all three answers, host CPU (fraction of one
 core), frames the host read, and the bus's real frame rate (vcan's ``tx_packets``, socketcan
 only).  Inside user-mode-linux real time is slow (one guest CPU, slow system calls, round
-trips of 10-20 ms under load): use a rate it can hold (25 Hz); the
+trips of many milliseconds under load): use a rate it can hold (25 Hz); the
 comparison with and without the filter is what matters.
 """
 

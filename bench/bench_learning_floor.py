@@ -9,7 +9,7 @@ move between runs) and ``independent`` repeated without learning, and prints per
 * for the last repetition: the true yaw at the first cycle of the move (``y0``: what the
   machine already has when the move starts, before any strategy acts) and the peak after the
   first ``--start-cycles`` cycles (``move``: the in-move residual);
-* the ratio ``ind / peak`` of the last repetition (the issue's 10x target).
+* the ratio ``ind / peak`` of the last repetition (target: 10x).
 
 Between the learned repetitions the Y joint stiffnesses are identified from an excitation
 dwell at the move's start, as ``_repetitions`` does (:mod:`hdrive_hil.loop.joint_excitation`);

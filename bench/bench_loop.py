@@ -4,7 +4,7 @@ Starts the real-time mock (``hdrive-hil mock``, a separate process) on a fresh l
 runs the loop against it at ``--rate`` Hz for ``--seconds`` seconds holding the machine at home
 with ``--strategy`` (default ``observer``, the heaviest cycle: Kalman observer included; a hold
 is the longest "move" the loop can be given, and the cycle's work is the same as in a move).
-Prints one line per figure with its target (issue 9): lateness p50/p99/p99.9/max, missed
+Prints one line per figure with its target: lateness p50/p99/p99.9/max, missed
 deadlines, answers lost, round trip, compute time, and how the run ended.  A run the
 supervisor stops (two answers of one axis missing in a row, a drive's watchdog fault) says so:
 on a machine with scheduling stalls longer than the drives' 5 ms watchdog that is the

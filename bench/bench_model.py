@@ -1,9 +1,9 @@
 """Benchmark: the fixed-step plant (Python and C), the lockstep cycle, the implicit simulation.
 
 1. **Plant step**: ``FixedStepPlant.step`` at 10 kHz (dt = 1e-4 s) with varying currents,
-   median of several repeats, for the pure-Python plant (the reference and fallback, i.e. the
-   figure before the C plant) and the compiled one (``_fastplant.c``), both in the same run;
-   target < 2 us per step.  ``advance`` (the whole loop in C, constant currents) too.
+   median of several repeats, for the pure-Python plant (the reference and fallback) and the
+   compiled one (``_fastplant.c``), both in the same run; target < 2 us per step.
+   ``advance`` (the whole loop in C, constant currents) too.
 2. **Lockstep cycle in process**: what one 1 ms lockstep cycle costs without any bus: the
    drive emulation (:mod:`hdrive_hil.model.drive`: three current references with saturation,
    ten steps of the first-order current loops, three encoder readings) and ten plant steps;

@@ -11,12 +11,12 @@ never seen or rejected, answers after their cycle's deadline), missed deadlines,
 p50/p99/p99.9/max, resident memory at the start (``--warmup-s`` after the first cycle, once
 the record and the plan are allocated) and at the end, and the growth (target < 1 MB).
 
-The project's VMs stall for 1-7 ms now and then; the mock's 5 ms setpoint watchdog then ends
-the run in a safety stop, which is the fail-safe outcome, not a benchmark error: the figures
-cover the cycles run and the first line says how the run ended.  ``--watchdog-ms 50`` gives
-the drives a longer watchdog and ``--max-missing 20`` the supervisor a longer patience for
-answers missing in a row (the machine holds still at home), to measure the loop over the whole
-duration; every line of such a run says so.
+A stall of the machine longer than the mock's 5 ms setpoint watchdog (``docs/reliability.md``,
+"Soak") ends the run in a safety stop, which is the fail-safe outcome, not a benchmark error:
+the figures cover the cycles run and the first line says how the run ended.
+``--watchdog-ms 50`` gives the drives a longer watchdog and ``--max-missing 20`` the supervisor
+a longer patience for answers missing in a row (the machine holds still at home), to measure
+the loop over the whole duration; every line of such a run says so.
 """
 
 from __future__ import annotations

@@ -28,7 +28,8 @@ __all__ = ["mock"]
 #: SCHED_FIFO priority of ``--rt``: below the host loop's (``prepare_realtime``'s 50), so a
 #: host and a mock on one CPU still favour the host's deadlines.
 RT_PRIORITY = 40
-#: ``--spin-us`` of ``--rt``: covers this VM's wake-up latency (100-300 us) before the setpoint.
+#: ``--spin-us`` of ``--rt``: covers a VM's wake-up latency before the setpoint (measured in
+#: ``docs/mock.md``, "Timing").
 DEFAULT_RT_SPIN_US = 300.0
 
 

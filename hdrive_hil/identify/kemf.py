@@ -146,7 +146,7 @@ class KemfResult:
     fit: KemfFit = field(repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON record: the issue's keys first, then the diagnostics."""
+        """The JSON record: the result's keys first, then the diagnostics."""
         return {
             "k_phase_n_per_a": self.k_phase_n_per_a,
             "k_force_n_per_a": self.k_force_n_per_a,

@@ -77,8 +77,8 @@ class HostLink(FrameDispatcher):
         (recording, tests).
     answer_spin_s : float or None
         How long a real-time cycle (one given ``deadline_s``) polls for its answers without
-        blocking before it sleeps in the receive: waking a sleeping process costs 100-300 us
-        on the project's VMs, more than a quick peer takes to answer.  None (default):
+        blocking before it sleeps in the receive: on a VM, waking a sleeping process costs
+        more than a quick peer takes to answer (``docs/mock.md``, "Timing").  None (default):
         :data:`ANSWER_SPIN_S` while the process runs on SCHED_FIFO on a machine with more
         than one CPU, else 0 (on one CPU, or time-shared, a busy host only delays the peer it
         waits for).

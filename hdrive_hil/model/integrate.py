@@ -122,8 +122,9 @@ def simulate(
     method, rtol, atol, max_step_s
         Passed to :func:`scipy.integrate.solve_ivp`; ``method`` must be LSODA (default: Adams
         while the problem is not stiff, BDF when it becomes so, e.g. LuGre bristles or a steep
-        Coulomb slope; 4-10x faster than real time here), Radau (L-stable implicit
-        Runge-Kutta, the most robust, 0.3-0.5x real time) or BDF.
+        Coulomb slope; the fastest, faster than real time), Radau (L-stable implicit
+        Runge-Kutta, the most robust, slower than real time) or BDF.  Their real-time factors
+        are in ``docs/model.md`` section 4 (``bench/bench_model.py``).
     t_eval : array_like, optional
         Output times (default: the solver's own steps).
 
