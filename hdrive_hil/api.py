@@ -23,7 +23,7 @@ from typing import Any
 
 from hdrive_hil.campaign.engine import CampaignError, CampaignOutcome, Progress
 from hdrive_hil.control import moves as _moves
-from hdrive_hil.control import strategies as _strategies
+from hdrive_hil.control import registry as _registry
 from hdrive_hil.control.moves import Move
 from hdrive_hil.control.strategies import Strategy
 from hdrive_hil.identify.kemf import KemfResult
@@ -155,7 +155,7 @@ def strategy_names() -> list[str]:
     >>> {"independent", "observer"} <= set(strategy_names())
     True
     """
-    return sorted(_strategies.STRATEGIES)
+    return sorted(_registry.STRATEGIES)
 
 
 def make_strategy(name: str, **options: Any) -> Strategy:
@@ -184,7 +184,7 @@ def make_strategy(name: str, **options: Any) -> Strategy:
     >>> type(make_strategy("independent")).__name__
     'Independent'
     """
-    return _strategies.make_strategy(name, **options)
+    return _registry.make_strategy(name, **options)
 
 
 def _spec(
@@ -200,7 +200,7 @@ def _spec(
     path = _moves.resolve_move(move)
     machine = _params.load_params(params)
     _moves.load_move(path, machine)
-    _strategies.make_strategy(strategy)
+    _registry.make_strategy(strategy)
     return _session.RunSpec(path, strategy, _path(params), _path(log), repeat, learn)
 
 
@@ -360,9 +360,9 @@ def run(
         result = run("y_x90", "loopback", "bench", lockstep=True)
         print(result.completed, result.record["peak_yaw_rad"])
     """
-    from hdrive_hil.cli._arming import is_emulated_bus
     from hdrive_hil.errors import HdriveError
     from hdrive_hil.loop.interrupt import stop_on_signals
+    from hdrive_hil.transport.emulated import is_emulated_bus
 
     if lockstep and rate_hz is not None:
         raise HdriveError("rate_hz cannot be used with lockstep (the mock sets the pace)")

@@ -35,7 +35,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("link", "control", "observer"),
     ("loop", "config", "options"),
     ("identify", "campaign", "demo", "testing"),
-    ("cli",),
+    ("cli", "api"),
 )
 #: The root package's name in the graph: the API, above every layer.
 ROOT = "(root)"

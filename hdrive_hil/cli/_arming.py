@@ -19,70 +19,16 @@ and exits 2 before it opens the bus.  ``--arm`` is never read from a ``--config`
 
 from __future__ import annotations
 
-import json
-import subprocess
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import click
 
+from hdrive_hil.transport.emulated import is_emulated_bus, link_kind
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 __all__ = ["arm_option", "is_emulated_bus", "link_kind", "require_arm"]
-
-#: Link kinds that are emulated (no hardware behind them).
-EMULATED_LINK_KINDS = frozenset({"vcan"})
-#: Longest wait for ``ip`` to answer.
-_IP_TIMEOUT_S = 2.0
-
-
-def link_kind(channel: str, timeout_s: float = _IP_TIMEOUT_S) -> str | None:
-    """The kernel's link kind of network device ``channel`` (``"vcan"``, ``"can"``, ...).
-
-    Returns ``""`` for a device without a kind (a plain hardware driver) and None when it
-    cannot be read (no ``ip`` command, no such device, no answer within ``timeout_s``).
-    """
-    if not channel or channel.startswith("-"):
-        return None
-    try:
-        proc = subprocess.run(
-            ["ip", "-details", "-json", "link", "show", "dev", channel],
-            capture_output=True,
-            text=True,
-            timeout=timeout_s,
-            check=False,
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    if proc.returncode != 0:
-        return None
-    try:
-        links = json.loads(proc.stdout)
-        info = links[0].get("linkinfo", {}) if links else None
-    except (ValueError, AttributeError, IndexError, TypeError):
-        return None
-    if info is None:
-        return None
-    kind = info.get("info_kind", "")
-    return kind if isinstance(kind, str) else None
-
-
-def is_emulated_bus(interface: str, channel: str | None) -> tuple[bool, str]:
-    """Whether the bus is emulated, and its description (``"socketcan can0 (link kind can)"``).
-
-    Raises
-    ------
-    TransportError
-        An unknown interface, or socketcan without a channel (as opening it would).
-    """
-    from hdrive_hil.transport import resolve_interface
-
-    backend, resolved = resolve_interface(interface, channel)
-    if backend != "socketcan":
-        return True, f"{backend} {resolved} (emulated)"
-    kind = link_kind(resolved)
-    what = "unknown" if kind is None else (kind or "none")
-    return kind in EMULATED_LINK_KINDS, f"socketcan {resolved} (link kind {what})"
 
 
 def require_arm(interface: str, channel: str | None, arm: bool, action: str) -> None:

@@ -9,8 +9,9 @@ from typing import Any
 import pytest
 from click.testing import CliRunner
 
-from hdrive_hil.cli import _arming, cli
-from hdrive_hil.cli._arming import is_emulated_bus, link_kind
+from hdrive_hil.cli import cli
+from hdrive_hil.transport import emulated
+from hdrive_hil.transport.emulated import is_emulated_bus, link_kind
 
 MOVE = str(Path(__file__).resolve().parents[2] / "moves" / "y_x0.toml")
 
@@ -33,7 +34,7 @@ def no_bus(monkeypatch: pytest.MonkeyPatch) -> list[tuple[Any, ...]]:
 
 
 def _kind(monkeypatch: pytest.MonkeyPatch, kind: str | None) -> None:
-    monkeypatch.setattr(_arming, "link_kind", lambda channel, timeout_s=2.0: kind)
+    monkeypatch.setattr(emulated, "link_kind", lambda channel, timeout_s=2.0: kind)
 
 
 @pytest.mark.parametrize("kind", ["can", "", None, "vxcan"])
