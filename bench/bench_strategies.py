@@ -1,7 +1,8 @@
-"""The baseline table: every strategy closed around the model plant on the standard move set.
+"""The baseline table: every strategy closed around the emulated machine on the standard moves.
 
-Offline and deterministic (:func:`hdrive_hil.control.offline.closed_loop`: 10 kHz plant, 1 kHz
-control, one-cycle delay, 1 mA / 1 um quantisation, 1.5 kHz current loops, 4 A).  Prints, per
+Through the product's one loop, deterministic (:func:`hdrive_hil.loop.session.simulate_plan`:
+the in-process mock's drives and 10 kHz plant, 1 kHz lockstep control with the hold and the
+supervisor, one-cycle delay, 1 mA / 1 um quantisation).  Prints, per
 strategy (the four baselines and ``observer``) and move, the peak true beam yaw, the peak
 encoder skew |Y1 - Y2|, the RMS tracking error of the gantry point and the largest current, for
 the nominal plant and a plant perturbed by ``--perturb`` (seed ``--seed``); then how many of
@@ -21,22 +22,29 @@ from typing import Any
 import numpy as np
 
 from hdrive_hil.control.moves import standard_moves
-from hdrive_hil.control.offline import closed_loop
 from hdrive_hil.control.registry import STRATEGIES, make_strategy
 from hdrive_hil.control.strategies import Measurement
+from hdrive_hil.loop.figures import RunFigures
+from hdrive_hil.loop.session import SETTLE_S, simulate_plan
 from hdrive_hil.model import load_params
 
 DT_S = 1e-3
-SETTLE_S = 0.3
 
 
-def _table(title: str, plant: Any, nominal: Any, moves: list[Any]) -> None:
+def closed_loop(s: str, plan: Any, params: Any, perturb: float = 0.0, seed: int = 0) -> RunFigures:
+    """Strategy ``s`` tuned on ``params`` around the machine perturbed by ``perturb``/``seed``."""
+    return RunFigures(
+        simulate_plan(make_strategy(s), plan, params, perturb=perturb, seed=seed).rows
+    )
+
+
+def _table(title: str, perturb: float, seed: int, nominal: Any, moves: list[Any]) -> None:
     print(f"\n{title}")
     print(f"{'strategy':14s} {'move':11s} {'yaw_urad':>9s} {'skew_um':>8s} {'rms_um':>7s} "
           f"{'max_um':>7s} {'i_max_A':>7s} {'stable':>6s}")  # fmt: skip
     for s in STRATEGIES:
         for m in moves:
-            r = closed_loop(make_strategy(s), m.plan(DT_S, SETTLE_S), plant, nominal)
+            r = closed_loop(s, m.plan(DT_S, SETTLE_S), nominal, perturb, seed)
             stable = r.tail_current_ripple_a() < 0.02
             print(
                 f"{s:14s} {m.name:11s} {r.peak_yaw_rad * 1e6:9.1f} {r.peak_skew_m * 1e6:8.1f} "
@@ -49,25 +57,24 @@ def _result_tables(args: argparse.Namespace, params: Any, moves: list[Any], y90:
     """The yaw tables (nominal, perturbed), the independent reference and the stable runs."""
     a = y90.waypoints[-1].a_max_mps2
     x = y90.waypoints[-1].x_m
-    _table("nominal plant", params, params, moves)
+    _table("nominal plant", 0.0, 0, params, moves)
     _table(
         f"plant perturbed by {args.perturb} (seed {args.seed}), controller tuned on nominal",
-        params.perturbed(args.perturb, args.seed), params, moves,
+        args.perturb, args.seed, params, moves,
     )  # fmt: skip
-    r = closed_loop(make_strategy("independent"), y90.plan(DT_S, SETTLE_S), params)
+    r = closed_loop("independent", y90.plan(DT_S, SETTLE_S), params)
     print(f"\nindependent, y_x90: peak yaw / (a x) = {r.peak_yaw_rad / (a * x):.3e} rad/(m/s^2 m)"
           "   (docs/control.md, measured on the model: about 1.3e-4)")  # fmt: skip
 
     print(f"\nstable runs on {args.seeds} plants perturbed by {args.perturb} x {len(moves)} moves")
-    plants = [params.perturbed(args.perturb, s) for s in range(args.seeds)]
     for s in STRATEGIES:
         ok = sum(
-            closed_loop(make_strategy(s), m.plan(DT_S, SETTLE_S), p, params).tail_current_ripple_a()
-            < 0.02
-            for p in plants
+            closed_loop(s, m.plan(DT_S, SETTLE_S), params, args.perturb, seed)
+            .tail_current_ripple_a() < 0.02
+            for seed in range(args.seeds)
             for m in moves
-        )
-        print(f"{s:14s} {ok:3d} / {len(plants) * len(moves)}   (target: all)")
+        )  # fmt: skip
+        print(f"{s:14s} {ok:3d} / {args.seeds * len(moves)}   (target: all)")
 
 
 def main() -> None:

@@ -13,9 +13,10 @@ Y joint stiffnesses from an excitation dwell at the move's start after each retu
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,7 @@ __all__ = [
     "return_plan",
     "run_on_bus",
     "simulate",
+    "simulate_plan",
     "write_logs",
 ]
 
@@ -168,18 +170,8 @@ def simulate(
     """
     proto = load_protocol()
     params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
-    start = (float(plan.pos_m[0, 0]), float(plan.pos_m[2, 0]))
-    with (
-        open_machine(
-            "mock",
-            perturb=perturb,
-            seed=seed,
-            params_path=spec.params,
-            start_m=start,
-            faults=faults,
-        ) as machine,
-        HostLink.open(machine.interface, machine.channel, proto=proto, log_path=spec.log) as link,
-    ):
+    machine = {"perturb": perturb, "seed": seed, "params_path": spec.params, "faults": faults}
+    with _in_process(plan, machine, spec.log) as link:
         options = LoopOptions(lockstep=True)
         settings = RunSettings(
             spec,
@@ -191,6 +183,58 @@ def simulate(
             lambda: _repetitions(spec, link, strategy, plan, params, options, settings, progress),
         )
     return result
+
+
+def simulate_plan(
+    strategy: Strategy,
+    plan: Plan,
+    params: HDriveParams,
+    *,
+    perturb: float = 0.0,
+    seed: int = 0,
+    plant_params: Path | None = None,
+    faults: str = "",
+    options: LoopOptions | None = None,
+) -> RunResult:
+    """One ``plan`` of ``strategy`` (prepared with ``params``) against the in-process machine.
+
+    The entry into the one loop for code that holds its objects rather than files (the
+    control tests, the benches): the same machine, bus, loop, hold and supervisor as
+    :func:`simulate`, so what they validate is what ``simulate`` and ``run`` run.
+
+    Parameters
+    ----------
+    strategy : Strategy
+        Prepared here (with the hold as its lead-in).
+    plan : Plan
+        Sampled at the DBC's Setpoint cycle.
+    params : HDriveParams
+        The controller's model.
+    perturb, seed : float, int
+        The emulated plant: ``plant_params`` (default: the shipped file) perturbed.
+    plant_params : Path, optional
+        The plant's parameter file.
+    faults : str
+        The mock's fault injection (``docs/mock.md``).
+    options : LoopOptions, optional
+        Default: lockstep with the loop's defaults.
+    """
+    machine = {"perturb": perturb, "seed": seed, "params_path": plant_params, "faults": faults}
+    with _in_process(plan, machine) as link:
+        return run_move(link, strategy, plan, params, options or LoopOptions(lockstep=True))
+
+
+@contextlib.contextmanager
+def _in_process(plan: Plan, machine: dict[str, Any], log: Path | None = None) -> Iterator[HostLink]:
+    """The in-process mock (``machine``: its options), at rest at ``plan``'s start, and a host
+    link to it; both closed on leaving."""
+    start = (float(plan.pos_m[0, 0]), float(plan.pos_m[2, 0]))
+    proto = load_protocol()
+    with (
+        open_machine("mock", start_m=start, **machine) as emulated,
+        HostLink.open(emulated.interface, emulated.channel, proto=proto, log_path=log) as link,
+    ):
+        yield link
 
 
 def run_on_bus(

@@ -1,6 +1,7 @@
-"""Axis controller, tuning rule, strategies, and the offline check of every strategy in closed
-loop around the model plant (deterministic: 10 kHz plant, 1 kHz control, one-cycle delay,
-1 mA / 1 um quantisation, 1.5 kHz current loops with 4 A saturation)."""
+"""Axis controller, tuning rule, strategies, and every strategy in closed loop around the
+emulated machine through the product's one loop (:func:`hdrive_hil.loop.session.simulate_plan`:
+the in-process mock's drives and 10 kHz plant over the virtual bus, lockstep, the hold and the
+supervisor; 1 kHz control, one-cycle delay, 1 mA / 1 um quantisation)."""
 
 from __future__ import annotations
 
@@ -11,21 +12,31 @@ import pytest
 
 from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move, standard_moves
-from hdrive_hil.control.offline import OfflineResult, closed_loop
 from hdrive_hil.control.registry import STRATEGIES, make_strategy
-from hdrive_hil.control.strategies import Measurement
+from hdrive_hil.control.strategies import Measurement, Strategy
+from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.control.tuning import structural_resonances, tune, tune_axis
 from hdrive_hil.errors import ControlError
-from hdrive_hil.model import load_params
+from hdrive_hil.loop.figures import RunFigures
+from hdrive_hil.loop.session import SETTLE_S, simulate_plan
+from hdrive_hil.model import HDriveParams, load_params
 
 DT = 1e-3
-SETTLE_S = 0.3
 #: Stated tracking bounds of the shared 30 Hz tuning on the standard moves (gantry point).
 RMS_BOUND_M = 60e-6
 MAX_BOUND_M = 200e-6
 #: Measured on the model (docs/control.md): independent loops, jerk-limited Y move: about
 #: 1.3e-4 rad per (m/s^2 x m).
 YAW_PER_ACC_X = 1.3e-4
+
+
+def closed_loop(
+    strategy: Strategy, plan: Plan, ctrl: HDriveParams, perturb: float = 0.0, seed: int = 0
+) -> RunFigures:
+    """``strategy`` tuned on ``ctrl`` around the machine, perturbed by ``perturb``/``seed``."""
+    result = simulate_plan(strategy, plan, ctrl, perturb=perturb, seed=seed)
+    assert result.completed, result.record["reason"]
+    return RunFigures(result.rows)
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +50,7 @@ def moves(params):  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture(scope="module")
-def nominal(params, moves) -> dict[tuple[str, str], OfflineResult]:  # type: ignore[no-untyped-def]
+def nominal(params, moves) -> dict[tuple[str, str], RunFigures]:  # type: ignore[no-untyped-def]
     return {
         (s, name): closed_loop(make_strategy(s), m.plan(DT, SETTLE_S), params)
         for s in STRATEGIES
@@ -172,8 +183,8 @@ def test_runs_are_deterministic(params, moves) -> None:  # type: ignore[no-untyp
 def test_robust_to_a_perturbed_machine(params, moves, strategy: str) -> None:  # type: ignore[no-untyped-def]
     """Tuned on the nominal model, run on machines 10 % off: still stable, still tracking."""
     for seed in range(4):
-        plant = params.perturbed(0.1, seed)
         for name in ("y_x0", "y_x90"):
-            r = closed_loop(make_strategy(strategy), moves[name].plan(DT, SETTLE_S), plant, params)
+            plan = moves[name].plan(DT, SETTLE_S)
+            r = closed_loop(make_strategy(strategy), plan, params, perturb=0.1, seed=seed)
             assert r.tail_current_ripple_a() < 0.02, (seed, name)
             assert r.rms_tracking_error_m < RMS_BOUND_M, (seed, name)

@@ -14,12 +14,10 @@ import pytest
 from click.testing import CliRunner
 
 from hdrive_hil.cli import cli
-from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
-from hdrive_hil.control.offline import closed_loop
-from hdrive_hil.control.registry import make_strategy
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR
 from hdrive_hil.loop.record import RESULT_KEYS
 from hdrive_hil.loop.runner import HOLD_CYCLES
-from hdrive_hil.loop.session import SETTLE_S, RunSpec, simulate
+from hdrive_hil.loop.session import RunSpec, simulate
 from hdrive_hil.model.params import load_params
 from hdrive_hil.protocol import Control, load_protocol
 
@@ -44,16 +42,6 @@ def test_record_keys_and_nominal_figures(nominal: dict[str, object]) -> None:
     d = 2.0 * params.joint_offset_m  # joint spacing
     ratio = nominal["peak_skew_m"] / nominal["peak_yaw_rad"]  # type: ignore[operator]
     assert 0.5 * d < ratio < 2.0 * d
-
-
-def test_simulate_agrees_with_the_offline_closed_loop(nominal: dict[str, object]) -> None:
-    """Two code paths (bus + drive firmware + in-process mock vs the control package's
-    offline loop) around the same plant give the same peak yaw and skew."""
-    params = load_params(None)
-    plan = load_move(Y_X90, params).plan(1e-3, settle_s=SETTLE_S)
-    off = closed_loop(make_strategy("independent"), plan, params)
-    assert nominal["peak_yaw_rad"] == pytest.approx(off.peak_yaw_rad, rel=0.05)
-    assert nominal["peak_skew_m"] == pytest.approx(off.peak_skew_m, rel=0.1, abs=2e-6)
 
 
 def test_simulate_is_deterministic(nominal: dict[str, object]) -> None:
