@@ -282,6 +282,10 @@ _SPEC: dict[str, dict[str, tuple[str, str]]] = {
 _SUBTABLES = {"joints": ("y1", "y2"), "motor": AXES, "friction": AXES}
 
 
+#: Layout version of a parameter file (its top-level ``schema`` key).
+PARAMS_SCHEMA = 1
+
+
 def _value(table: dict[str, Any], section: str, key: str, where: str) -> Any:
     """Validated value of ``section.key`` (``where`` is the dotted name used in messages)."""
     unit, rule = _SPEC[section][key]
@@ -339,9 +343,18 @@ def _section(doc: dict[str, Any], section: str, sub: str | None = None) -> dict[
 
 
 def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParams:
-    """Build validated :class:`HDriveParams` from a parsed TOML document."""
+    """Build validated :class:`HDriveParams` from a parsed TOML document.
+
+    The document's top-level ``schema`` is its layout version: :data:`PARAMS_SCHEMA`, or absent
+    (a file written before the version existed reads as version 1); any other is refused.
+    """
+    schema = doc.get("schema", PARAMS_SCHEMA)
+    if schema != PARAMS_SCHEMA:
+        raise ParamsError(
+            f"params: schema {schema!r} is not the layout this hdrive-hil reads ({PARAMS_SCHEMA})"
+        )
     for name in doc:
-        if name not in _SPEC:
+        if name not in _SPEC and name != "schema":
             raise ParamsError(f"params: unknown section [{name}]")
     m, inr, g, lim = (_section(doc, s) for s in ("masses", "inertias", "geometry", "limits"))
     for lo, hi in (("x_min_m", "x_max_m"), ("y_min_m", "y_max_m")):

@@ -19,7 +19,9 @@ def _doc() -> dict:
 def test_nominal_file_every_value_has_unit_and_source() -> None:
     doc = _doc()
     n = 0
-    for section in doc.values():
+    for name, section in doc.items():
+        if name == "schema":  # the layout version, not a parameter
+            continue
         for entry in section.values():
             if "value" not in entry:  # a per-axis override table
                 continue
@@ -135,3 +137,14 @@ def test_perturbed_is_deterministic_and_bounded() -> None:
     assert p.perturbed(0.0, 3) == p
     with pytest.raises(ParamsError):
         p.perturbed(1.5, 0)
+
+
+def test_schema_version_is_checked() -> None:
+    doc = _doc()
+    assert doc["schema"] == 1  # the shipped file says which layout it is
+    params_from_dict(doc)
+    del doc["schema"]
+    params_from_dict(doc)  # a file older than the version reads as version 1
+    doc["schema"] = 2
+    with pytest.raises(ParamsError, match=r"^params: schema 2 is not the layout .* \(1\)$"):
+        params_from_dict(doc)
