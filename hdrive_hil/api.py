@@ -384,42 +384,37 @@ def run(
         )
 
 
-def replay(
-    log: PathLike,
-    *,
-    move: PathLike | None = None,
-    params: PathLike | None = None,
-) -> Replay:
-    """Rebuild a run's result record from its raw frame log.
+def replay(log: PathLike, *, move: PathLike | None = None) -> Replay:
+    """Rerun a logged run's cycles on its raw frames and rebuild its result record.
 
-    The frames are decoded and E2E-checked again, cycle by cycle as the host saw them, and
-    put through the supervisor's checks; this shows what the bus carried, independently of
-    what the run wrote, and :meth:`Replay.differences` names every field where the two
-    disagree.
+    The run's settings, written beside the log before its first frame, say which strategy ran
+    with which parameters on which plan; the frames are decoded and E2E-checked again, cycle
+    by cycle as the host saw them, and pushed through the run's own cycle step (supervisor,
+    strategy, record).  The rebuilt record equals the run's, the observer's estimate
+    included, and every current the rerun computes must be the one the log carries:
+    :meth:`Replay.differences` names what disagrees.
 
     Parameters
     ----------
     log : str or Path
-        A frame log written by ``log=`` of :func:`simulate` or :func:`run` (or ``--log``).
+        A frame log written by ``log=`` of :func:`simulate` or :func:`run` (or ``--log``),
+        with its sidecar ``<stem>.json``.
     move : str or Path, optional
-        The move that ran (a file or a standard move's name): the tracking reference is then
-        its plan, exact.  Default: the ``ref_*`` columns of ``<stem>.signals.csv``.
-    params : str or Path, optional
-        The parameter file of the run (default: the shipped one).
+        The move file (or a standard move's name) when it is no longer where the settings
+        say; its plan must be the run's.
 
     Returns
     -------
     Replay
-        ``record``: the result record rebuilt from the frames (the observer's estimate and
-        the timing fields are None: they are not on the bus); ``rows``: the per-cycle arrays;
-        ``logged``: the record ``<stem>.json`` beside the log, or None; ``reference``,
-        ``frames``; ``differences()``: frame-determined fields that disagree with
-        ``logged``.
+        ``record``: the result record rebuilt from the frames (the timing fields are None:
+        they are not on the bus); ``rows``: the per-cycle arrays; ``logged``: the result
+        record beside the log, or None for a run that was killed; ``setpoint_mismatches``;
+        ``frames``; ``differences()``.
 
     Raises
     ------
     ReplayError
-        No such log, an unreadable one, or no move in it.
+        No such log, an unreadable one, no settings beside it, or no move in it.
     MoveError
         No such move file nor standard move.
 
@@ -429,14 +424,14 @@ def replay(
     >>> from hdrive_hil import replay, simulate
     >>> log = pathlib.Path(tempfile.mkdtemp()) / "run.blf"
     >>> ran = simulate("y_x0", "independent", log=log)
-    >>> again = replay(log, move="y_x0")
+    >>> again = replay(log)
     >>> again.record["peak_skew_m"] == ran.record["peak_skew_m"], again.differences()
     (True, {})
     """
     from hdrive_hil.loop.replay import replay as replay_log
 
     path = None if move is None else _moves.resolve_move(move)
-    return replay_log(log, move=path, params=params)
+    return replay_log(log, move=path)
 
 
 def analyze_kemf(

@@ -21,7 +21,7 @@ def _fmt(value: object) -> str:
     "replay",
     epilog=example(
         "hdrive-hil simulate --move moves/y_x90.toml --log run.blf",
-        "hdrive-hil replay run.blf --move moves/y_x90.toml",
+        "hdrive-hil replay run.blf",
     ),
 )
 @config_option
@@ -31,42 +31,37 @@ def _fmt(value: object) -> str:
     "move_path",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="The move file that ran: the tracking reference is its plan, exact (default: the "
-    "ref_* columns of <stem>.signals.csv, to 9 digits).",
-)
-@click.option(
-    "--params",
-    "params_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="The parameter file of the run (default: the shipped one).",
+    help="The move file, when it is no longer where the run's settings say (its plan must "
+    "be the run's).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the rebuilt result record as JSON.")
-def replay(log: Path, move_path: Path | None, params_path: Path | None, as_json: bool) -> None:
-    """Rebuild the result record of a run from its raw frame log (--log of simulate/run).
+def replay(log: Path, move_path: Path | None, as_json: bool) -> None:
+    """Rerun a run's cycles on its raw frame log (--log of simulate/run) and rebuild its record.
 
-    The frames are decoded with the DBC's codecs, E2E-checked, cycle by cycle as the host
-    saw them, through the supervisor's checks.  They determine completed, cycles,
-    peak_skew_m, rms_tracking_error_m, max_current_a and frames_lost; peak_yaw_rad comes
-    from the mock's emulator-only Truth frames (null on real drives).  The strategy is taken
-    from <stem>.json; the observer's estimate and the timing are not on the bus (null).
-    When <stem>.json is beside the log, every frame-determined field is compared with it:
-    exit 1 if one differs (each named on stderr).
+    The run's settings, written to <stem>.json before its first frame (strategy, controller
+    parameters, plan, hold, limits), rebuild the strategy; the frames are decoded with the
+    DBC's codecs, E2E-checked, cycle by cycle as the host saw them, and pushed through the
+    run's own cycle step (supervisor, strategy, record).  Every current the rerun computes
+    must be the one the next logged Setpoint carries, and when the run's result record is in
+    <stem>.json its frame-determined fields must equal the rebuilt ones: exit 1 if not (each
+    named on stderr).  A log without settings is refused (exit 2).  peak_yaw_rad comes from
+    the mock's emulator-only Truth frames (null on real drives); the timing is not on the bus.
     """
     require_log_format(log, "reading")
     with user_errors():
         from hdrive_hil.loop.replay import replay as replay_log
 
-        result = replay_log(log, move=move_path, params=params_path)
+        result = replay_log(log, move=move_path)
     record = result.record
     if as_json:
         click.echo(json.dumps(record, indent=2))
     else:
         state = "completed" if record["completed"] else f"STOPPED: {record['reason']}"
         click.echo(f"{log}: {result.frames} frames, {record['cycles']} move cycles, {state}")
-        click.echo(f"  reference from {result.reference}")
+        click.echo(f"  settings from {result.reference}")
         for key in (
             "peak_yaw_rad",
+            "peak_yaw_est_rad",
             "peak_skew_m",
             "rms_tracking_error_m",
             "max_current_a",

@@ -264,7 +264,6 @@ def replay(
     log: str | Path,
     *,
     move: str | Path | None = None,
-    params: str | Path | None = None,
     settle_cycles: int | None = None,
     hold_cycles: int | None = None,
 ) -> Replay:
@@ -283,8 +282,6 @@ def replay(
     move : path, optional
         The move file, when it is no longer where the settings say (its plan must have the
         settings' digest).
-    params : path, optional
-        Unused: the controller's parameters are in the settings (kept for callers).
     settle_cycles, hold_cycles : int, optional
         Override the settings' (for a log whose settings are known to be wrong).
 
@@ -294,7 +291,6 @@ def replay(
         Unreadable log, no settings beside it, no move in it, a move file that is not the
         run's.
     """
-    del params
     path = Path(log)
     if not path.is_file():
         raise ReplayError(f"frame log {path} does not exist")
