@@ -79,6 +79,7 @@ class Seen:
     mock_summary: str
     mock_all: list[can.Message] = field(default_factory=list)
     flood_sent: int = 0
+    settings: dict[str, Any] | None = None  # the run's settings from the sidecar
 
     @property
     def reason_lines(self) -> list[str]:
@@ -277,12 +278,14 @@ def run_case(
         watcher.shutdown()
     record_path = host_log.with_suffix(".json")
     record = json.loads(record_path.read_text()) if record_path.exists() else {}
+    settings = record.pop("settings", None)  # the sidecar: the run's settings beside its record
     host_frames, mock_frames = _read_log(host_log), _read_log(mock_log)
     summary = [ln for ln in mock_err.read_text().splitlines() if "firmware_mock: stopped" in ln]
     return Seen(
         rc=host.returncode,
         stderr=stderr.decode(errors="replace"),
         record=record,
+        settings=settings,
         rows=_read_rows(host_log.with_name("host.signals.csv")),
         host_rx=[m for m in host_frames if m.is_rx],
         host_tx=[m for m in host_frames if not m.is_rx],

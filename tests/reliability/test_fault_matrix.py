@@ -94,6 +94,7 @@ def skew_params(tmp: Path, limit_m: float) -> Path:
 def completes_as_offline(seen: Seen) -> None:
     assert seen.rc == 0, seen.stderr
     assert untimed(seen.record) == offline_record()
+    assert seen.settings is not None and seen.settings["strategy"] == "observer"
     assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), DISABLED)
 
 
