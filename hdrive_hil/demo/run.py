@@ -21,7 +21,6 @@ from typing import Any
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.mockproc import MockProcess
 from hdrive_hil.loop.runner import RunResult
-from hdrive_hil.model.params import nominal_params
 from hdrive_hil.transport import resolve_interface
 
 __all__ = ["DEMO_STRATEGIES", "DemoResult", "DemoRun", "pick_bus", "run_demo"]
@@ -226,8 +225,7 @@ def _realtime_run(
     extra = ["--rt"] if (os.cpu_count() or 1) > 1 else []
     say(f"real time: {move.stem} with observer at the DBC's cycle rate ...")
     log = logs / f"{move.stem}_observer_realtime.blf"
-    watchdog_ms = nominal_params().drive.watchdog_s * 1e3
-    with MockProcess(interface, channel, lockstep=False, watchdog_ms=watchdog_ms, extra_args=extra):
+    with MockProcess(interface, channel, lockstep=False, extra_args=extra):
         run = run_on_bus(RunSpec(move, "observer", log=log), interface, channel)
     rec = run.record
     timing = run.timing

@@ -43,8 +43,9 @@ class MockProcess:
         The bus (a concrete backend: ``loopback`` or ``socketcan``).
     lockstep : bool
         ``--lockstep``: the plant advances one cycle per setpoint (deterministic).
-    watchdog_ms : float
-        The mock's setpoint watchdog.
+    watchdog_ms : float, optional
+        The mock's setpoint watchdog (default: the mock's own for the mode: the drives' in
+        real time, a generous wall-clock limit in lockstep, where a slow host is no lost one).
     perturb, seed : float, int
         Plant perturbation.
     extra_args : sequence of str
@@ -59,7 +60,7 @@ class MockProcess:
         channel: str,
         *,
         lockstep: bool = True,
-        watchdog_ms: float = 1000.0,
+        watchdog_ms: float | None = None,
         perturb: float = 0.0,
         seed: int = 0,
         extra_args: Sequence[str] = (),
@@ -69,7 +70,8 @@ class MockProcess:
         self.channel = channel
         self.args = [
             sys.executable, "-m", "firmware_mock", "-i", interface, "-c", channel,
-            "--watchdog-ms", f"{watchdog_ms:g}", "--perturb", f"{perturb:g}", "--seed", str(seed),
+            *([] if watchdog_ms is None else ["--watchdog-ms", f"{watchdog_ms:g}"]),
+            "--perturb", f"{perturb:g}", "--seed", str(seed),
             *(["--lockstep"] if lockstep else []), *extra_args,
         ]  # fmt: skip
         self.ready_timeout_s = ready_timeout_s

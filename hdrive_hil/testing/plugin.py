@@ -42,19 +42,6 @@ __all__ = ["HilBus", "HilSettings", "settings_from_options"]
 
 #: ``--hil-interface``'s default (the contract suite's bus when none is named).
 DEFAULT_INTERFACE = "loopback"
-#: Setpoint watchdog of a lockstep mock: a loaded machine may take longer than the drives'
-#: 5 ms between two lockstep cycles, which is no lost host.
-LOCKSTEP_WATCHDOG_MS = 2000.0
-
-
-def drive_watchdog_ms() -> float:
-    """The drives' own setpoint watchdog, ms (the parameter file's ``drive.watchdog_s``): a
-    real-time mock's.  Read when a mock starts, so loading the plugin imports no model."""
-    from hdrive_hil.model.params import nominal_params
-
-    return nominal_params().drive.watchdog_s * 1e3
-
-
 #: How long the mock may take to start (inside user-mode-linux: many seconds).
 MOCK_READY_TIMEOUT_S = 60.0
 
@@ -202,7 +189,6 @@ def hil_bus(hil_settings: HilSettings) -> Iterator[HilBus]:
         interface,
         channel,
         lockstep=lockstep,
-        watchdog_ms=LOCKSTEP_WATCHDOG_MS if lockstep else drive_watchdog_ms(),
         ready_timeout_s=MOCK_READY_TIMEOUT_S,
     )
     atexit.register(mock.close)  # a session that dies without its teardown
