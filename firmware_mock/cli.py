@@ -21,6 +21,7 @@ from hdrive_hil.options import (
     bus_options,
     config_option,
     example,
+    require_log_format,
     user_errors,
 )
 
@@ -174,6 +175,7 @@ def mock(
             raise UserError("--plant-params is the old name of --params: give only --params")
         click.echo("hdrive-hil: warning: --plant-params is deprecated, use --params", err=True)
         params_path = plant_params
+    require_log_format(log_path)
     with user_errors():
         from firmware_mock.config import MockConfig
         from firmware_mock.emulator import run_mock

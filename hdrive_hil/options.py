@@ -12,6 +12,9 @@ stderr and exit code 2, never a traceback and never click's four-line usage bloc
   outside the option's range.
 * The bus options (:func:`bus_options`), ``--config`` (:func:`config_option`), the exit codes
   (:data:`EXIT_CODES_HELP`) and help examples (:func:`example`).
+* A command or option that needs an optional package checks it first
+  (:func:`require_package`, :func:`require_plotting`, :func:`require_log_format`): a missing
+  one is one line, exit 2, before a bus is opened or anything runs.
 
 It sits below :mod:`hdrive_hil.cli` so that ``firmware_mock`` (which may use hdrive-hil only up
 to the loop's layer) shares it instead of importing the CLI package.
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.util
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -246,3 +250,60 @@ def current_config() -> Any:
     """The :class:`~hdrive_hil.config.MachineConfig` of ``--config``, or None."""
     ctx = click.get_current_context(silent=True)
     return None if ctx is None else ctx.meta.get(CONFIG_META_KEY)
+
+
+def _installed(module: str) -> bool:
+    """Whether the top-level package ``module`` can be imported (found, not imported)."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):  # a broken entry in sys.modules: import would fail too
+        return False
+
+
+def require_package(
+    module: str, what: str, package: str | None = None, install: str | None = None
+) -> None:
+    """Refuse ``what`` when the optional package ``module`` is not installed.
+
+    Called at a command's start, before it opens a bus or computes anything: a command that
+    finds the package missing only when it writes its result has wasted the run and maybe
+    moved the machine for nothing.
+
+    Parameters
+    ----------
+    module : str
+        Top-level import name (``"matplotlib"``).
+    what : str
+        What needs it, as the user asked for it (``"--plot"``, ``"demo"``).
+    package : str, optional
+        The name to show (default: ``module``), e.g. ``"dask[distributed]"``.
+    install : str, optional
+        The argument of ``pip install`` (default: ``package``).
+
+    Raises
+    ------
+    UserError
+        ``"--plot needs matplotlib (pip install matplotlib)"``.
+    """
+    if not _installed(module):
+        shown = package or module
+        raise UserError(f"{what} needs {shown} (pip install {install or shown})")
+
+
+def require_plotting(path: str | Path | None, option: str = "--plot") -> None:
+    """Refuse a plot output (``None``: no plot asked for) when matplotlib is missing."""
+    if path is not None and str(path) != "":
+        require_package("matplotlib", option)
+
+
+#: Frame-log suffixes whose python-can reader and writer need a package of their own.
+LOG_PACKAGES = {".mf4": "asammdf"}
+
+
+def require_log_format(path: str | Path | None, what: str = "--log") -> None:
+    """Refuse a frame log whose format needs a package that is missing (``.mf4``: asammdf)."""
+    if path is None or str(path) == "":
+        return
+    module = LOG_PACKAGES.get(Path(path).suffix.lower())
+    if module is not None:
+        require_package(module, f"{what} {Path(path).name}")

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import importlib.util
 import io
 import logging
 import sys
@@ -54,65 +53,11 @@ from hdrive_hil.options import (  # noqa: F401  (the CLI's names for them)
     current_config,
     dbc_option,
     example,
+    require_log_format,
+    require_package,
+    require_plotting,
     user_errors,
 )
-
-
-def _installed(module: str) -> bool:
-    """Whether the top-level package ``module`` can be imported (found, not imported)."""
-    try:
-        return importlib.util.find_spec(module) is not None
-    except (ImportError, ValueError):  # a broken entry in sys.modules: import would fail too
-        return False
-
-
-def require_package(
-    module: str, what: str, package: str | None = None, install: str | None = None
-) -> None:
-    """Refuse ``what`` when the optional package ``module`` is not installed.
-
-    Called at a command's start, before it opens a bus or computes anything: a command that
-    finds the package missing only when it writes its result has wasted the run and maybe
-    moved the machine for nothing.
-
-    Parameters
-    ----------
-    module : str
-        Top-level import name (``"matplotlib"``).
-    what : str
-        What needs it, as the user asked for it (``"--plot"``, ``"demo"``).
-    package : str, optional
-        The name to show (default: ``module``), e.g. ``"dask[distributed]"``.
-    install : str, optional
-        The argument of ``pip install`` (default: ``package``).
-
-    Raises
-    ------
-    UserError
-        ``"--plot needs matplotlib (pip install matplotlib)"``.
-    """
-    if not _installed(module):
-        shown = package or module
-        raise UserError(f"{what} needs {shown} (pip install {install or shown})")
-
-
-def require_plotting(path: str | Path | None, option: str = "--plot") -> None:
-    """Refuse a plot output (``None``: no plot asked for) when matplotlib is missing."""
-    if path is not None and str(path) != "":
-        require_package("matplotlib", option)
-
-
-#: Frame-log suffixes whose python-can reader and writer need a package of their own.
-LOG_PACKAGES = {".mf4": "asammdf"}
-
-
-def require_log_format(path: str | Path | None, what: str = "--log") -> None:
-    """Refuse a frame log whose format needs a package that is missing (``.mf4``: asammdf)."""
-    if path is None or str(path) == "":
-        return
-    module = LOG_PACKAGES.get(Path(path).suffix.lower())
-    if module is not None:
-        require_package(module, f"{what} {Path(path).name}")
 
 
 def check_moves(moves: list[Path], params_path: Path | None) -> None:
@@ -235,7 +180,6 @@ __all__ = [
     "EXIT_OK",
     "EXIT_SAFETY_STOP",
     "EXIT_USER_ERROR",
-    "LOG_PACKAGES",
     "FiniteFloat",
     "OneLineErrors",
     "UserError",

@@ -17,7 +17,7 @@ import pytest
 from click.testing import CliRunner
 
 from hdrive_hil.cli import cli
-from hdrive_hil.cli._common import (
+from hdrive_hil.options import (
     UserError,
     require_log_format,
     require_package,
@@ -59,11 +59,14 @@ CASES = [
      f"--log d.mf4 {ASAMMDF}"),
     ("replay-mf4", "asammdf", ["replay", "{d}/r.mf4"], f"reading r.mf4 {ASAMMDF}"),
     ("plot-mf4", "asammdf", ["plot", "{d}/r.mf4"], f"reading r.mf4 {ASAMMDF}"),
+    ("mock-mf4", "asammdf", ["mock", *BUS, "--duration", "1", "--log", "{d}/m.mf4"],
+     f"--log m.mf4 {ASAMMDF}"),
 ]  # fmt: skip
 
 
 def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     """Make every function that starts a command's work fail the test when called."""
+    import firmware_mock.emulator
     import hdrive_hil.campaign.engine
     import hdrive_hil.demo.run
     import hdrive_hil.identify.kemf_record
@@ -79,6 +82,7 @@ def _no_work(monkeypatch: pytest.MonkeyPatch) -> None:
         raise AssertionError("the command started working before checking its packages")
 
     for module, name in [
+        (firmware_mock.emulator, "run_mock"),
         (hdrive_hil.campaign.engine, "run_campaign"),
         (hdrive_hil.demo.run, "run_demo"),
         (hdrive_hil.identify.kemf_record, "read_csv"),
