@@ -15,9 +15,9 @@ The parts: :mod:`~firmware_mock.firmware` (drives, plant, tick), :mod:`~firmware
   overrun; the cycles skipped are counted) instead of racing.  While setpoints arrive every
   cycle the loop does not wake up for ticks: the next setpoint's catch-up runs the tick that
   fell due.  A wake-up costs more CPU on a VM than a cycle's work.
-* **Spin** (real time, ``spin_s > 0``, ``--rt``): waking a sleeping process costs 100-300 us on
-  the project's VMs (the idle vCPU halts; the sender pays an IPI), more than a drive's whole
-  answer time.  While setpoints flow, the loop therefore sleeps only until ``spin_s`` before the
+* **Spin** (real time, ``spin_s > 0``, ``--rt``): waking a sleeping process on a VM costs more
+  than a drive's whole answer time (docs/mock.md, "Timing": the idle vCPU halts; the sender
+  pays an IPI).  While setpoints flow, the loop therefore sleeps only until ``spin_s`` before the
   next one is expected (the last one's arrival plus the host's period, the median of the last
   intervals) and then polls the bus without blocking until it comes or ``spin_s`` after it was
   expected, keeping the plant caught up to the wall clock meanwhile (the ticks that fall due

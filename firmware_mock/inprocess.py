@@ -46,7 +46,7 @@ class InProcessMock:
         The drives' setpoint watchdog (wall clock; 0 disables it, the default).  In one
         process the host cannot vanish while the drives run, and a lockstep run's record must
         not depend on how this process is scheduled: a machine starved of CPU for over a
-        second used to end a run with COMM_TIMEOUT (seen in 2 of 100 sweep runs at load 20).
+        second would end a run with COMM_TIMEOUT (docs/campaign.md).
         Lost setpoints are still the host supervisor's to catch (two missing answers).
     channel : str, optional
         Name of the virtual bus (default: a fresh one).

@@ -20,9 +20,9 @@ two Y loops act on the skew with ``C_y``; ``C_s - C_y`` replaces that by ``C_s``
 in mean/skew coordinates the Y pair is then decoupled's two axes, with the model's
 feedforward.  ``d_y1``, ``d_y2`` are the observer's disturbance forces on the Y motor axes
 (what the model does not explain: on a real machine mostly the motor constants' mismatch,
-REFERENCE.md 6), low-passed at ``disturbance_lp_hz`` and fed back differentially: a
-disturbance observer on the yaw.  Two details make the loops agree with the feedforward
-instead of fighting it: the velocity reference passes through the same low-pass the axis
+docs/control.md, "Measured on the model"), low-passed at ``disturbance_lp_hz`` and fed back
+differentially: a disturbance observer on the yaw.  Two details make the loops agree with the
+feedforward instead of fighting it: the velocity reference passes through the same low-pass the axis
 applies to the measured velocity (else every acceleration reads as a velocity error worth a
 quarter of the feedforward), and the Y encoders are read at the centre of their count (they
 floor: + half a count), so at rest both carriages settle on the same count edge instead of
@@ -171,8 +171,7 @@ class ObserverStrategy(Strategy):
     def use_identified_model(self) -> None:
         """With identified parameters the disturbance feedforward is dropped: the model now
         carries the forces it estimated, and what is left of it is its estimation noise and
-        lag, which sets a floor of its own (measured, 5 learned repetitions with --perturb
-        0.1: peak yaw 14 urad with it, 7.5 without, on y_x90 seed 0 and diagonal seed 1)."""
+        lag, which sets a floor of its own (docs/control.md, "Learning over repetitions")."""
         self.disturbance_ff = 0.0
 
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:

@@ -10,7 +10,7 @@ nothing else)::
 
 ``meas`` is a :class:`Measurement` the loop refills each cycle (encoder positions and
 velocities of cycle ``k`` in bus order, and ``estimate``: the observer's output, ``None``
-until the observer of the next issue fills it; a strategy that needs it sets
+unless an observer fills it; a strategy that needs it sets
 ``uses_estimate``).  ``update`` returns the currents that the drives apply from the next cycle
 on; ``k`` past the end of the plan holds its last sample.  The feedforward is prepared with
 the loop's delay already applied (``ff_lead_s``, default one cycle of bus + half a cycle of
@@ -74,7 +74,7 @@ class Measurement:
     vel_mps : list of float
         Encoder velocities Y1, Y2, X (m/s).
     estimate : object or None
-        The observer's estimate (next issue); ``None`` without an observer.
+        The observer's estimate; ``None`` without an observer.
     """
 
     __slots__ = ("estimate", "pos_m", "vel_mps")
@@ -142,7 +142,7 @@ class Strategy(ABC):
         return None
 
     def tune(self, params: HDriveParams, dt_s: float) -> MachineTuning:
-        """The shared tuning (a strategy of the next issue may refine it)."""
+        """The shared tuning (a strategy may refine it)."""
         return tune(params, dt_s, self.bandwidth_hz)
 
     @abstractmethod
@@ -313,9 +313,8 @@ class Decoupled(Strategy):
         engineer setting up a decoupled gantry raises the yaw axis as far as it stays robust,
         because at the shared 30 Hz it is half as stiff against the load split as two
         independent loops (which give the yaw mode twice the common mode's gain).  50 Hz is
-        the highest that kept all 60 runs of 6 moves x 10 plants perturbed by 0.1 settled
-        (55 Hz lost some); it yaws 16 % less than independent on ``y_x90`` (97.7 against
-        115.8 urad), against twice as much at 30 Hz.
+        the highest that kept the standard moves on plants perturbed by 10 % settled
+        (docs/control.md, "Strategies").
     """
 
     name = "decoupled"
