@@ -315,63 +315,52 @@ def _repetitions(
     depend on the process's thread count either.
     """
     with single_threaded_blas():
-        return _series(spec, link, strategy, plan, params, options, settings, progress)
-
-
-def _series(
-    spec: RunSpec,
-    link: HostLink,
-    strategy: Strategy,
-    plan: Plan,
-    params: HDriveParams,
-    options: LoopOptions,
-    settings: RunSettings,
-    progress: Progress | None,
-) -> RunResult:
-    hook = settings.hook
-    result = run_move(link, strategy, plan, params, options, hook(kind="move", repetition=1))
-    if progress is not None:
-        progress(1, spec.repeat)
-    if spec.repeat == 1:
-        return result
-    results = [result]
-    learned: list[dict[str, float] | None] = [None]
-    back = return_plan(plan, link.cycle_s)
-    model = params
-    values: dict[str, float] | None = None
-    joints = JointExcitation(plan) if spec.learn else None
-    while len(results) < spec.repeat and result.completed:
-        if spec.learn:
-            ident = identify([r.rows for r in results], params, link.cycle_s)
-            model, values = ident.params, ident.values
-            strategy.use_identified_model()
-        rep = len(results) + 1
-        homing = run_move(link, strategy, back, model, options, hook(kind="return", repetition=rep))
-        if not homing.completed:
-            result = homing
-            result.record["reason"] = f"return move: {homing.record['reason']}"
-            break
-        if joints is not None:
-            # the joint stiffnesses from an excitation dwell at the start (not a repetition)
-            excited = joints.run(
-                link, strategy, model, options, hook(kind="excitation", repetition=rep)
-            )
-            if not excited.completed:
-                result = excited
-                result.record["reason"] = f"joint excitation: {excited.record['reason']}"
-                break
-            fit = joints.fit(model, link.cycle_s)
-            model, values = fit.params, {**(values or {}), **fit.values}
-        result = run_move(link, strategy, plan, model, options, hook(kind="move", repetition=rep))
-        results.append(result)
-        learned.append(values)
+        hook = settings.hook
+        result = run_move(link, strategy, plan, params, options, hook(kind="move", repetition=1))
         if progress is not None:
-            progress(len(results), spec.repeat)
-    reps = [dict(r.record) for r in results]
-    result.record["repetitions"] = reps
-    if spec.learn:
-        result.record["learned"] = learned
-    return result
+            progress(1, spec.repeat)
+        if spec.repeat == 1:
+            return result
+        results = [result]
+        learned: list[dict[str, float] | None] = [None]
+        back = return_plan(plan, link.cycle_s)
+        model = params
+        values: dict[str, float] | None = None
+        joints = JointExcitation(plan) if spec.learn else None
+        while len(results) < spec.repeat and result.completed:
+            if spec.learn:
+                ident = identify([r.rows for r in results], params, link.cycle_s)
+                model, values = ident.params, ident.values
+                strategy.use_identified_model()
+            rep = len(results) + 1
+            on_start = hook(kind="return", repetition=rep)
+            homing = run_move(link, strategy, back, model, options, on_start)
+            if not homing.completed:
+                result = homing
+                result.record["reason"] = f"return move: {homing.record['reason']}"
+                break
+            if joints is not None:
+                # the joint stiffnesses from an excitation dwell at the start (not a repetition)
+                excited = joints.run(
+                    link, strategy, model, options, hook(kind="excitation", repetition=rep)
+                )
+                if not excited.completed:
+                    result = excited
+                    result.record["reason"] = f"joint excitation: {excited.record['reason']}"
+                    break
+                fit = joints.fit(model, link.cycle_s)
+                model, values = fit.params, {**(values or {}), **fit.values}
+            on_start = hook(kind="move", repetition=rep)
+            result = run_move(link, strategy, plan, model, options, on_start)
+            results.append(result)
+            learned.append(values)
+            if progress is not None:
+                progress(len(results), spec.repeat)
+        reps = [dict(r.record) for r in results]
+        result.record["repetitions"] = reps
+        if spec.learn:
+            result.record["learned"] = learned
+        return result
 
 
 def _logged(spec: RunSpec, settings: RunSettings, run: Callable[[], RunResult]) -> RunResult:
