@@ -348,7 +348,7 @@ def replay(
         frames_lost=lost,
     )
     logged = sidecar if "completed" in sidecar else None
-    return Replay(record, rows, f"settings {sidecar_path(path)}", logged, frames, mismatches)
+    return Replay(record, rows, str(sidecar_path(path)), logged, frames, mismatches)
 
 
 def _sidecar(path: Path) -> dict[str, Any]:
