@@ -20,11 +20,11 @@ alone, so a replayed run recomputes exactly the currents the run sent.
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import Any
 
 from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.loop.record import RunRecord
-from hdrive_hil.loop.supervisor import Supervisor
+from hdrive_hil.loop.supervisor import AnswersLike, Supervisor
 
 __all__ = ["DRIVE_CHECK_EVERY", "AnswersLike", "CycleStep", "quantise"]
 
@@ -32,16 +32,6 @@ Currents = tuple[float, float, float]
 
 #: The drives' status is checked every this many move cycles (Status frames come slower).
 DRIVE_CHECK_EVERY = 10
-
-
-class AnswersLike(Protocol):
-    """The fields of a cycle's answers the step reads (:class:`~hdrive_hil.link.answers.Answers`
-    on a bus, a recorded cycle in a replay)."""
-
-    arrived: Any
-    fault: Any
-    pos_m: Any
-    vel_mps: Any
 
 
 def quantise(currents: Currents, step_a: float) -> Currents:

@@ -23,13 +23,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 from hdrive_hil.errors import DriveFaultError
-from hdrive_hil.link.answers import Answers
 from hdrive_hil.link.states import DriveTracker
 from hdrive_hil.protocol.enums import AXES, DriveState
 
-__all__ = ["SafetyStopError", "Supervisor", "SupervisorLimits"]
+__all__ = ["AnswersLike", "SafetyStopError", "Supervisor", "SupervisorLimits"]
+
+
+class AnswersLike(Protocol):
+    """The fields of a cycle's answers the supervisor reads: an
+    :class:`~hdrive_hil.link.answers.Answers` on a bus, a logged cycle in a replay."""
+
+    arrived: Any
+    fault: Any
+    pos_m: Any
+    vel_mps: Any
 
 
 class SafetyStopError(DriveFaultError):
@@ -132,7 +142,7 @@ class Supervisor:
     def check_answers(
         self,
         k: int,
-        answers: Answers,
+        answers: AnswersLike,
         pos_m: list[float],
         vel_mps: list[float],
         tracker: DriveTracker | None = None,
