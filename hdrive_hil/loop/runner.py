@@ -245,6 +245,7 @@ def _cycles(
     truth = link.truth
     pacer = Pacer(dt)
     flush = link.transport.flush_log
+    sync = link.transport.sync_log
     link.transport.defer_log()
     window = options.answer_window * dt
     currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -269,10 +270,12 @@ def _cycles(
             )
             if k >= 0:
                 stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
-            if not lockstep:
+            if not lockstep:  # syncs the journal, then writes the log in the slack
                 flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
             elif k >= 0 and k % 64 == 0:
                 flush()
+            else:
+                sync()  # the cycle's frames into the journal: a kill loses this cycle at most
     finally:
         stats.missed_deadlines = pacer.missed
 

@@ -31,6 +31,7 @@ from typing import Any, ClassVar
 import can
 
 from hdrive_hil.errors import BusTimeoutError, TransportError
+from hdrive_hil.transport.journal import Journal, journal_path
 
 __all__ = ["LOG_SUFFIXES", "Transport", "TransportStats", "live_transports"]
 
@@ -171,13 +172,18 @@ class Transport(abc.ABC):
         self._shutdown_lock = threading.Lock()
         self._log_lock = threading.Lock()
         self._writer: can.io.generic.MessageWriter | None = None
+        self._journal: Journal | None = None
         self._pending: list[can.Message] | None = None
         self._log_channel = _log_channel(channel, self.log_path)
         if self.log_path is not None:
             try:
                 self._writer = self._open_log(self.log_path)
+                self._journal = Journal(journal_path(self.log_path))
             except BaseException:
                 self._closed = True
+                if self._writer is not None:
+                    with contextlib.suppress(Exception):
+                        self._writer.stop()
                 self._shutdown()
                 raise
         with _LIVE_LOCK:
@@ -388,6 +394,9 @@ class Transport(abc.ABC):
         pending = self._pending
         if pending is not None:  # deferred: the owner writes them in its slack (flush_log)
             pending.append(entry)
+            journal = self._journal
+            if journal is not None:
+                journal.add(entry)  # on disk at the cycle's sync_log
             return
         with self._log_lock:
             writer = self._writer
@@ -395,6 +404,10 @@ class Transport(abc.ABC):
                 return
             writer.on_message_received(entry)
             self.stats.logged += 1
+            journal = self._journal
+            if journal is not None:
+                journal.add(entry)
+                journal.sync()
 
     def defer_log(self) -> None:
         """Keep logged frames in memory until :meth:`flush_log` (or :meth:`shutdown`) writes
@@ -404,9 +417,19 @@ class Transport(abc.ABC):
         if self._writer is not None and self._pending is None:
             self._pending = []
 
+    def sync_log(self) -> None:
+        """Put every frame logged so far into the journal on disk (one ``os.write``): called
+        once per cycle, so a killed process loses at most the cycle in flight.  Cheap: no
+        formatting, no compression."""
+        journal = self._journal
+        if journal is not None:
+            with self._log_lock:
+                journal.sync()
+
     def flush_log(self, budget_s: float | None = None) -> int:
-        """Write deferred frames, for at most ``budget_s`` (None: all); return how many are
-        left."""
+        """Write deferred frames, for at most ``budget_s`` (None: all), after syncing the
+        journal; return how many are left."""
+        self.sync_log()
         pending = self._pending
         if not pending:
             return 0
@@ -431,11 +454,20 @@ class Transport(abc.ABC):
         self._pending = None
         with self._log_lock:
             writer, self._writer = self._writer, None
-        if writer is not None:
-            try:
-                writer.stop()
-            except Exception as err:
-                raise TransportError(f"closing frame log {self.log_path} failed: {err}") from err
+            journal, self._journal = self._journal, None
+        complete = False
+        try:
+            if writer is not None:
+                try:
+                    writer.stop()
+                    complete = True
+                except Exception as err:
+                    raise TransportError(
+                        f"closing frame log {self.log_path} failed: {err}"
+                    ) from err
+        finally:
+            if journal is not None:
+                journal.close(delete=complete)  # kept when the log is not: recover_log
 
     # -- backend hooks ----------------------------------------------------------------------
     @abc.abstractmethod
