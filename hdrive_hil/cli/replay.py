@@ -59,6 +59,8 @@ def replay(log: Path, move_path: Path | None, as_json: bool) -> None:
         state = "completed" if record["completed"] else f"STOPPED: {record['reason']}"
         click.echo(f"{log}: {result.frames} frames, {record['cycles']} move cycles, {state}")
         click.echo(f"  settings from {result.reference}")
+        if result.recovered_frames is not None:
+            click.echo(f"  log rewritten from its journal: {result.recovered_frames} frames")
         for key in (
             "peak_yaw_rad",
             "peak_yaw_est_rad",

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from hdrive_hil.control.moves import load_move
 from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.trajectory import Plan, with_lead_in
-from hdrive_hil.errors import HdriveError
+from hdrive_hil.errors import HdriveError, TransportError
 from hdrive_hil.link.dispatch import FrameDispatcher
 from hdrive_hil.link.states import DriveStatus
 from hdrive_hil.loop.cycle import CycleStep
@@ -61,6 +61,7 @@ from hdrive_hil.protocol.enums import Control
 from hdrive_hil.protocol.protocol import FrameReceiver, Protocol
 from hdrive_hil.protocol.scales import current_step_a
 from hdrive_hil.protocol.timing import cycle_time_s
+from hdrive_hil.transport.journal import recover_log
 
 __all__ = ["FRAME_FIELDS", "Replay", "ReplayError", "read_signals", "replay"]
 
@@ -235,6 +236,9 @@ class Replay:
     setpoint_mismatches : int
         Cycles whose rerun currents differ from the currents the next logged Setpoint
         carries: 0 when the log is the run the settings describe.
+    recovered_frames : int or None
+        Frames the log was rewritten with from its journal (a run that was killed before it
+        closed its log), or None.
     """
 
     record: dict[str, Any]
@@ -243,6 +247,7 @@ class Replay:
     logged: dict[str, Any] | None
     frames: int
     setpoint_mismatches: int = 0
+    recovered_frames: int | None = None
 
     def differences(self) -> dict[str, tuple[Any, Any]]:
         """Fields whose replayed value differs from the logged record's: name -> (replayed,
@@ -292,6 +297,10 @@ def replay(
         run's.
     """
     path = Path(log)
+    try:
+        recovered = recover_log(path)
+    except TransportError as err:
+        raise ReplayError(str(err)) from err
     if not path.is_file():
         raise ReplayError(f"frame log {path} does not exist")
     proto = load_protocol()
@@ -348,7 +357,8 @@ def replay(
         frames_lost=lost,
     )
     logged = sidecar if "completed" in sidecar else None
-    return Replay(record, rows, str(sidecar_path(path)), logged, frames, mismatches)
+    reference = str(sidecar_path(path))
+    return Replay(record, rows, reference, logged, frames, mismatches, recovered)
 
 
 def _sidecar(path: Path) -> dict[str, Any]:

@@ -36,6 +36,7 @@ from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.enums import Control, DriveState, FaultCode
 from hdrive_hil.transport import open_transport
 from hdrive_hil.transport.base import Transport
+from hdrive_hil.transport.journal import recover_log
 
 REPO = Path(__file__).resolve().parents[2]
 MOVE = STANDARD_MOVES_DIR / "y_x50.toml"
@@ -104,6 +105,8 @@ class Seen:
 
 
 def _read_log(path: Path) -> list[can.Message]:
+    """The frames of a log, rewritten from its journal first when its writer was killed."""
+    recover_log(path)
     return list(can.LogReader(str(path))) if path.exists() else []
 
 

@@ -33,6 +33,7 @@ from faultrig import (
     CYCLE_S,
     DBC_IDS,
     MOVE,
+    SETPOINT_ID,
     Seen,
     Trigger,
     is_safe_stop,
@@ -147,6 +148,11 @@ def total_loss(seen: Seen) -> None:
 def host_killed(seen: Seen) -> None:
     assert seen.rc == -signal.SIGKILL
     drives_latch_watchdog(None)(seen)
+    # the host's frame log, rewritten from its journal, lacks at most the cycle in flight
+    taken = [m for m in seen.mock_rx if m.arbitration_id == SETPOINT_ID]
+    logged = [m for m in seen.host_tx if m.arbitration_id == SETPOINT_ID]
+    assert len(taken) > 100
+    assert 0 <= len(taken) - len(logged) <= 1, (len(taken), len(logged))
 
 
 def interrupted(seen: Seen) -> None:
