@@ -1,6 +1,6 @@
-"""The baseline table (``python bench/bench_baselines.py``): the four industrial strategies and
-``observer`` on the standard move set, nominal and perturbed, through ``simulate`` and
-``run --lockstep``.
+"""The baseline table (``python bench/bench_baselines.py``): every registered strategy (the
+industrial baselines, ``computed-torque`` and ``observer``) on the standard move set, nominal
+and perturbed, through ``simulate`` and ``run --lockstep``.
 
 Every strategy shares one axis tuning (``docs/control.md``), so the rows differ only in the
 coupling.  ``simulate`` runs the loop against the mock's machine in this process;
@@ -24,10 +24,10 @@ import uuid
 from pathlib import Path
 
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR
+from hdrive_hil.control.registry import STRATEGIES
 from hdrive_hil.loop.session import RunSpec, run_on_bus, simulate
 
 REPO = Path(__file__).resolve().parents[1]
-STRATEGIES = ("independent", "master-slave", "cross-coupled", "decoupled", "observer")
 TIMING = ("missed_deadlines", "lateness_us", "compute_us")
 
 

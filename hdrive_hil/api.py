@@ -147,7 +147,7 @@ def strategy_names() -> list[str]:
     -------
     list of str
         Sorted: the baselines (``independent``, ``master-slave``, ``cross-coupled``,
-        ``decoupled``) and ``observer``.
+        ``decoupled``, ``computed-torque``) and ``observer``.
 
     Examples
     --------

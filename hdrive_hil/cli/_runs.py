@@ -55,7 +55,7 @@ def run_options(func: F) -> F:
                 show_default=True,
                 metavar="NAME",
                 help="Coupling strategy: independent, master-slave, cross-coupled, decoupled, "
-                "observer (all share one axis tuning).",
+                "computed-torque, observer (all share one axis tuning).",
             ),
             click.option(
                 "--params",

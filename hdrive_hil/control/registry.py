@@ -1,7 +1,8 @@
 """Every coupling strategy by name: the one list that ``make_strategy`` and the CLI choose from.
 
 The strategies live in :mod:`hdrive_hil.control.strategies` (the four baselines and their
-base class) and :mod:`hdrive_hil.control.observer_strategy`; this module imports both and
+base class), :mod:`hdrive_hil.control.computed_torque` and
+:mod:`hdrive_hil.control.observer_strategy`; this module imports them and
 lists them, so no strategy module has to import another to be registered, and a new strategy
 is one line here.  The order is the order names are shown in.
 """
@@ -12,6 +13,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
+from hdrive_hil.control.computed_torque import ComputedTorque
 from hdrive_hil.control.observer_strategy import ObserverStrategy
 from hdrive_hil.control.strategies import (
     CrossCoupled,
@@ -26,7 +28,17 @@ __all__ = ["STRATEGIES", "make_strategy"]
 
 #: Every strategy by name (read-only).
 STRATEGIES: Mapping[str, type[Strategy]] = MappingProxyType(
-    {cls.name: cls for cls in (Independent, MasterSlave, CrossCoupled, Decoupled, ObserverStrategy)}
+    {
+        cls.name: cls
+        for cls in (
+            Independent,
+            MasterSlave,
+            CrossCoupled,
+            Decoupled,
+            ComputedTorque,
+            ObserverStrategy,
+        )
+    }
 )
 
 

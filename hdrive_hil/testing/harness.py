@@ -125,7 +125,8 @@ class Harness:
         move : str or path
             A move file, or a standard move's name (``"y_x90"``).
         strategy : str
-            ``independent``, ``master-slave``, ``cross-coupled``, ``decoupled``, ``observer``.
+            ``independent``, ``master-slave``, ``cross-coupled``, ``decoupled``,
+            ``computed-torque``, ``observer``.
         params : path, optional
             Parameters for this run (default: the harness's).
         log : path, optional

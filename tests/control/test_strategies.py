@@ -64,6 +64,7 @@ def test_registry() -> None:
         "master-slave",
         "cross-coupled",
         "decoupled",
+        "computed-torque",
         "observer",
     }
     assert make_strategy("decoupled").name == "decoupled"

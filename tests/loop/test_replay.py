@@ -45,7 +45,7 @@ def test_replay_of_a_simulated_run_equals_its_record(tmp_path: Path, suffix: str
 
 
 @pytest.mark.parametrize("strategy", ["independent", "master-slave", "cross-coupled",
-                                      "decoupled", "observer"])  # fmt: skip
+                                      "decoupled", "computed-torque", "observer"])  # fmt: skip
 def test_simulate_and_replay_give_equal_records(tmp_path: Path, strategy: str) -> None:
     """Every strategy: the replayed record is the run's, the observer's estimate included
     (the strategy is rerun on the logged answers), on a perturbed plant."""

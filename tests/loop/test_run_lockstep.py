@@ -51,7 +51,8 @@ def test_run_lockstep_over_the_bus_equals_simulate(interface: str, unique_channe
 
 
 @pytest.mark.parametrize(
-    "strategy", ["independent", "master-slave", "cross-coupled", "decoupled", "observer"]
+    "strategy",
+    ["independent", "master-slave", "cross-coupled", "decoupled", "computed-torque", "observer"],
 )
 def test_simulate_run_lockstep_and_replay_give_equal_records(
     strategy: str, unique_channel: str, tmp_path: Path
