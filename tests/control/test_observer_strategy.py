@@ -19,7 +19,7 @@ from hdrive_hil.model import equations as eq
 from hdrive_hil.model import load_params
 from hdrive_hil.model.dynamics import friction_force, motor_force
 
-BASELINES = ("independent", "master-slave", "cross-coupled", "decoupled")
+BASELINES = ("independent", "master-slave", "cross-coupled", "decoupled", "computed-torque")
 MOVES = sorted(p.stem for p in STANDARD_MOVES_DIR.glob("*.toml"))
 OFF_CENTRE = [m for m in MOVES if m != "y_x0"]
 #: Required peak-yaw ratio to ``independent`` on the nominal plant (the issue's target).
