@@ -194,14 +194,19 @@ def _spec(
     log: PathLike | None,
     repeat: int,
     learn: bool,
+    plant_params: PathLike | None = None,
 ) -> _session.RunSpec:
     """The run's spec after checking every input (the move against the machine, the strategy's
-    name), so that bad input fails before a machine or a bus is opened."""
+    name, the plant's parameter file), so that bad input fails before a machine or a bus is
+    opened."""
     path = _moves.resolve_move(move)
     machine = _params.load_params(params)
     _moves.load_move(path, machine)
     _registry.make_strategy(strategy)
-    return _session.RunSpec(path, strategy, _path(params), _path(log), repeat, learn)
+    if plant_params is not None:
+        _params.load_params(plant_params)
+    plant = _path(plant_params)
+    return _session.RunSpec(path, strategy, _path(params), _path(log), repeat, learn, plant)
 
 
 def simulate(
@@ -209,6 +214,7 @@ def simulate(
     strategy: str = "observer",
     *,
     params: PathLike | None = None,
+    plant_params: PathLike | None = None,
     perturb: float = 0.0,
     seed: int = 0,
     faults: str = "",
@@ -230,8 +236,11 @@ def simulate(
     strategy : str
         A coupling strategy (:func:`strategy_names`).
     params : str or Path, optional
-        Parameter file of the machine: the strategy's model, and the plant's before the
-        perturbation (default: the shipped ones).
+        The strategy's model: the parameter file it is prepared with and the move is checked
+        against (default: the shipped ones).
+    plant_params : str or Path, optional
+        Parameter file of the emulated plant before the perturbation (default: ``params``):
+        a plant the strategy's model does not describe.
     perturb : float
         Perturb the plant's parameters by factors in ``[1 - perturb, 1 + perturb]`` (the
         strategy keeps the nominal ones); 0 runs the nominal plant.
@@ -275,7 +284,7 @@ def simulate(
     >>> result.record["peak_yaw_rad"] < simulate("y_x90", "independent").record["peak_yaw_rad"]
     True
     """
-    spec = _spec(move, strategy, params, log, repeat, learn)
+    spec = _spec(move, strategy, params, log, repeat, learn, plant_params)
     return _session.simulate(spec, perturb=perturb, seed=seed, faults=faults)
 
 

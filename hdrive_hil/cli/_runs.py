@@ -30,6 +30,7 @@ __all__ = [
     "EXIT_SAFETY_STOP",
     "announce",
     "check_repeat",
+    "plant_params_option",
     "repetition_progress",
     "report",
     "run_options",
@@ -93,6 +94,20 @@ def run_options(func: F) -> F:
     ):
         func = decorator(func)
     return func
+
+
+def plant_params_option(func: F) -> F:
+    """``--plant-params FILE``: the emulated plant's parameter file, default the ``--params``
+    file (the controller's model), so that a run can meet a plant its model does not
+    describe."""
+    return click.option(
+        "--plant-params",
+        "plant_params_path",
+        type=click.Path(dir_okay=False, path_type=Path),
+        default=None,
+        help="Parameter file of the emulated plant (default: the --params file): a plant the "
+        "controller's model does not describe.",
+    )(func)
 
 
 def check_repeat(repeat: int, learn: bool) -> None:

@@ -11,6 +11,7 @@ from hdrive_hil.cli._runs import (
     EXIT_INTERRUPTED,
     announce,
     check_repeat,
+    plant_params_option,
     repetition_progress,
     report,
     run_options,
@@ -22,6 +23,7 @@ from hdrive_hil.cli._runs import (
     epilog=example(
         "hdrive-hil simulate --move moves/y_x90.toml",
         "hdrive-hil simulate --move moves/y_x90.toml --perturb 0.2 --seed 1 --repeat 5 --learn",
+        "hdrive-hil simulate --move moves/y_x90.toml --plant-params tests/data/plants/lugre.toml",
     ),
 )
 @run_options
@@ -35,6 +37,7 @@ from hdrive_hil.cli._runs import (
 )
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the perturbation.")  # fmt: skip
+@plant_params_option
 @click.option(
     "--faults",
     default="",
@@ -51,6 +54,7 @@ def simulate(
     learn: bool,
     perturb: float,
     seed: int,
+    plant_params_path: Path | None,
     faults: str,
 ) -> None:
     """Run a move with a strategy against the mock's drives and plant, in this process.
@@ -66,8 +70,12 @@ def simulate(
         from hdrive_hil.loop.session import simulate as simulate_run
 
         check_repeat(repeat, learn)
+        if plant_params_path is not None:
+            from hdrive_hil.model.params import load_params
+
+            load_params(plant_params_path)  # before the start line: nothing ran
         announce(move_path, strategy, repeat, params_path, "against the emulated machine")
-        spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn)
+        spec = RunSpec(move_path, strategy, params_path, log_path, repeat, learn, plant_params_path)
         try:
             with repetition_progress(repeat) as progress:
                 result = simulate_run(

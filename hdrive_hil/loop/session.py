@@ -67,7 +67,9 @@ Progress = Callable[[int, int], None]
 class RunSettings:
     """Each run's settings, written into the log's sidecar before the run's first frame.
 
-    ``base`` holds what the session knows (the files and their digests, the plant); the loop
+    ``base`` holds what the session knows (the files and their digests, the plant: an
+    emulated plant's own parameter file and its digest under ``plant``, so that a run names
+    both the model the controller was prepared with and the machine it ran on); the loop
     adds its own part (:func:`~hdrive_hil.loop.settings.loop_settings`) through the hook of
     :meth:`hook`, and ``run`` says which run of the session it is (a repetition of the move,
     a return move, a joint-excitation dwell).
@@ -114,8 +116,12 @@ class RunSpec:
     strategy : str
         Strategy name (``hdrive_hil.control.registry.STRATEGIES``).
     params : Path or None
-        Nominal machine parameters (the controller's model; the emulated plant starts from
-        them too).
+        The controller's model: the parameter file the strategy is prepared with and the move
+        is checked against (default: the shipped one).
+    plant_params : Path or None
+        Parameter file of the emulated plant (in-process runs); None: the same as ``params``.
+        A plant the controller does not know (another friction law, joint damping, centre of
+        mass) is a file of its own here.
     log : Path or None
         Raw frame log (python-can writer, format from the suffix); the decoded signal log
         (``<stem>.signals.csv``, of the last repetition) and the result record
@@ -137,6 +143,7 @@ class RunSpec:
     log: Path | None = None
     repeat: int = 1
     learn: bool = False
+    plant_params: Path | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.repeat <= MAX_REPEAT:
@@ -166,16 +173,28 @@ def simulate(
     The machine is the mock's (drive firmware, drive emulation, plant; perturbed by
     ``perturb`` with ``seed``) serving an in-process virtual bus, so the record equals that of
     ``run --lockstep`` against the mock process with the same options, timing fields aside.
+    The plant is built from ``spec.plant_params`` (default: ``spec.params``), the strategy is
+    prepared with ``spec.params``; both files are checked before the machine starts.
     ``progress(done, total)`` is called after each repetition (for a progress bar).
     """
     proto = load_protocol()
     params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
-    machine = {"perturb": perturb, "seed": seed, "params_path": spec.params, "faults": faults}
+    plant_file = spec.params if spec.plant_params is None else spec.plant_params
+    if spec.plant_params is not None:
+        load_params(spec.plant_params)  # a bad plant file fails before the machine starts
+    machine = {"perturb": perturb, "seed": seed, "params_path": plant_file, "faults": faults}
     with _in_process(plan, machine, spec.log) as link:
         options = LoopOptions(lockstep=True)
         settings = RunSettings(
             spec,
-            {"machine": "mock", "perturb": perturb, "seed": seed, "faults": faults},
+            {
+                "machine": "mock",
+                "perturb": perturb,
+                "seed": seed,
+                "faults": faults,
+                "params_file": None if plant_file is None else str(plant_file),
+                "params_digest": file_digest(plant_file or DEFAULT_PARAMS_PATH),
+            },
         )
         result = _logged(
             spec,

@@ -1,0 +1,100 @@
+"""A plant the controller does not know: ``--params`` is the controller's model, ``--plant-params``
+the emulated plant's file (default: the same).
+
+Lockstep, so every record here is deterministic and two runs compare exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from click.testing import CliRunner
+
+import hdrive_hil
+from hdrive_hil.cli import cli
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR
+from hdrive_hil.loop.session import RunSpec, simulate
+from hdrive_hil.loop.settings import file_digest
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH
+
+Y_X90 = STANDARD_MOVES_DIR / "y_x90.toml"
+PLANTS = Path(__file__).resolve().parents[1] / "data" / "plants"
+COM_OFFSET = PLANTS / "com_offset.toml"
+#: The example plants, each one structural change from the nominal file.
+PLANT_FILES = sorted(PLANTS.glob("*.toml"))
+
+
+def _simulate_json(*args: str) -> dict[str, Any]:
+    result = CliRunner().invoke(cli, ["simulate", "--move", str(Y_X90), "--json", *args])
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+@pytest.fixture(scope="module")
+def nominal() -> dict[str, Any]:
+    """The observer's record on the nominal plant, with no parameter option at all."""
+    return _simulate_json("--strategy", "observer")
+
+
+def test_example_plants_are_three_structural_changes() -> None:
+    from hdrive_hil.model.params import load_params
+
+    base = load_params(None)
+    plants = {p.stem: load_params(p) for p in PLANT_FILES}
+    assert set(plants) == {"com_offset", "damped_joints", "lugre"}
+    assert plants["com_offset"].x_carriage_com_offset_m == 0.06 != base.x_carriage_com_offset_m
+    assert plants["damped_joints"].joint_y1.c_y_ns_per_m == 400.0
+    assert plants["lugre"].friction("x").model == "lugre" != base.friction("x").model
+
+
+def test_params_alone_keeps_the_record(nominal: dict[str, Any], tmp_path: Path) -> None:
+    copy = tmp_path / "controller.toml"
+    shutil.copy(DEFAULT_PARAMS_PATH, copy)
+    assert _simulate_json("--strategy", "observer", "--params", str(copy)) == nominal
+    same = _simulate_json("--params", str(copy), "--plant-params", str(DEFAULT_PARAMS_PATH))
+    assert same == nominal
+
+
+@pytest.mark.parametrize("plant", PLANT_FILES, ids=lambda p: p.stem)
+def test_another_plant_gives_another_record(nominal: dict[str, Any], plant: Path) -> None:
+    other = _simulate_json("--strategy", "observer", "--plant-params", str(plant))
+    assert other["completed"] is True
+    assert other != nominal
+    # the controller's model is the nominal one: its estimate of the yaw differs from the truth
+    assert other["peak_yaw_est_rad"] != nominal["peak_yaw_est_rad"]
+    if plant.stem != "damped_joints":  # more damping in the joints: the same peak, rounded
+        assert other["peak_yaw_rad"] > nominal["peak_yaw_rad"]
+
+
+def test_library_and_api_take_the_plant_file(nominal: dict[str, Any]) -> None:
+    spec = RunSpec(Y_X90, "observer", plant_params=COM_OFFSET)
+    record = simulate(spec).record
+    assert record == hdrive_hil.simulate("y_x90", "observer", plant_params=COM_OFFSET).record
+    assert record["peak_yaw_rad"] != nominal["peak_yaw_rad"]
+    assert simulate(RunSpec(Y_X90, "observer")).record == nominal
+
+
+def test_settings_hold_both_files_and_digests(tmp_path: Path) -> None:
+    controller = tmp_path / "controller.toml"
+    shutil.copy(DEFAULT_PARAMS_PATH, controller)
+    log = tmp_path / "run.blf"
+    args = ["--strategy", "independent", "--params", str(controller)]
+    _simulate_json(*args, "--plant-params", str(COM_OFFSET), "--log", str(log))
+    settings = json.loads((tmp_path / "run.json").read_text())["settings"]
+    assert settings["params_file"] == {
+        "file": str(controller),
+        "digest": file_digest(DEFAULT_PARAMS_PATH),
+    }
+    assert settings["plant"]["params_file"] == str(COM_OFFSET)
+    assert settings["plant"]["params_digest"] == file_digest(COM_OFFSET)
+    assert settings["plant"]["params_digest"] != settings["params_file"]["digest"]
+
+    same = tmp_path / "same.blf"
+    _simulate_json(*args, "--log", str(same))
+    plain = json.loads((tmp_path / "same.json").read_text())["settings"]
+    assert plain["plant"]["params_file"] == str(controller)  # default: the controller's file
+    assert plain["plant"]["params_digest"] == plain["params_file"]["digest"]
