@@ -501,6 +501,7 @@ def sweep(
     perturb: float,
     seeds: int,
     params: PathLike | None = None,
+    plant_params: PathLike | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Callable[[Progress], None] | None = None,
@@ -522,7 +523,9 @@ def sweep(
     seeds : int
         Seeds ``0 .. seeds - 1`` per move and strategy.
     params : str or Path, optional
-        Parameter file (default: the shipped one).
+        The strategies' parameter file (default: the shipped one).
+    plant_params : str or Path, optional
+        The emulated plant's parameter file, perturbed per seed (default: ``params``).
     workers : int, optional
         Worker processes of the local cluster (default: one per core); not with
         ``scheduler``.
@@ -577,5 +580,6 @@ def sweep(
         perturb=perturb,
         seeds=seeds,
         params=_path(params),
+        plant_params=_path(plant_params),
     )
     return run_campaign(tasks, workers=workers, scheduler=scheduler, progress=progress)

@@ -2,8 +2,9 @@
 
 A campaign is every (move, strategy, seed) combination; seed ``k`` is ``simulate --perturb F
 --seed k``.  :func:`run_task` is what a Dask worker executes: it calls
-:func:`hdrive_hil.loop.session.simulate` and returns the result record with the move, strategy
-and seed in front, so a sweep's row is exactly ``simulate``'s record (the reproducibility the
+:func:`hdrive_hil.loop.session.simulate` and returns the result record with the move, strategy,
+seed and the digests of the controller's and the plant's parameter files in front (which model
+ran on which plant), so a sweep's row is exactly ``simulate``'s record (the reproducibility the
 campaign rests on).  Pure data in and out: a :class:`RunTask` pickles to a few hundred bytes,
 and the worker loads the move and parameters itself.
 """
@@ -19,7 +20,8 @@ from hdrive_hil.control.moves import load_move
 from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.session import RunSpec, simulate
-from hdrive_hil.model.params import load_params
+from hdrive_hil.loop.settings import file_digest
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
 
 __all__ = ["BASELINE", "MAX_SEEDS", "RunTask", "make_tasks", "run_task", "strategy_names"]
 
@@ -45,7 +47,9 @@ class RunTask:
     perturb : float
         Relative perturbation of the plant (``simulate --perturb``).
     params : str or None
-        Machine parameter file (default: the shipped one).
+        The controller's parameter file (default: the shipped one).
+    plant_params : str or None
+        The emulated plant's parameter file (default: ``params``).
     """
 
     move: str
@@ -53,6 +57,7 @@ class RunTask:
     seed: int
     perturb: float
     params: str | None = None
+    plant_params: str | None = None
 
     @property
     def move_name(self) -> str:
@@ -70,14 +75,25 @@ def run_task(task: RunTask) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``move`` (the file stem), ``strategy``, ``seed``, then every field of the result
-        record, unchanged.
+        ``move`` (the file stem), ``strategy``, ``seed``, ``params_digest`` and
+        ``plant_params_digest`` (sha256 of the controller's and the plant's parameter files),
+        then every field of the result record, unchanged.
     """
-    spec = RunSpec(Path(task.move), task.strategy, Path(task.params) if task.params else None)
+    params = Path(task.params) if task.params else None
+    plant = Path(task.plant_params) if task.plant_params else None
+    spec = RunSpec(Path(task.move), task.strategy, params, plant_params=plant)
     result = simulate(spec, perturb=task.perturb, seed=task.seed)
     record = dict(result.record)
     record.pop("strategy", None)
-    return {"move": task.move_name, "strategy": task.strategy, "seed": task.seed, **record}
+    controller_file = params or DEFAULT_PARAMS_PATH
+    return {
+        "move": task.move_name,
+        "strategy": task.strategy,
+        "seed": task.seed,
+        "params_digest": file_digest(controller_file),
+        "plant_params_digest": file_digest(plant or controller_file),
+        **record,
+    }
 
 
 def strategy_names(strategies: Sequence[str]) -> list[str]:
@@ -96,12 +112,14 @@ def make_tasks(
     perturb: float,
     seeds: int,
     params: Path | None = None,
+    plant_params: Path | None = None,
 ) -> list[RunTask]:
     """Every (move, strategy, seed) combination, after checking every input once.
 
-    Every strategy name, the parameter file and every move file (against the stroke and
-    limits) are checked here, before anything is submitted, so bad input fails as one line
-    and not as thousands of failed tasks.
+    ``params`` is the controller's parameter file, ``plant_params`` the emulated plant's
+    (default: ``params``).  Every strategy name, both parameter files and every move file
+    (against the stroke and limits) are checked here, before anything is submitted, so bad
+    input fails as one line and not as thousands of failed tasks.
 
     Raises
     ------
@@ -117,6 +135,8 @@ def make_tasks(
     for name in names:
         make_strategy(name)
     nominal = load_params(params)
+    if plant_params is not None:
+        load_params(plant_params)
     unique_moves = list(dict.fromkeys(Path(m) for m in moves))
     stems = [m.stem for m in unique_moves]
     if len(set(stems)) != len(stems):
@@ -125,8 +145,9 @@ def make_tasks(
         load_move(move, nominal)
     # Absolute paths: a worker of a scheduler may run in another directory.
     param_str = str(Path(params).resolve()) if params is not None else None
+    plant_str = str(Path(plant_params).resolve()) if plant_params is not None else None
     return [
-        RunTask(str(move.resolve()), name, seed, perturb, param_str)
+        RunTask(str(move.resolve()), name, seed, perturb, param_str, plant_str)
         for move in unique_moves
         for name in names
         for seed in range(seeds)

@@ -17,6 +17,7 @@ from hdrive_hil.cli._common import (
     user_errors,
 )
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_file
+from hdrive_hil.cli._runs import plant_params_option
 
 
 def _fmt(v: float | None, scale: float = 1.0, spec: str = ".1f") -> str:
@@ -51,7 +52,8 @@ def _fmt(v: float | None, scale: float = 1.0, spec: str = ".1f") -> str:
               help="Perturb the plant by factors in [1-F, 1+F].")  # fmt: skip
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Machine parameter file.")  # fmt: skip
+              default=None, help="The strategies' parameter file (their model).")  # fmt: skip
+@plant_params_option
 @click.option("--json", "as_json", is_flag=True, help="Print the rows as JSON.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None,
               help="Write the yaw-against-time plot to a PNG file (needs matplotlib).")  # fmt: skip
@@ -61,6 +63,7 @@ def compare(
     perturb: float,
     seed: int,
     params_path: Path | None,
+    plant_params_path: Path | None,
     as_json: bool,
     plot_path: str | None,
 ) -> None:
@@ -84,7 +87,7 @@ def compare(
 
             result = run_compare(
                 list(moves), list(strategies) or None, perturb=perturb, seed=seed,
-                params=params_path, progress=progress,
+                params=params_path, plant_params=plant_params_path, progress=progress,
             )  # fmt: skip
             bar.update(1)
         rows = result.table()

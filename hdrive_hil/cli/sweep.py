@@ -23,7 +23,7 @@ from hdrive_hil.cli._common import (
     user_errors,
 )
 from hdrive_hil.cli._outputs import PLOT_SUFFIXES, check_output_dir, check_output_file
-from hdrive_hil.cli._runs import EXIT_INTERRUPTED
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED, plant_params_option
 
 #: Exit code when some runs failed twice (they are listed; the rest is written).
 EXIT_RUNS_FAILED = 1
@@ -142,6 +142,14 @@ def _print_summary(doc: dict[str, Any]) -> None:
     help="Seeds 0..N-1 per move and strategy (simulate --seed k).",
 )
 @click.option(
+    "--params",
+    "params_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The controller's parameter file (default: the shipped hdrive_params.toml).",
+)
+@plant_params_option
+@click.option(
     "--workers",
     type=click.IntRange(min=1, max=256),
     default=None,
@@ -174,6 +182,8 @@ def sweep(
     strategies: tuple[str, ...],
     perturb: float,
     seeds: int,
+    params_path: Path | None,
+    plant_params_path: Path | None,
     workers: int | None,
     scheduler: str | None,
     out_dir: Path,
@@ -201,7 +211,10 @@ def sweep(
             from hdrive_hil.campaign.results import document, write_table
             from hdrive_hil.campaign.tasks import make_tasks
 
-            tasks = make_tasks(list(moves), list(strategies), perturb=perturb, seeds=seeds)
+            tasks = make_tasks(
+                list(moves), list(strategies), perturb=perturb, seeds=seeds,
+                params=params_path, plant_params=plant_params_path,
+            )  # fmt: skip
             progress = _ProgressLine()
             try:
                 with _sigterm_interrupts():

@@ -74,11 +74,15 @@ def compare(
     perturb: float = 0.0,
     seed: int = 0,
     params: Path | None = None,
+    plant_params: Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Comparison:
     """Run every strategy on every move (in-process, lockstep) and collect the records.
 
-    Every name and move file is checked before the first run (one-line errors).
+    The strategies are prepared with ``params``; the plant is built from ``plant_params``
+    (default: ``params``), so every strategy meets the same plant the model may not describe.
+    Every name, move file and parameter file is checked before the first run (one-line
+    errors).
     """
     names = list(dict.fromkeys(strategies)) if strategies else default_strategies()
     if BASELINE not in names:
@@ -86,6 +90,8 @@ def compare(
     for name in names:
         make_strategy(name)
     nominal = load_params(params)
+    if plant_params is not None:
+        load_params(plant_params)
     for move in moves:
         load_move(move, nominal)
     out = Comparison(perturb, seed)
@@ -93,7 +99,8 @@ def compare(
         for name in names:
             if progress is not None:
                 progress(f"{move.stem} / {name}")
-            result = simulate(RunSpec(move, name, params), perturb=perturb, seed=seed)
+            spec = RunSpec(move, name, params, plant_params=plant_params)
+            result = simulate(spec, perturb=perturb, seed=seed)
             out.results[(move.stem, name)] = result
             out.records.append({"move": move.stem, **result.record})
     return out

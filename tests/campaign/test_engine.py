@@ -18,11 +18,15 @@ from hdrive_hil.campaign.results import write_table
 from hdrive_hil.campaign.tasks import RunTask, make_tasks
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR
 from hdrive_hil.loop.session import RunSpec, simulate
+from hdrive_hil.loop.settings import file_digest
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH
 
 # The worker processes cannot import this test module: ship its functions by value.
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 MOVES = [STANDARD_MOVES_DIR / "y_x0.toml", STANDARD_MOVES_DIR / "y_x90.toml"]
+#: Both parameter files of every run: the shipped one.
+NOMINAL_DIGEST = file_digest(DEFAULT_PARAMS_PATH)
 #: A cluster starts worker processes that import numpy and scipy: slow on a loaded machine.
 CLUSTER_TIMEOUT_S = 600
 
@@ -48,7 +52,8 @@ def test_small_sweep_rows_are_simulates_records(small_sweep: Any) -> None:
     assert seen[-1].done == 12 and seen[-1].total == 12
     for task, row in zip(tasks, out.rows, strict=True):
         record = simulate(RunSpec(Path(task.move), task.strategy), perturb=0.1, seed=task.seed)
-        assert row == {"move": task.move_name, "seed": task.seed, **record.record}
+        digests = {"params_digest": NOMINAL_DIGEST, "plant_params_digest": NOMINAL_DIGEST}
+        assert row == {"move": task.move_name, "seed": task.seed, **digests, **record.record}
     # the observer lowers the yaw on the off-centre move on every seed
     by = {(r["move"], r["strategy"], r["seed"]): r["peak_yaw_rad"] for r in out.rows}
     assert all(by["y_x90", "observer", s] < by["y_x90", "independent", s] / 3 for s in range(3))

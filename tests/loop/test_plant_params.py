@@ -1,5 +1,5 @@
 """A plant the controller does not know: ``--params`` is the controller's model, ``--plant-params``
-the emulated plant's file (default: the same).
+the emulated plant's file (default: the same), on ``simulate``, ``compare`` and ``sweep``.
 
 Lockstep, so every record here is deterministic and two runs compare exactly.
 """
@@ -98,3 +98,44 @@ def test_settings_hold_both_files_and_digests(tmp_path: Path) -> None:
     plain = json.loads((tmp_path / "same.json").read_text())["settings"]
     assert plain["plant"]["params_file"] == str(controller)  # default: the controller's file
     assert plain["plant"]["params_digest"] == plain["params_file"]["digest"]
+
+
+def test_compare_runs_every_strategy_on_the_plant(nominal: dict[str, Any]) -> None:
+    args = ["compare", "--move", str(Y_X90), "--strategy", "observer", "--json"]
+    result = CliRunner().invoke(cli, [*args, "--plant-params", str(COM_OFFSET)])
+    assert result.exit_code == 0, result.output
+    rows = {r["strategy"]: r for r in json.loads(result.stdout)["rows"]}
+    assert set(rows) == {"independent", "observer"}
+    for name, row in rows.items():
+        record = simulate(RunSpec(Y_X90, name, plant_params=COM_OFFSET)).record
+        assert row["peak_yaw_rad"] == record["peak_yaw_rad"]
+    assert rows["observer"]["peak_yaw_rad"] != nominal["peak_yaw_rad"]
+
+
+def test_sweep_carries_the_plant_and_both_digests(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """The sweep's tasks, run here one after the other (what a worker runs, without Dask)."""
+    pytest.importorskip("distributed")
+    from hdrive_hil.campaign import engine
+    from hdrive_hil.campaign.tasks import run_task
+
+    def inline(tasks: list[Any], **_options: Any) -> engine.CampaignOutcome:
+        return engine.CampaignOutcome(rows=[run_task(t) for t in tasks], workers=1)
+
+    monkeypatch.setattr(engine, "run_campaign", inline)
+    out = tmp_path / "out"
+    args = ["sweep", "--move", str(Y_X90), "--strategy", "independent", "--perturb", "0",
+            "--seeds", "1", "--plant-params", str(COM_OFFSET), "--out", str(out),
+            "--json"]  # fmt: skip
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    [row] = json.loads(result.stdout)["runs"]
+    assert row["params_digest"] == file_digest(DEFAULT_PARAMS_PATH)
+    assert row["plant_params_digest"] == file_digest(COM_OFFSET)
+    record = simulate(RunSpec(Y_X90, "independent", plant_params=COM_OFFSET)).record
+    assert {k: v for k, v in row.items() if k in record} == record
+    table = next(out.glob("runs.*"))
+    if table.suffix == ".csv":
+        header = table.read_text().splitlines()[0].split(",")
+        assert {"params_digest", "plant_params_digest"} <= set(header)
