@@ -45,6 +45,26 @@ def _lockstep_watchdog_s(watchdog_ms: float | None, lockstep_watchdog_ms: float 
     return LOCKSTEP_WATCHDOG_S
 
 
+def _plant_file(plant_params: Path | None, params_path: Path | None) -> Path | None:
+    """The plant's parameter file from ``--plant-params`` or its alias ``--params``.
+
+    Both on the command line is refused (one file, two names).  A ``--config`` file's
+    ``params`` reaches this command as the alias's default: an explicit ``--plant-params``
+    wins over it, as every option given on the command line wins over the configuration.
+    """
+    if params_path is None:
+        return plant_params
+    source = click.get_current_context().get_parameter_source("params_path")
+    given = source is click.core.ParameterSource.COMMANDLINE
+    if plant_params is not None:
+        if given:
+            raise UserError("--params is an alias of --plant-params: give only one of them")
+        return plant_params
+    if given:
+        click.echo("hdrive-hil: note: --params is an alias of --plant-params", err=True)
+    return params_path
+
+
 @click.command(
     "mock",
     cls=OneLineErrors,
@@ -75,19 +95,19 @@ def _lockstep_watchdog_s(watchdog_ms: float | None, lockstep_watchdog_ms: float 
     help="Seed of the perturbation, measurement noise and fault injection.",
 )
 @click.option(
-    "--params",
-    "params_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Plant parameter file (TOML); default: the nominal hdrive_params.toml.",
-)
-@click.option(
     "--plant-params",
     "plant_params",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    hidden=True,
-    help="Deprecated name of --params.",
+    help="Parameter file of the emulated plant (TOML); default: the nominal hdrive_params.toml.",
+)
+@click.option(
+    "--params",
+    "params_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Alias of --plant-params (the mock runs no controller: its only parameters are the "
+    "plant's).",
 )
 @click.option(
     "--faults",
@@ -170,11 +190,7 @@ def mock(
 
     Runs until SIGINT/SIGTERM or --duration, then shuts the bus down cleanly.
     """
-    if plant_params is not None:
-        if params_path is not None:
-            raise UserError("--plant-params is the old name of --params: give only --params")
-        click.echo("hdrive-hil: warning: --plant-params is deprecated, use --params", err=True)
-        params_path = plant_params
+    plant_params = _plant_file(plant_params, params_path)
     require_log_format(log_path)
     with user_errors():
         from firmware_mock.config import MockConfig
@@ -187,7 +203,7 @@ def mock(
             lockstep=lockstep,
             perturb=perturb,
             seed=seed,
-            plant_params=params_path,
+            plant_params=plant_params,
             faults=faults,
             watchdog_s=realtime_watchdog_s() if watchdog_ms is None else watchdog_ms * 1e-3,
             lockstep_watchdog_s=_lockstep_watchdog_s(watchdog_ms, lockstep_watchdog_ms),

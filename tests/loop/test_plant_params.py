@@ -1,5 +1,6 @@
 """A plant the controller does not know: ``--params`` is the controller's model, ``--plant-params``
-the emulated plant's file (default: the same), on ``simulate``, ``compare`` and ``sweep``.
+the emulated plant's file (default: the same), on ``simulate``, ``compare``, ``sweep`` and the
+mock.
 
 Lockstep, so every record here is deterministic and two runs compare exactly.
 """
@@ -139,3 +140,60 @@ def test_sweep_carries_the_plant_and_both_digests(
     if table.suffix == ".csv":
         header = table.read_text().splitlines()[0].split(",")
         assert {"params_digest", "plant_params_digest"} <= set(header)
+
+
+# -- the mock: --plant-params, and --params as its alias -------------------------------------
+
+
+@pytest.fixture
+def mock_config(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    """The configurations ``hdrive-hil mock`` would start with (the mock itself not run)."""
+    from firmware_mock import emulator
+
+    seen: list[Any] = []
+    monkeypatch.setattr(emulator, "run_mock", lambda config, **_kw: seen.append(config))
+    return seen
+
+
+MOCK = ["mock", "-i", "loopback", "-c", "unused", "--lockstep"]
+
+
+@pytest.mark.parametrize("option", ["--plant-params", "--params"])
+def test_mock_builds_its_plant_from_the_file(option: str, mock_config: list[Any]) -> None:
+    from firmware_mock.plant import build_machine
+
+    result = CliRunner().invoke(cli, [*MOCK, option, str(COM_OFFSET)])
+    assert result.exit_code == 0, result.output
+    [config] = mock_config
+    assert config.plant_params == COM_OFFSET
+    machine = build_machine(config.plant_params, config.perturb, config.seed)
+    assert machine.params.x_carriage_com_offset_m == 0.06
+    assert ("alias" in result.stderr) is (option == "--params")
+
+
+def test_mock_refuses_both_names(mock_config: list[Any]) -> None:
+    result = CliRunner().invoke(cli, [*MOCK, "--params", "a.toml", "--plant-params", "b.toml"])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        "hdrive-hil: error: --params is an alias of --plant-params: give only one of them"
+    ]
+    assert mock_config == []
+
+
+def test_mock_plant_params_wins_over_a_configs_params(
+    mock_config: list[Any], tmp_path: Path
+) -> None:
+    config = tmp_path / "machine.toml"
+    config.write_text(f'[machine]\nparams = "{DEFAULT_PARAMS_PATH}"\n')
+    result = CliRunner().invoke(
+        cli, [*MOCK, "--config", str(config), "--plant-params", str(COM_OFFSET)]
+    )
+    assert result.exit_code == 0, result.output
+    assert mock_config[0].plant_params == COM_OFFSET
+
+
+def test_in_process_mock_builds_the_plant_of_the_file() -> None:
+    from firmware_mock.inprocess import InProcessMock
+
+    with InProcessMock(params_path=COM_OFFSET) as machine:
+        assert machine.config.plant_params == COM_OFFSET

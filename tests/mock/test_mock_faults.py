@@ -140,7 +140,7 @@ def test_cli_bad_spec_is_one_line_exit_2() -> None:
     assert len(lines) == 1 and "drop:q=1" in lines[0] and lines[0].startswith("hdrive-hil: error")
 
 
-@pytest.mark.parametrize("option", ["--params", "--plant-params"])
+@pytest.mark.parametrize("option", ["--plant-params", "--params"])
 def test_cli_bad_params_file_is_one_line_exit_2(tmp_path, option: str) -> None:
     bad = tmp_path / "p.toml"
     bad.write_text("[masses]\n")
@@ -150,20 +150,20 @@ def test_cli_bad_params_file_is_one_line_exit_2(tmp_path, option: str) -> None:
     assert result.exit_code == 2
     errors = [line for line in result.output.strip().splitlines() if "error" in line]
     assert (len(errors) == 1 and "masses" in errors[0]) or str(bad) in errors[0], result.output
-    if option == "--plant-params":  # the old name still works, with a deprecation warning
-        assert "--plant-params is deprecated, use --params" in result.output
+    if option == "--params":  # the alias works too, with a note
+        assert "--params is an alias of --plant-params" in result.output
 
 
-def test_cli_old_and_new_params_name_together_is_refused(tmp_path) -> None:
+def test_cli_both_names_of_the_plant_file_together_are_refused(tmp_path) -> None:
     args = ["--params", str(tmp_path / "a.toml"), "--plant-params", str(tmp_path / "b.toml")]
     result = CliRunner().invoke(cli, ["mock", "-i", "loopback", "-c", "unused", *args])
     assert result.exit_code == 2
     assert result.output.strip().splitlines() == [
-        "hdrive-hil: error: --plant-params is the old name of --params: give only --params"
+        "hdrive-hil: error: --params is an alias of --plant-params: give only one of them"
     ]
 
 
-def test_plant_params_is_hidden_from_help() -> None:
+def test_help_names_the_plant_file_and_its_alias() -> None:
     result = CliRunner().invoke(cli, ["mock", "--help"])
     assert result.exit_code == 0
-    assert "--params" in result.output and "--plant-params" not in result.output
+    assert "--plant-params" in result.output and "Alias of --plant-params" in result.output
