@@ -17,6 +17,7 @@ from hdrive_hil.cli._common import (
     user_errors,
 )
 from hdrive_hil.cli._outputs import check_output_dir
+from hdrive_hil.cli._runs import plant_params_option
 
 
 def _um(v: float | None, scale: float = 1e6) -> str:
@@ -50,6 +51,10 @@ def _default_out() -> Path:
               help="Perturb the mock's plant by factors in [1-F, 1+F] (the host keeps the "
               "nominal parameters).")  # fmt: skip
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="The host's parameter file: the strategies' model (default: "
+              "the shipped hdrive_params.toml).")  # fmt: skip
+@plant_params_option
 @click.option("--no-realtime", is_flag=True, help="Skip the real-time run.")
 @click.option("--no-kemf", is_flag=True, help="Skip the back-EMF measurement.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
@@ -57,6 +62,8 @@ def demo(
     out_dir: Path | None,
     perturb: float,
     seed: int,
+    params_path: Path | None,
+    plant_params_path: Path | None,
     no_realtime: bool,
     no_kemf: bool,
     as_json: bool,
@@ -68,7 +75,11 @@ def demo(
     require_package("matplotlib", "demo")  # its plots come last, after a minute of runs
     with user_errors():
         from hdrive_hil.demo.run import run_demo
+        from hdrive_hil.model.params import load_params
 
+        for path in (params_path, plant_params_path):
+            if path is not None:
+                load_params(path)  # a bad file fails before the first mock starts
         out = out_dir or _default_out()
         check_output_dir(out, "--out")
 
@@ -77,7 +88,8 @@ def demo(
 
         click.echo(f"hdrive-hil demo: writing into {out}/", err=True)
         result = run_demo(
-            out, perturb=perturb, seed=seed, realtime=not no_realtime,
+            out, perturb=perturb, seed=seed, params=params_path,
+            plant_params=plant_params_path, realtime=not no_realtime,
             kemf_axis=None if no_kemf else "y1", progress=progress,
         )  # fmt: skip
         summary = result.to_dict()

@@ -142,6 +142,8 @@ def run_demo(
     moves: Sequence[Path] | None = None,
     perturb: float = 0.0,
     seed: int = 0,
+    params: Path | None = None,
+    plant_params: Path | None = None,
     kemf_axis: str | None = "y1",
     kemf_duration_s: float = 4.0,
     realtime: bool = True,
@@ -155,7 +157,12 @@ def run_demo(
     moves : sequence of Path, optional
         Move files (default: the standard set in ``moves/``).
     perturb, seed : float, int
-        The mock's plant perturbation (the host always uses the nominal parameters).
+        The mock's plant perturbation (the host's model stays unperturbed).
+    params : Path, optional
+        The host's parameter file: the strategies' model (default: the shipped one).
+    plant_params : Path, optional
+        The mock's plant file (default: ``params``), for every run and the back-EMF
+        measurement, whose true constant is read from it.
     kemf_axis : str or None
         Motor whose back-EMF constant is measured (None: skip).
     realtime : bool
@@ -178,6 +185,7 @@ def run_demo(
     if (out_dir / "summary.json").exists():
         raise HdriveError(f"{out_dir} already holds a demo (summary.json): choose another --out")
     move_paths = sorted(STANDARD_MOVES_DIR.glob("*.toml")) if moves is None else list(moves)
+    plant = plant_params if plant_params is not None else params
     interface, channel = bus or pick_bus()
     result = DemoResult(out_dir, interface, channel, perturb, seed)
     total = len(move_paths) * len(DEMO_STRATEGIES)
@@ -186,9 +194,9 @@ def run_demo(
         for strategy in DEMO_STRATEGIES:
             t = time.monotonic()
             log = logs / f"{move.stem}_{strategy}.blf"
-            with MockProcess(interface, channel, perturb=perturb, seed=seed):
+            with MockProcess(interface, channel, perturb=perturb, seed=seed, plant_params=plant):
                 run = run_on_bus(
-                    RunSpec(move, strategy, log=log), interface, channel, lockstep=True
+                    RunSpec(move, strategy, params, log=log), interface, channel, lockstep=True
                 )
             item = DemoRun(move.stem, strategy, run, log, time.monotonic() - t)
             result.runs.append(item)
@@ -200,10 +208,10 @@ def run_demo(
                 f" ({item.wall_s:.1f} s)"
             )
     if realtime:
-        result.realtime = _realtime_run(move_paths, interface, channel, logs, say)
+        result.realtime = _realtime_run(move_paths, interface, channel, logs, say, params, plant)
     if kemf_axis is not None:
         result.kemf, result.kemf_fit = _kemf(kemf_axis, kemf_duration_s, interface, channel,
-                                             perturb, seed, out_dir, say)  # fmt: skip
+                                             perturb, seed, plant, out_dir, say)  # fmt: skip
     summary = out_dir / "summary.json"
     # written before plotting too: a failed plot (no matplotlib) loses nothing measured
     result.wall_s = time.monotonic() - t0
@@ -216,17 +224,24 @@ def run_demo(
 
 
 def _realtime_run(
-    move_paths: Sequence[Path], interface: str, channel: str, logs: Path, say: Progress
+    move_paths: Sequence[Path],
+    interface: str,
+    channel: str,
+    logs: Path,
+    say: Progress,
+    params: Path | None = None,
+    plant: Path | None = None,
 ) -> dict[str, Any]:
-    """One move in real time against a real-time mock (``--rt`` where there are 2+ CPUs)."""
+    """One move in real time against a real-time mock (``--rt`` where there are 2+ CPUs),
+    the host prepared with ``params``, the mock's plant built from ``plant``."""
     from hdrive_hil.loop.session import RunSpec, run_on_bus
 
     move = next((m for m in move_paths if m.stem == REALTIME_MOVE), move_paths[0])
     extra = ["--rt"] if (os.cpu_count() or 1) > 1 else []
     say(f"real time: {move.stem} with observer at the DBC's cycle rate ...")
     log = logs / f"{move.stem}_observer_realtime.blf"
-    with MockProcess(interface, channel, lockstep=False, extra_args=extra):
-        run = run_on_bus(RunSpec(move, "observer", log=log), interface, channel)
+    with MockProcess(interface, channel, lockstep=False, plant_params=plant, extra_args=extra):
+        run = run_on_bus(RunSpec(move, "observer", params, log=log), interface, channel)
     rec = run.record
     timing = run.timing
     out = {
@@ -257,6 +272,7 @@ def _kemf(
     channel: str,
     perturb: float,
     seed: int,
+    plant: Path | None,
     out_dir: Path,
     say: Progress,
 ) -> tuple[dict[str, Any], Any]:
@@ -270,14 +286,16 @@ def _kemf(
     # Lockstep: the hand moves in plant time, one cycle per setpoint, so a stalled machine
     # cannot trip a watchdog halfway; the recording is the one a real-time mock would give.
     with (
-        MockProcess(interface, channel, lockstep=True, perturb=perturb, seed=seed),
+        MockProcess(
+            interface, channel, lockstep=True, perturb=perturb, seed=seed, plant_params=plant
+        ),
         HostLink.open(interface, channel) as link,
     ):
         recording = record_bemf(link, axis, duration_s, paced=False)
     csv = out_dir / f"kemf_{axis}.csv"
     write_csv(csv, recording)
     fit = analyze_recording(recording)
-    params = load_params()
+    params = load_params(plant)
     if perturb:
         params = params.perturbed(perturb, seed)
     true_k = params.motor(axis).k_phase_n_per_a

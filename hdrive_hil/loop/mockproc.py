@@ -48,6 +48,8 @@ class MockProcess:
         real time, a generous wall-clock limit in lockstep, where a slow host is no lost one).
     perturb, seed : float, int
         Plant perturbation.
+    plant_params : Path, optional
+        The plant's parameter file (``--plant-params``; default: the mock's, the shipped one).
     extra_args : sequence of str
         Further mock options (``--faults``, ``--rt`` ...).
     ready_timeout_s : float
@@ -63,6 +65,7 @@ class MockProcess:
         watchdog_ms: float | None = None,
         perturb: float = 0.0,
         seed: int = 0,
+        plant_params: Path | None = None,
         extra_args: Sequence[str] = (),
         ready_timeout_s: float = 20.0,
     ) -> None:
@@ -72,6 +75,7 @@ class MockProcess:
             sys.executable, "-m", "firmware_mock", "-i", interface, "-c", channel,
             *([] if watchdog_ms is None else ["--watchdog-ms", f"{watchdog_ms:g}"]),
             "--perturb", f"{perturb:g}", "--seed", str(seed),
+            *([] if plant_params is None else ["--plant-params", str(plant_params)]),
             *(["--lockstep"] if lockstep else []), *extra_args,
         ]  # fmt: skip
         self.ready_timeout_s = ready_timeout_s

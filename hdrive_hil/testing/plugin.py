@@ -12,6 +12,10 @@ Options:
 ``--hil-lockstep``
     Run the loop in lockstep (with ``--hil-mock`` the mock starts with ``--lockstep``):
     deterministic results, no real-time pacing.
+``--hil-plant-params FILE``
+    The parameter file of the plant the mock started by ``--hil-mock`` emulates (its
+    ``--plant-params``; default: the shipped one): tests of a plant the controller's model
+    does not describe.
 
 Fixtures: ``hil`` (a connected :class:`~hdrive_hil.testing.harness.Harness`, its drives
 safe-stopped at teardown), ``hil_settings`` (the options as :class:`HilSettings`, session
@@ -30,6 +34,7 @@ import os
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
@@ -59,12 +64,15 @@ class HilSettings:
         Start the mock drives on the bus for the session.
     lockstep : bool
         Lockstep loop (and mock).
+    plant_params : str or None
+        The started mock's plant file (None: the mock's default, the shipped one).
     """
 
     interface: str = DEFAULT_INTERFACE
     channel: str | None = None
     mock: bool = False
     lockstep: bool = False
+    plant_params: str | None = None
 
     @property
     def no_bus_given(self) -> bool:
@@ -93,11 +101,13 @@ class HilSettings:
 def settings_from_options(config: pytest.Config) -> HilSettings:
     """The :class:`HilSettings` of the command line."""
     channel = config.getoption("--hil-channel")
+    plant = config.getoption("--hil-plant-params")
     return HilSettings(
         interface=str(config.getoption("--hil-interface")),
         channel=str(channel) if channel else None,
         mock=bool(config.getoption("--hil-mock")),
         lockstep=bool(config.getoption("--hil-lockstep")),
+        plant_params=str(plant) if plant else None,
     )
 
 
@@ -135,6 +145,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         action="store_true",
         default=False,
         help="lockstep loop (deterministic; with --hil-mock the mock runs --lockstep)",
+    )
+    group.addoption(
+        "--hil-plant-params",
+        default=None,
+        metavar="FILE",
+        help="parameter file of the plant the --hil-mock mock emulates (default: the shipped one)",
     )
 
 
@@ -185,10 +201,12 @@ def hil_bus(hil_settings: HilSettings) -> Iterator[HilBus]:
     from hdrive_hil.loop.mockproc import MockProcess
 
     lockstep = hil_settings.lockstep
+    plant = hil_settings.plant_params
     mock = MockProcess(
         interface,
         channel,
         lockstep=lockstep,
+        plant_params=None if plant is None else Path(plant),
         ready_timeout_s=MOCK_READY_TIMEOUT_S,
     )
     atexit.register(mock.close)  # a session that dies without its teardown

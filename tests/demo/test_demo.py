@@ -100,3 +100,26 @@ def test_pick_bus_prefers_an_up_vcan0(tmp_path: Path) -> None:
     assert pick_bus(tmp_path) == ("socketcan", "vcan0")
     (tmp_path / "vcan0" / "flags").write_text("0x40\n")
     assert pick_bus(tmp_path)[0] == "loopback"
+
+
+def test_demo_runs_against_the_plant_file_it_is_given(tmp_path: Path, unique_channel: str) -> None:
+    """The mock processes the demo starts build their plant from ``plant_params``; the host
+    keeps the nominal model (interrupted after the move's two runs: no plots needed)."""
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "com_offset.toml"
+    move = STANDARD_MOVES_DIR / "y_x90.toml"
+    mock = MockProcess("loopback", unique_channel, plant_params=plant)
+    assert mock.args[-3:] == ["--plant-params", str(plant), "--lockstep"]
+
+    def progress(msg: str) -> None:
+        if msg.startswith("[2/"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(
+            tmp_path, moves=[move], plant_params=plant, realtime=False, kemf_axis=None,
+            bus=("loopback", unique_channel), progress=progress,
+        )  # fmt: skip
+    bus = json.loads((tmp_path / "logs" / "y_x90_observer.json").read_text())
+    offline = simulate(RunSpec(move, "observer", plant_params=plant)).record
+    assert bus["peak_yaw_rad"] == offline["peak_yaw_rad"]
+    assert offline["peak_yaw_rad"] != simulate(RunSpec(move, "observer")).record["peak_yaw_rad"]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.record import RESULT_KEYS, RunRecord
 from hdrive_hil.testing import HilResult, resolve_move
@@ -24,7 +25,9 @@ def _alive(pid: int) -> bool:
 
 def test_options_and_marker_are_registered(pytester: pytest.Pytester) -> None:
     help_text = pytester.runpytest("--help").stdout.str()
-    for option in ("--hil-interface", "--hil-channel", "--hil-mock", "--hil-lockstep"):
+    options = ("--hil-interface", "--hil-channel", "--hil-mock", "--hil-lockstep",
+               "--hil-plant-params")  # fmt: skip
+    for option in options:
         assert option in help_text
     markers = pytester.runpytest("--markers").stdout.str()
     assert "@pytest.mark.hil:" in markers
@@ -99,6 +102,29 @@ def test_hil_fixture_runs_moves_on_the_mock_and_the_mock_stops_even_after_a_fail
     (pid,) = (int(line) for line in pids.read_text().split())
     assert pid != os.getpid()
     assert not _alive(pid)  # stopped at the end of the session that failed
+
+
+def test_the_mock_emulates_the_plant_file_given(pytester: pytest.Pytester) -> None:
+    from hdrive_hil.loop.session import RunSpec, simulate
+
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "com_offset.toml"
+    move = STANDARD_MOVES_DIR / "y_x90.toml"
+    expected = simulate(RunSpec(move, "observer", plant_params=plant)).record["peak_yaw_rad"]
+    pytester.makepyfile(
+        f"""
+        import pytest
+
+        @pytest.mark.hil
+        def test_run(hil, hil_bus):
+            assert hil_bus.settings.plant_params == {str(plant)!r}
+            assert "--plant-params" in hil_bus.mock.args
+            assert hil.run({str(move)!r}, strategy="observer").peak_yaw_rad == {expected!r}
+        """
+    )
+    result = pytester.runpytest(
+        "-p", "no:cacheprovider", "--hil-mock", "--hil-lockstep", "--hil-plant-params", str(plant)
+    )
+    result.assert_outcomes(passed=1)
 
 
 def test_settings_rules() -> None:
