@@ -23,8 +23,11 @@ def test_run_task_is_simulates_record() -> None:
     record = simulate(RunSpec(Y_X90, "decoupled"), perturb=0.1, seed=4).record
     assert list(row)[:3] == ["move", "strategy", "seed"]
     assert (row["move"], row["strategy"], row["seed"]) == ("y_x90", "decoupled", 4)
+    digests = {k: row.pop(k) for k in ("params_digest", "plant_params_digest")}
     assert row == {"move": "y_x90", "seed": 4, **record}
     assert row["peak_yaw_rad"] > 0
+    assert digests["params_digest"] == digests["plant_params_digest"]  # one file for both
+    assert digests["params_digest"].startswith("sha256:")
 
 
 def test_make_tasks_every_combination_baseline_first() -> None:
