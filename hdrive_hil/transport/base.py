@@ -406,8 +406,7 @@ class Transport(abc.ABC):
             self.stats.logged += 1
             journal = self._journal
             if journal is not None:
-                journal.add(entry)
-                journal.sync()
+                journal.add(entry)  # on disk at the next sync_log, or once a chunk is full
 
     def defer_log(self) -> None:
         """Keep logged frames in memory until :meth:`flush_log` (or :meth:`shutdown`) writes

@@ -4,10 +4,11 @@ python-can's writers buffer (a BLF container is compressed and written when it i
 or candump file through Python's buffered I/O), and a real-time loop defers even that to the
 slack of its cycles; a host killed with SIGKILL loses whatever had not reached the file.  So
 beside the log ``run.blf`` the transport keeps ``run.blf.journal``: fixed-layout records, one
-per frame, appended with one unbuffered ``os.write`` per cycle (:meth:`Journal.sync`).  When
-the log is closed cleanly the journal is deleted; when a process dies, the journal holds every
-frame up to its last sync, and :func:`recover_log` rewrites the log from it (``replay`` and
-``plot`` do this by themselves).
+per frame, appended with one unbuffered ``os.write`` per cycle (:meth:`Journal.sync`, which
+the host's loop calls every cycle; an owner that never calls it gets its journal written every
+:data:`CHUNK_BYTES`).  When the log is closed cleanly the journal is deleted; when a process
+dies, the journal holds every frame up to its last sync, and :func:`recover_log` rewrites the
+log from it (``replay`` and ``plot`` do this by themselves).
 
 Record layout (little-endian): timestamp (float64, s), arbitration id (uint32), flags (uint8:
 extended, rx, fd, remote, error, bitrate switch, error state indicator), data length (uint8),
@@ -26,10 +27,19 @@ import can
 
 from hdrive_hil.errors import TransportError
 
-__all__ = ["JOURNAL_SUFFIX", "Journal", "journal_path", "read_journal", "recover_log"]
+__all__ = [
+    "CHUNK_BYTES",
+    "JOURNAL_SUFFIX",
+    "Journal",
+    "journal_path",
+    "read_journal",
+    "recover_log",
+]
 
 #: Appended to the log's file name.
 JOURNAL_SUFFIX = ".journal"
+#: Queued bytes that make :meth:`Journal.add` write by itself (about a hundred frames).
+CHUNK_BYTES = 4096
 _HEAD = struct.Struct("<dIBB")
 _EXT, _RX, _FD, _REMOTE, _ERROR, _BRS, _ESI = (1 << i for i in range(7))
 
@@ -76,10 +86,14 @@ class Journal:
         self._buf = bytearray()
 
     def add(self, msg: can.Message) -> None:
-        """Queue ``msg`` for the next :meth:`sync` (no system call)."""
+        """Queue ``msg`` for the next :meth:`sync`; a system call only when the queue has
+        grown to :data:`CHUNK_BYTES` (an owner that never syncs, such as the mock, still has
+        its journal written, in chunks)."""
         data = bytes(msg.data)
         self._buf += _HEAD.pack(msg.timestamp, msg.arbitration_id, _flags(msg), len(data))
         self._buf += data
+        if len(self._buf) >= CHUNK_BYTES:
+            self.sync()
 
     def sync(self) -> None:
         """Write what :meth:`add` queued, in one ``os.write`` (the kernel keeps it across a
