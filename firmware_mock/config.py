@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING
 
 from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, realtime_watchdog_s
 from hdrive_hil.errors import HdriveError
-from hdrive_hil.model.params import nominal_params
 from hdrive_hil.protocol.dbc import DRIVES
 from hdrive_hil.protocol.timing import cycle_time_s
 
@@ -61,8 +60,6 @@ class MockConfig:
         Stop after this many wall-clock seconds.
     plant_dt_s : float
         Plant integrator step (10 kHz).
-    current_bandwidth_hz : float
-        Bandwidth of the drives' current loops.
     dc_bus_v : float
         Reported DC bus voltage.
     temperature_degc : float
@@ -82,9 +79,6 @@ class MockConfig:
     log_path: Path | None = None
     duration_s: float | None = None
     plant_dt_s: float = 1e-4
-    current_bandwidth_hz: float = field(
-        default_factory=lambda: nominal_params().drive.current_bandwidth_hz
-    )
     dc_bus_v: float = 48.0
     temperature_degc: float = 35.0
 

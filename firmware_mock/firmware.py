@@ -100,7 +100,9 @@ class Firmware:
                     travel_max_m=m.travel_m[k][1],
                     k_f_n_per_a=m.motors[k].k_f_n_per_a,
                     dt_s=dt,
-                    bandwidth_hz=config.current_bandwidth_hz,
+                    # a drive holds its own configuration: the plant's parameter file's
+                    bandwidth_hz=m.params.drive.current_bandwidth_hz,
+                    encoder_resolution_m=m.params.drive.encoder_resolution_m,
                 )
             )
             for k, name in enumerate(AXES)

@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
+from pathlib import Path
 
 import pytest
 
 from firmware_mock.config import MockConfig
 from firmware_mock.drive import DriveConfig
+from firmware_mock.emulator import Emulator
 from hdrive_hil.loop.cycle import quantise
 from hdrive_hil.model.drive import DriveLimits
 from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, nominal_params
 from hdrive_hil.observer.design import ObserverTuning
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.scales import current_step_a, position_step_m, velocity_step_mps
+from hdrive_hil.transport import open_transport
 
 
 @pytest.mark.parametrize(
@@ -45,9 +49,7 @@ def test_drive_facts_are_the_parameter_files() -> None:
     lim = DriveLimits(current_limit_a=4.0, travel_min_m=-1.0, travel_max_m=1.0)
     assert lim.bandwidth_hz == params.current_bandwidth_hz
     assert lim.encoder_resolution_m == params.encoder_resolution_m
-    mock = MockConfig()
-    assert mock.current_bandwidth_hz == params.current_bandwidth_hz
-    assert mock.watchdog_s == params.watchdog_s
+    assert MockConfig().watchdog_s == params.watchdog_s
     assert ObserverTuning().encoder_resolution_m == params.encoder_resolution_m
     assert ObserverTuning().velocity_resolution_mps == velocity_step_mps()
 
@@ -63,3 +65,20 @@ def test_mock_drive_config_is_drive_limits() -> None:
                       k_f_n_per_a=74.4)  # fmt: skip
     assert isinstance(cfg, DriveLimits)
     assert cfg.bandwidth_hz == nominal_params().drive.current_bandwidth_hz
+
+
+def test_the_mocks_drives_hold_the_plant_files_drive_facts(tmp_path: Path) -> None:
+    """The mock's drives take their current loop and encoder count from the plant's own file
+    (as a real drive holds its own configuration), not from the shipped one."""
+    text = DEFAULT_PARAMS_PATH.read_text(encoding="utf-8")
+    text, n = re.subn(r"(?m)^current_bandwidth_hz = \{ value = [0-9.eE+-]+",
+                      "current_bandwidth_hz = { value = 1200.0", text)  # fmt: skip
+    assert n == 1
+    plant = tmp_path / "slow_loop.toml"
+    plant.write_text(text, encoding="utf-8")
+    config = MockConfig(interface="virtual", channel=f"facts-{tmp_path.name}", plant_params=plant)
+    with open_transport("virtual", config.channel) as bus:
+        emulator = Emulator(config, load_protocol(), bus)
+        for drive in emulator.drives:
+            assert drive.config.bandwidth_hz == 1200.0
+            assert drive.config.encoder_resolution_m == nominal_params().drive.encoder_resolution_m
