@@ -45,8 +45,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hdrive_hil.control.observer_strategy import _filtered
-from hdrive_hil.control.strategies import Currents, Decoupled, Measurement, _clamp
+from hdrive_hil.control.strategies import (
+    Currents,
+    Decoupled,
+    Measurement,
+    _clamp,
+    filtered_reference,
+)
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ
 from hdrive_hil.errors import ControlError
@@ -185,11 +190,7 @@ class ComputedTorque(Decoupled):
         """The shared tuning, the rigid inverse dynamics of ``plan``, the mean/skew/X rows."""
         super().prepare(plan, params, dt_s)
         self.half_count_m = 0.5 * params.drive.encoder_resolution_m if self.half_count else 0.0
-        lead = (
-            1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
-            if self.ff_lead_s is None
-            else self.ff_lead_s
-        )
+        lead = self.lead_s
         t = plan.t_s
 
         def led(row: FloatArray) -> FloatArray:
@@ -223,7 +224,7 @@ class ComputedTorque(Decoupled):
         vm, vs, vx = 0.5 * (v[0] + v[1]), 0.5 * (v[1] - v[0]), np.asarray(v[2])
         if self.filter_velocity_ref:
             vm, vs, vx = (
-                np.asarray(_filtered(row.tolist(), c.tuning))
+                np.asarray(filtered_reference(row.tolist(), c.tuning))
                 for row, c in ((vm, self.cm), (vs, self.cs), (vx, self.cx))
             )
         self.mean_ref = [

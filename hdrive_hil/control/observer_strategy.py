@@ -41,13 +41,14 @@ from __future__ import annotations
 import math
 
 from hdrive_hil.control.antitilt import Feedforward, antitilt_feedforward
-from hdrive_hil.control.axis import AxisController, AxisTuning
+from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.filters import Biquad, first_order_lowpass
 from hdrive_hil.control.strategies import (
     Currents,
     Measurement,
     Strategy,
     _clamp,
+    filtered_reference,
 )
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, retune_axis
@@ -56,13 +57,6 @@ from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.observer import Observer
 
 __all__ = ["ObserverStrategy"]
-
-
-def _filtered(values: list[float], tuning: AxisTuning) -> list[float]:
-    """``values`` through the axis's velocity low-pass (as the controller filters the
-    measured velocity), from rest."""
-    filt = Biquad(first_order_lowpass(tuning.d_filter_hz, 1.0 / tuning.dt_s))
-    return [filt.update(v) for v in values]
 
 
 class ObserverStrategy(Strategy):
@@ -179,11 +173,7 @@ class ObserverStrategy(Strategy):
         if self.encoder_count_m is None:
             self.half_count_m = 0.5 * params.drive.encoder_resolution_m
         super().prepare(plan, params, dt_s)
-        lead = (
-            1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
-            if self.ff_lead_s is None
-            else self.ff_lead_s
-        )
+        lead = self.lead_s
         ff = antitilt_feedforward(
             plan,
             params,
@@ -196,13 +186,13 @@ class ObserverStrategy(Strategy):
         self.ref_m = ff.ref_m.tolist()
         self.vdef_mps = ff.vref_mps.tolist()
         self.vref_mps = [
-            _filtered(row, c.tuning)
+            filtered_reference(row, c.tuning)
             for row, c in zip(self.vdef_mps, (self.c1, self.c2, self.cx), strict=True)
         ]
         self.ff_a = ff.current_a.tolist()
         if self.skew is not None:
             vd = self.vdef_mps
-            self.vskew_mps = _filtered(
+            self.vskew_mps = filtered_reference(
                 [0.5 * (b - a) for a, b in zip(vd[0], vd[1], strict=True)], self.skew[0].tuning
             )
         self.observer = None

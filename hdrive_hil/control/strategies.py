@@ -46,7 +46,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from hdrive_hil.control.axis import AxisController
+from hdrive_hil.control.axis import AxisController, AxisTuning
+from hdrive_hil.control.filters import Biquad, first_order_lowpass
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, MachineTuning, retune_axis, tune
 from hdrive_hil.errors import ControlError
@@ -108,6 +109,8 @@ class Strategy(ABC):
     ) -> None:
         self.bandwidth_hz = bandwidth_hz
         self.ff_lead_s = ff_lead_s
+        #: The feedforward lead of the last :meth:`prepare` (:meth:`feedforward_lead_s`).
+        self.lead_s = 0.0
         #: The keyword arguments the strategy was made with (``make_strategy`` sets them).
         self.options: dict[str, Any] = {}
         self.tuning: MachineTuning | None = None
@@ -122,11 +125,7 @@ class Strategy(ABC):
         if not math.isclose(plan.dt_s, dt_s, rel_tol=1e-9):
             raise ControlError(f"strategy: plan sampled at {plan.dt_s} s, loop at {dt_s} s")
         self.tuning = self.tune(params, dt_s)
-        lead = (
-            1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
-            if self.ff_lead_s is None
-            else self.ff_lead_s
-        )
+        lead = self.lead_s = self.feedforward_lead_s(params, dt_s)
         t = plan.t_s
         self.n = plan.n
         self.ref_m = [row.tolist() for row in plan.pos_m]
@@ -134,6 +133,13 @@ class Strategy(ABC):
         self.acc_ff_mps2 = [np.interp(t + lead, t, row).tolist() for row in plan.acc_mps2]
         self.build(self.tuning)
         self.reset()
+
+    def feedforward_lead_s(self, params: HDriveParams, dt_s: float) -> float:
+        """How far ahead the feedforward is sampled: ``ff_lead_s``, or by default the bus path's
+        delay, one and a half cycles plus the drives' first-order current-loop lag."""
+        if self.ff_lead_s is not None:
+            return self.ff_lead_s
+        return 1.5 * dt_s + 1.0 / (2.0 * math.pi * params.drive.current_bandwidth_hz)
 
     def use_identified_model(self) -> None:
         """The parameters of the next :meth:`prepare` were identified on this machine (a
@@ -162,6 +168,14 @@ class Strategy(ABC):
         if n == 0:
             raise ControlError(f"strategy {self.name}: update before prepare")
         return k if k < n else n - 1
+
+
+def filtered_reference(values: list[float], tuning: AxisTuning) -> list[float]:
+    """``values`` through the axis's velocity low-pass (as the controller filters the
+    measured velocity), from rest: a velocity reference that agrees with the filtered
+    measurement, so an acceleration does not read as a velocity error."""
+    filt = Biquad(first_order_lowpass(tuning.d_filter_hz, 1.0 / tuning.dt_s))
+    return [filt.update(v) for v in values]
 
 
 def _clamp(v: float, lim: float) -> float:
