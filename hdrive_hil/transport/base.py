@@ -174,6 +174,7 @@ class Transport(abc.ABC):
         self._writer: can.io.generic.MessageWriter | None = None
         self._journal: Journal | None = None
         self._pending: list[can.Message] | None = None
+        self._journaled = 0  # the first pending frames that are in the journal already
         self._log_channel = _log_channel(channel, self.log_path)
         if self.log_path is not None:
             try:
@@ -392,11 +393,8 @@ class Transport(abc.ABC):
         entry.is_rx = rx and msg.is_rx
         entry.channel = self._log_channel
         pending = self._pending
-        if pending is not None:  # deferred: the owner writes them in its slack (flush_log)
+        if pending is not None:  # deferred: journal (sync_log) and log (flush_log) in the slack
             pending.append(entry)
-            journal = self._journal
-            if journal is not None:
-                journal.add(entry)  # on disk at the cycle's sync_log
             return
         with self._log_lock:
             writer = self._writer
@@ -418,12 +416,18 @@ class Transport(abc.ABC):
 
     def sync_log(self) -> None:
         """Put every frame logged so far into the journal on disk (one ``os.write``): called
-        once per cycle, so a killed process loses at most the cycle in flight.  Cheap: no
-        formatting, no compression."""
+        once per cycle, in its slack, so a killed process loses at most the cycle in flight.
+        Cheap: fixed-layout records, no formatting, no compression."""
         journal = self._journal
-        if journal is not None:
-            with self._log_lock:
-                journal.sync()
+        if journal is None:
+            return
+        with self._log_lock:
+            pending = self._pending
+            if pending is not None:  # deferred frames not yet journaled
+                for entry in pending[self._journaled :]:
+                    journal.add(entry)
+                self._journaled = len(pending)
+            journal.sync()
 
     def flush_log(self, budget_s: float | None = None) -> int:
         """Write deferred frames, for at most ``budget_s`` (None: all), after syncing the
@@ -437,6 +441,7 @@ class Transport(abc.ABC):
             writer = self._writer
             if writer is None:
                 pending.clear()
+                self._journaled = 0
                 return 0
             i, n = 0, len(pending)
             while i < n:
@@ -445,6 +450,7 @@ class Transport(abc.ABC):
                 if not i & 15 and time.monotonic() >= end:
                     break
             del pending[:i]
+            self._journaled = max(0, self._journaled - i)  # all i were journaled (sync first)
             self.stats.logged += i
             return len(pending)
 
