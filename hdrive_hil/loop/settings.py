@@ -57,10 +57,8 @@ def plan_digest(plan: Plan) -> str:
     """``sha256:`` and the hex digest of a plan's samples (times, positions, velocities,
     accelerations): equal digests mean the strategy is prepared on the same plan."""
     h = hashlib.sha256()
-    for name in ("t_s", "pos_m", "vel_mps", "acc_mps2", "jerk_mps3"):
-        arr = getattr(plan, name, None)
-        if arr is not None:
-            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    for arr in (plan.t_s, plan.pos_m, plan.vel_mps, plan.acc_mps2, plan.jerk_mps3):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     return "sha256:" + h.hexdigest()
 
 
