@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, realtime_watchdog_s
+from hdrive_hil.loop.realtime import LOOP_FIFO_PRIORITY
 from hdrive_hil.options import (
     FiniteFloat,
     OneLineErrors,
@@ -27,9 +28,9 @@ from hdrive_hil.options import (
 
 __all__ = ["mock"]
 
-#: SCHED_FIFO priority of ``--rt``: below the host loop's (``prepare_realtime``'s 50), so a
-#: host and a mock on one CPU still favour the host's deadlines.
-RT_PRIORITY = 40
+#: SCHED_FIFO priority of ``--rt``: below the host loop's (``LOOP_FIFO_PRIORITY``), so a host
+#: and a mock on one CPU still favour the host's deadlines.
+RT_PRIORITY = LOOP_FIFO_PRIORITY - 10
 #: ``--spin-us`` of ``--rt``: covers a VM's wake-up latency before the setpoint (measured in
 #: ``docs/mock.md``, "Timing").
 DEFAULT_RT_SPIN_US = 300.0
@@ -146,11 +147,13 @@ def _plant_file(plant_params: Path | None, params_path: Path | None) -> Path | N
     help="Stop after this many seconds (wall clock).",
 )
 @click.option(
-    "--rt",
-    is_flag=True,
-    help="Real-time process: SCHED_FIFO 40 (below the host loop's 50), locked memory, and "
-    f"--spin-us {DEFAULT_RT_SPIN_US:g} unless given, on a machine with more than one CPU "
-    "(each falls back with a warning).",
+    "--rt/--no-rt",
+    "rt",
+    default=None,
+    help="Real-time process (the default in real time; lockstep needs none): SCHED_FIFO 40 "
+    f"(below the host loop's 50), locked memory, and --spin-us {DEFAULT_RT_SPIN_US:g} unless "
+    "given, on a machine with more than one CPU (each falls back with a warning). --no-rt: "
+    "an ordinary process, which a loaded machine may wake too late for the host's deadlines.",
 )
 @click.option(
     "--cpu",
@@ -189,7 +192,7 @@ def mock(
     lockstep_watchdog_ms: float | None,
     log_path: Path | None,
     duration_s: float | None,
-    rt: bool,
+    rt: bool | None,
     cpu: int | None,
     spin_us: float | None,
     report_path: Path | None,
@@ -220,6 +223,10 @@ def mock(
             duration_s=duration_s,
             report_path=report_path,
         )
+        if rt is None:
+            # a drive answers within its cycle: in real time the emulation needs the same
+            # scheduling as the host loop, or its answers come late (docs/mock.md, "Timing")
+            rt = not lockstep
         if spin_us is None:
             # on one CPU a polling mock only takes the time the host and the kernel need
             multi_cpu = (os.cpu_count() or 1) > 1

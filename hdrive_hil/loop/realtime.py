@@ -71,8 +71,17 @@ def _mlockall() -> str | None:
     return None
 
 
+#: SCHED_FIFO priority of the host loop (the mock drives' ``--rt`` runs below it, so a host and
+#: a mock sharing a CPU favour the host's deadlines); ``bench`` measures cyclictest's floor here.
+LOOP_FIFO_PRIORITY = 50
+
+
 def prepare_realtime(
-    *, priority: int = 50, cpu: int | None = -1, lock_memory: bool = True, freeze_gc: bool = True
+    *,
+    priority: int = LOOP_FIFO_PRIORITY,
+    cpu: int | None = -1,
+    lock_memory: bool = True,
+    freeze_gc: bool = True,
 ) -> RealtimeSetup:
     """Ask for real-time scheduling, affinity, locked memory and no GC; warn once per refusal.
 

@@ -8,10 +8,14 @@ them, ``(7, SWITCHED_ON) (9, OPERATION_ENABLED) (8, SWITCHED_ON)``.
 from __future__ import annotations
 
 import itertools
+import os
 import time
 
+import pytest
 from mockhost import DRIVES, MockHost
 
+from firmware_mock.cli import RT_PRIORITY
+from hdrive_hil.loop.realtime import LOOP_FIFO_PRIORITY
 from hdrive_hil.protocol.enums import Control, DriveState
 
 S = DriveState
@@ -61,3 +65,29 @@ def test_status_counters_rise_by_one_and_states_never_go_back(mock_host) -> None
         regressions = [m for m in moves if m not in LEGAL]
         assert not regressions, f"Status_{drive}: state went back {regressions[:5]}"
         assert {S.OPERATION_ENABLED, S.SWITCH_ON_DISABLED} <= {s for _, s in status}
+
+
+def _policy_after_bootup(host: MockHost) -> tuple[int, int]:
+    """The mock process's scheduling policy and priority, once it announced its drives (it
+    prepares its scheduling before its loop, i.e. before the BOOTUP heartbeats)."""
+    pid = host.proc.pid
+    return os.sched_getscheduler(pid), os.sched_getparam(pid).sched_priority
+
+
+fifo_permitted = pytest.mark.skipif(
+    not hasattr(os, "SCHED_FIFO") or os.geteuid() != 0, reason="SCHED_FIFO needs root here"
+)
+
+
+@fifo_permitted
+def test_the_real_time_mock_is_a_real_time_process_by_default(mock_host) -> None:
+    """A drive answers within its cycle; on a VM an ordinary process is woken too late for
+    that (the default mock lost answers 3 runs of 3 before), so real time implies --rt."""
+    assert _policy_after_bootup(mock_host()) == (os.SCHED_FIFO, RT_PRIORITY)
+    assert RT_PRIORITY < LOOP_FIFO_PRIORITY  # the host loop's deadlines come first
+
+
+@fifo_permitted
+def test_no_rt_and_lockstep_leave_the_mock_an_ordinary_process(mock_host) -> None:
+    assert _policy_after_bootup(mock_host("--no-rt"))[0] == os.SCHED_OTHER
+    assert _policy_after_bootup(mock_host("--lockstep"))[0] == os.SCHED_OTHER
