@@ -10,10 +10,17 @@ supervisor stops (two answers of one axis missing in a row, a drive's watchdog f
 on a machine with scheduling stalls longer than the drives' 5 ms watchdog that is the
 fail-safe outcome, not a benchmark error.
 
+Just before the loop, cyclictest (rt-tests, :mod:`floor`) runs at the loop's SCHED_FIFO
+priority, on its CPU, at its period and for as long: the machine's own floor, printed beside
+the loop's lateness with the target ``p99.9 <= max(50 us, 2 x cyclictest's p99.9)``; the
+answers' round trip (setpoint sent to the last answer in, i.e. the mock's lateness seen from
+the host) is printed with it.
+
 Options: ``--seconds S`` (default 60), ``--rate HZ`` (default 1000), ``--no-rt`` (the loop on
-SCHED_OTHER), ``--plain-mock``, ``--mock-spin-us US``, ``--answer-spin-us US`` (the loop's
-non-blocking poll for its answers, default the link's), ``--interface/--channel`` to run on
-another bus (e.g. socketcan vcan0 inside user-mode-linux) with a mock started there.
+SCHED_OTHER; no floor then), ``--no-floor``, ``--plain-mock``, ``--mock-spin-us US``,
+``--answer-spin-us US`` (the loop's non-blocking poll for its answers, default the link's),
+``--interface/--channel`` to run on another bus (e.g. socketcan vcan0 inside user-mode-linux)
+with a mock started there.
 """
 
 from __future__ import annotations
@@ -29,10 +36,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from floor import Floor, loop_cpu, measure_floor
 
 from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.link import HostLink
+from hdrive_hil.loop.realtime import LOOP_FIFO_PRIORITY
 from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
 from hdrive_hil.loop.supervisor import SupervisorLimits
 from hdrive_hil.model.params import load_params
@@ -82,6 +91,7 @@ def add_loop_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--rate", type=float, default=1000.0)
     ap.add_argument("--strategy", default="observer")
     ap.add_argument("--no-rt", action="store_true")
+    ap.add_argument("--no-floor", action="store_true", help="do not run cyclictest first")
     ap.add_argument("--interface", default="loopback")
     ap.add_argument("--channel", default=None)
     ap.add_argument("--plain-mock", action="store_true")
@@ -107,6 +117,7 @@ class HoldRun:
     mock_pid: int
     t_start_s: float  # monotonic, just before run_move
     t_end_s: float
+    floor: Floor | str  # cyclictest's figures just before the loop, or why there are none
 
 
 def _loop_options(args: argparse.Namespace) -> LoopOptions:
@@ -120,7 +131,19 @@ def run_hold(
     args: argparse.Namespace, seconds: float, on_mock: Callable[[int], None] | None = None
 ) -> HoldRun:
     """Start the mock, hold the machine at home for ``seconds`` through the real-time loop,
-    stop the mock.  ``on_mock(pid)`` is called once the mock answers (e.g. to sample it)."""
+    stop the mock.  ``on_mock(pid)`` is called once the mock answers (e.g. to sample it).
+
+    First, unless ``--no-floor`` or ``--no-rt``, cyclictest measures the machine's floor for
+    as long, at the loop's priority, CPU and period (before the mock starts: the machine's own
+    lateness, not the mock's load).
+    """
+    floor: Floor | str = "not measured (--no-floor)"
+    if args.no_rt:
+        floor = "not measured (--no-rt: the loop is not on SCHED_FIFO)"
+    elif not args.no_floor:
+        floor = measure_floor(
+            LOOP_FIFO_PRIORITY, loop_cpu(), max(1, round(1e6 / args.rate)), seconds
+        )
     channel = args.channel or f"bench-loop-{uuid.uuid4().hex[:8]}"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
@@ -165,7 +188,7 @@ def run_hold(
         except subprocess.TimeoutExpired:
             mock.kill()
             _, err = mock.communicate()
-    return HoldRun(result, plan, mock_args, cpu, mock_cpu, err, mock.pid, w0, w1)
+    return HoldRun(result, plan, mock_args, cpu, mock_cpu, err, mock.pid, w0, w1, floor)
 
 
 def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") -> None:
@@ -179,13 +202,25 @@ def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") ->
           f"{plan.n} ({r['cycles'] / args.rate:.1f} s), {rt}; ended: {r['reason']}")  # fmt: skip
     print(f"lateness : p50 {lat['p50']} us, p99 {lat['p99']} us (target < 50), "
           f"p99.9 {lat['p999']} us, max {lat['max']} us")  # fmt: skip
+    if isinstance(run.floor, Floor):
+        target = run.floor.lateness_target_us()
+        p999 = lat["p999"]
+        ok = "OK" if p999 is not None and p999 <= target else "MISS"
+        print(run.floor.line())
+        print(f"{name} vs floor: lateness p99.9 {p999} us (target <= {target:g} us = max(50, "
+              f"2 x cyclictest p99.9)), max {lat['max']} us against cyclictest's "
+              f"{run.floor.max_us:g} us {ok}")  # fmt: skip
+    else:
+        print(f"floor    : {run.floor}")
     print(f"deadlines: {r['missed_deadlines']} missed (target 0); answers lost "
           f"{r['frames_lost']}, bridged {result.bridged}")  # fmt: skip
     s = result.link_stats
     print(f"answers  : {s['complete']} complete cycles, {s['late']} late, {s['lost']} never seen")
     if result.timing is not None:
         t = result.timing.round_trip_us
-        print(f"round trip: p50 {t['p50']} us, p99 {t['p99']} us, max {t['max']} us")
+        print(f"round trip: p50 {t['p50']} us, p99 {t['p99']} us, p99.9 {t['p999']} us, "
+              f"max {t['max']} us (the mock's answers, seen from the host; {s['late']} "
+              "after their cycle's deadline)")  # fmt: skip
     print(f"compute  : p50 {comp['p50']} us (target < 50, aim 20), p99 {comp['p99']} us; "
           f"CPU of one core: host {run.cpu:.2f}, mock {run.mock_cpu:.2f}")  # fmt: skip
     for line in err.splitlines():

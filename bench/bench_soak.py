@@ -1,15 +1,17 @@
 """Soak (``python bench/bench_soak.py [--minutes 10] [--watchdog-ms MS]``): the real-time loop
 at 1 kHz against the real-time mock on the loopback emulation for a long time.
 
-The same run as ``bench/bench_loop.py`` (the machine held at home by the ``observer``
-strategy, the mock in its own process on SCHED_FIFO where permitted), for ``--minutes``
-(default 10; ``--minutes 0.5`` is the short form of ``python -m bench``).  A separate sampler
-process reads the resident memory (``VmRSS``) of the host and the mock from ``/proc`` once a
-second, so the loop's own process does no extra work.  Prints bench_loop's lines and then one
-line per soak figure with its target: frames lost (setpoints the mock never received, answers
-never seen or rejected, answers after their cycle's deadline), missed deadlines, lateness
-p50/p99/p99.9/max, resident memory at the start (``--warmup-s`` after the first cycle, once
-the record and the plan are allocated) and at the end, and the growth (target < 1 MB).
+The same run as ``bench/bench_loop.py`` (the machine held at home by the ``observer`` strategy,
+the mock in its own process on SCHED_FIFO where permitted), for ``--minutes`` (default 10;
+``--minutes 0.5`` is the short form of ``python -m bench``). A separate sampler process reads
+the resident memory (``VmRSS``) of the host and the mock from ``/proc`` once a second, so the
+loop's own process does no extra work. Prints bench_loop's lines and then one line per soak
+figure with its target: frames lost (setpoints the mock never received, answers never seen or
+rejected, answers after their cycle's deadline), missed deadlines, lateness p50/p99/p99.9/max,
+resident memory at the start (``--warmup-s`` after the first cycle, once the record and the plan
+are allocated) and at the end, and the growth (target < 1 MB). cyclictest runs first for as long
+(``bench_loop``, :mod:`floor`): the missed deadlines may not exceed its own overruns, and the
+lateness p99.9 target is ``max(50 us, 2 x cyclictest's p99.9)``.
 
 A stall of the machine longer than the mock's 5 ms setpoint watchdog (``docs/reliability.md``,
 "Soak") ends the run in a safety stop, which is the fail-safe outcome, not a benchmark error:
@@ -31,6 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or from bench/
 
 from bench_loop import HoldRun, add_loop_options, print_figures, run_hold
+from floor import Floor
 
 #: Source of the sampler process: ``monotonic_s rss_kB(pid) ...`` once per interval.
 _SAMPLER = """
@@ -157,12 +160,22 @@ def main() -> int:
     bus = _setpoints_on_the_bus(run.mock_stderr, s["cycles"], label)
     if bus is not None:
         print(bus)
-    print(f"soak{label} missed deadlines: {missed} (target 0) {_ok(missed == 0)}")
+    if isinstance(run.floor, Floor):
+        allowed = run.floor.overruns
+        print(f"soak{label} missed deadlines: {missed} (target <= {allowed}, cyclictest's own "
+              f"overruns in the same run) {_ok(missed <= allowed)}")  # fmt: skip
+    else:
+        print(f"soak{label} missed deadlines: {missed} (target 0) {_ok(missed == 0)}")
     print(f"soak{label} lateness p50: {lat['p50']} us (target < 50) "
           f"{_ok(_below(lat['p50'], 50))}")  # fmt: skip
     print(f"soak{label} lateness p99: {lat['p99']} us (target < 50) "
           f"{_ok(_below(lat['p99'], 50))}")  # fmt: skip
-    print(f"soak{label} lateness p99.9: {lat['p999']} us (no target of its own)")
+    if isinstance(run.floor, Floor):
+        target = run.floor.lateness_target_us()
+        print(f"soak{label} lateness p99.9: {lat['p999']} us (target <= {target:g}, max(50, 2x "
+              f"cyclictest's p99.9)) {_ok(_below(lat['p999'], target + 1e-9))}")  # fmt: skip
+    else:
+        print(f"soak{label} lateness p99.9: {lat['p999']} us (no target of its own)")
     print(f"soak{label} lateness max: {lat['max']} us (target < 1000, one cycle) "
           f"{_ok(_below(lat['max'], 1000))}")  # fmt: skip
     lines, _ = _memory_lines(run, _samples(text), warmup_s, label)

@@ -145,7 +145,11 @@ BENCHES = [
             Figure("1 kHz loop answers lost", r"answers lost " + NUM, "", "0", zero),
             Figure("1 kHz loop compute p50", r"^compute  : p50 " + NUM, "us", "< 50 us", below(50)),
             Figure("1 kHz loop round trip p50", r"^round trip: p50 " + NUM, "us"),
+            Figure("1 kHz loop round trip p99.9", r"^round trip: .*p99\.9 " + NUM, "us"),
+            Figure("cyclictest floor p99.9 (same run)", r"^floor    : .*p99\.9 " + NUM, "us"),
+            Figure("cyclictest floor max (same run)", r"^floor    : .*max " + NUM, "us"),
         ],
+        passthrough=r"^loop vs floor: .*( OK| MISS)$",
     ),
     Bench(
         "plant",

@@ -1,0 +1,124 @@
+"""The machine's real-time floor: cyclictest (rt-tests) at the loop's priority, CPU and period.
+
+``cyclictest`` wakes a SCHED_FIFO thread on absolute ``clock_nanosleep`` deadlines and records
+how late each wake-up was: the lateness no program on this machine can beat at that priority.
+The loop benches run it just before their loop, with the loop's settings and for the same
+duration, so a late cycle can be told apart from a noisy machine: the loop's target is
+``max(50 us, 2 x cyclictest's p99.9)`` of the same run.
+
+``measure_floor`` returns a :class:`Floor` or the reason there is none (not installed, not
+permitted, failed): a bench then prints that reason and keeps the plain targets.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+#: Histogram range of cyclictest, us: wake-ups later than this count as overflows (beyond).
+HISTOGRAM_US = 10_000
+#: Absolute part of the loop's lateness target, us (issue: max(50 us, 2 x the floor's p99.9)).
+LATENESS_TARGET_US = 50.0
+
+
+@dataclass(frozen=True)
+class Floor:
+    """cyclictest's wake-up lateness over one run (us; ``None`` where it overflowed)."""
+
+    priority: int
+    cpu: int
+    interval_us: int
+    seconds: float
+    cycles: int
+    p50_us: float | None
+    p99_us: float | None
+    p999_us: float | None
+    max_us: float
+    overruns: int  # wake-ups later than one period: the deadlines the machine itself missed
+
+    def lateness_target_us(self) -> float:
+        """The loop's lateness p99.9 target beside this floor: ``max(50, 2 x p99.9)`` us."""
+        p999 = self.p999_us if self.p999_us is not None else math.inf
+        return max(LATENESS_TARGET_US, 2.0 * p999)
+
+    def line(self) -> str:
+        """One line for a bench's output."""
+
+        def us(v: float | None) -> str:
+            return f">{HISTOGRAM_US}" if v is None else f"{v:g}"
+
+        return (
+            f"floor    : cyclictest p50 {us(self.p50_us)} us, p99 {us(self.p99_us)} us, "
+            f"p99.9 {us(self.p999_us)} us, max {self.max_us:g} us, {self.overruns} overruns "
+            f"(> {self.interval_us} us) in {self.cycles} wake-ups (SCHED_FIFO {self.priority}, "
+            f"CPU {self.cpu}, every {self.interval_us} us, {self.seconds:g} s)"
+        )
+
+
+def _percentile(hist: dict[int, int], overflow: int, total: int, q: float) -> float | None:
+    """The ``q`` quantile (0..1) of a per-us histogram; None if it lies in the overflow."""
+    want = q * total
+    seen = 0
+    for us in sorted(hist):
+        seen += hist[us]
+        if seen >= want:
+            return float(us)
+    return None if overflow else float(max(hist, default=0))
+
+
+def parse_json(doc: dict, priority: int, cpu: int, interval_us: int, seconds: float) -> Floor:
+    """A :class:`Floor` from cyclictest's ``--json`` output (one thread, with ``-h``)."""
+    thread = doc["thread"]["0"]
+    hist = {int(k): int(v) for k, v in thread.get("histogram", {}).items()}
+    total = int(thread["cycles"])
+    overflow = max(0, total - sum(hist.values()))
+    overruns = overflow + sum(n for us, n in hist.items() if us > interval_us)
+    return Floor(
+        priority=priority,
+        cpu=cpu,
+        interval_us=interval_us,
+        seconds=seconds,
+        cycles=total,
+        p50_us=_percentile(hist, overflow, total, 0.5),
+        p99_us=_percentile(hist, overflow, total, 0.99),
+        p999_us=_percentile(hist, overflow, total, 0.999),
+        max_us=float(thread["max"]),
+        overruns=overruns,
+    )
+
+
+def measure_floor(priority: int, cpu: int, interval_us: int, seconds: float) -> Floor | str:
+    """Run cyclictest once: one thread at SCHED_FIFO ``priority`` on ``cpu``, waking every
+    ``interval_us`` for ``seconds``, memory locked.  A :class:`Floor`, or why there is none."""
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        return "cyclictest not installed (apt install rt-tests): no floor in this run"
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "cyclictest.json"
+        cmd = [exe, "--mlockall", "--quiet", f"--priority={priority}", f"--affinity={cpu}",
+               f"--interval={interval_us}", f"--duration={max(1, round(seconds))}",
+               f"--histogram={HISTOGRAM_US}", f"--json={out}"]  # fmt: skip
+        try:
+            proc = subprocess.run(
+                cmd, capture_output=True, text=True, timeout=seconds + 30.0, check=False
+            )
+        except subprocess.TimeoutExpired:
+            return f"cyclictest did not finish within {seconds + 30.0:.0f} s: no floor"
+        if proc.returncode != 0 or not out.exists():
+            why = (proc.stderr or proc.stdout).strip().splitlines()
+            return f"cyclictest failed (exit {proc.returncode}: {why[-1] if why else '?'})"
+        try:
+            return parse_json(json.loads(out.read_text()), priority, cpu, interval_us, seconds)
+        except (ValueError, KeyError) as err:
+            return f"cyclictest's JSON unreadable ({err}): no floor"
+
+
+def loop_cpu() -> int:
+    """The CPU the loop runs on (``prepare_realtime``'s default: the last one allowed)."""
+    return max(os.sched_getaffinity(0))
