@@ -308,6 +308,14 @@ BENCHES = [
         passthrough=r"exceptions escaped",
     ),
     Bench(
+        "stress",
+        "bench_stress.py",
+        [],
+        [],
+        [],
+        passthrough=r"^stress: .*( OK| MISS)$",
+    ),
+    Bench(
         "soak",
         "bench_soak.py",
         ["--minutes", "0.5"],
