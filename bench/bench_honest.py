@@ -14,6 +14,10 @@ holds the nominal parameter file; the plant is nominal, perturbed (``--perturb 0
    tracking error, the RMS current and the current noise (the largest current's peak-to-peak
    over the last 100 cycles, at rest), and the ratio of the median peak yaw against
    ``computed-torque``'s.
+3. **Stability margins** (:func:`margins`): per row at its best bandwidth, the gain margin
+   (the plant's thrust constants scaled up) and the lag margin (the drives' current loop
+   slowed) at which the supervisor first stops a run as oscillating, the controller always
+   on the nominal file: a ratio bought with thinner margins shows here.
 
 Rows: ``computed-torque`` (rigid inverse dynamics with the load split, per-motor constants,
 friction); ``ff-only`` (the observer's flexible feedforward and deflection-corrected references,
@@ -76,6 +80,8 @@ def run_one(job: tuple[str, float, str, float, int, str]) -> dict[str, Any]:
         )
     except HdriveError as err:
         return {**out, "stable": False, "error": str(err)}
+    if not result.record["completed"] and result.rows.n == 0:  # stopped in the hold
+        return {**out, "stable": False, "error": result.record["reason"]}
     f = RunFigures(result.rows)
     cur = f.current_a
     return {
@@ -119,6 +125,126 @@ def tune(bandwidths: list[float], seeds: int, workers: int) -> dict[str, float]:
         best[row] = min(scores)[1] if scores else bandwidths[0]
         print(f"  {row:<16} " + "  ".join(cells) + f"   -> best {best[row]:g} Hz")
     return best
+
+
+#: Moves of the margin search: the two that excite the joint modes most.
+MARGIN_MOVES = ("y_x90", "x_during_y")
+
+
+def _margin_plant(folder: Path, gain: float = 1.0, current_bw_hz: float | None = None) -> str:
+    """The nominal plant with every motor's thrust constant times ``gain`` and, if given, the
+    drives' current-loop bandwidth ``current_bw_hz``, as a parameter file in ``folder``."""
+    import dataclasses
+
+    from hdrive_hil.model import load_params
+    from hdrive_hil.model.params import AXES
+    from hdrive_hil.model.params_writer import write_params
+
+    p = load_params()
+    motors = {
+        f"motor_{a}": dataclasses.replace(
+            p.motor(a), k_phase_n_per_a=p.motor(a).k_phase_n_per_a * gain
+        )
+        for a in AXES
+    }
+    q = dataclasses.replace(p, **motors)  # type: ignore[arg-type]
+    if current_bw_hz is not None:
+        q = dataclasses.replace(
+            q, drive=dataclasses.replace(q.drive, current_bandwidth_hz=current_bw_hz)
+        )
+    path = folder / f"margin_g{gain:.4f}_bw{current_bw_hz or 0:.1f}.toml"
+    if not path.exists():
+        write_params(path, q, {}, header="bench_honest margin plant (nominal, scaled)")
+    return str(path)
+
+
+def _bisect(
+    best: dict[str, float],
+    workers: int,
+    folder: Path,
+    stable_end: float,
+    unstable_end: float,
+    plant: Any,
+    steps: int,
+) -> dict[str, tuple[float, float | None]]:
+    """Per row, the interval (last stable, first unstable or None) of a plant knob, searched
+    geometrically between ``stable_end`` and ``unstable_end`` (``plant(knob) -> file``)."""
+    bounds = {row: (stable_end, unstable_end) for row in ROWS}
+    found: dict[str, float | None] = {row: None for row in ROWS}
+
+    def stable_at(pairs: list[tuple[str, float]]) -> dict[tuple[str, float], bool]:
+        jobs = [(row, best[row], m, 0.0, 0, plant(k)) for row, k in pairs for m in MARGIN_MOVES]
+        res = _run(jobs, workers)
+        out: dict[tuple[str, float], bool] = {}
+        for row, k in pairs:
+            rr = [r for r in res if r["row"] == row and r["plant"] == Path(plant(k)).stem]
+            out[(row, k)] = all(r["stable"] for r in rr)
+        return out
+
+    ends = stable_at([(row, unstable_end) for row in ROWS])
+    for row in ROWS:
+        if ends[(row, unstable_end)]:  # stable at the far end: the margin is beyond the search
+            bounds[row] = (unstable_end, unstable_end)
+        else:
+            found[row] = unstable_end
+    for _ in range(steps):
+        pairs = [(row, float(np.sqrt(lo * hi))) for row, (lo, hi) in bounds.items() if lo != hi]
+        if not pairs:
+            break
+        ok = stable_at(pairs)
+        for row, mid in pairs:
+            lo, hi = bounds[row]
+            if ok[(row, mid)]:
+                bounds[row] = (mid, hi)
+            else:
+                bounds[row] = (lo, mid)
+                found[row] = mid
+    return {row: (bounds[row][0], found[row]) for row in ROWS}
+
+
+def margins(best: dict[str, float], workers: int, steps: int = 4) -> None:
+    """Stability margins of each row at its best bandwidth, found on the plant side so every
+    row is measured alike (the Kalman filter's loop included, which no PID formula covers):
+
+    * **gain margin**: every motor's thrust constant of the plant times ``g`` (the controller
+      keeps the nominal file) until the supervisor stops a run as oscillating;
+    * **lag margin**: the drives' current-loop bandwidth lowered until it does, given as the
+      extra first-order lag ``1/(2 pi f) - 1/(2 pi f_nominal)`` the loops tolerated.
+
+    Both on the nominal plant's ``MARGIN_MOVES``, bisected ``steps`` times (geometrically).
+    """
+    import tempfile
+
+    from hdrive_hil.model import load_params
+
+    f0 = load_params().drive.current_bandwidth_hz
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        gain = _bisect(best, workers, folder, 1.0, 4.0,
+                       lambda g: _margin_plant(folder, gain=g), steps)  # fmt: skip
+        lag = _bisect(best, workers, folder, f0, 20.0,
+                      lambda f: _margin_plant(folder, current_bw_hz=f), steps)  # fmt: skip
+    print()
+    moves = ", ".join(MARGIN_MOVES)
+    print(f"stability margins at each row's best bandwidth (nominal plant, {moves}; the plant "
+          "varied, the controller on the nominal file)")  # fmt: skip
+    print(f"  {'row':<16} {'bw':>5} {'gain margin':>28} {'lag margin (current loop)':>32}")
+    for row in ROWS:
+        g_ok, g_bad = gain[row]
+        f_ok, f_bad = lag[row]
+        db_ok, db_bad = 20 * np.log10(g_ok), 20 * np.log10(g_bad or g_ok)
+        g_txt = (
+            f">= x{g_ok:.2f}"
+            if g_bad is None
+            else f"x{g_ok:.2f}-{g_bad:.2f} ({db_ok:.1f}-{db_bad:.1f} dB)"
+        )
+        extra_us = (1.0 / (2 * np.pi * f_ok) - 1.0 / (2 * np.pi * f0)) * 1e6
+        f_txt = (
+            f"{f_ok:.0f} Hz (not {f_bad:.0f}): +{extra_us:.0f} us"
+            if f_bad is not None
+            else f"{f_ok:.0f} Hz: +{extra_us:.0f} us or more"
+        )
+        print(f"  {row:<16} {best[row]:5g} {g_txt:>28} {f_txt:>32}")
 
 
 def table(best: dict[str, float], seeds: int, moves: list[str], workers: int) -> None:
@@ -182,11 +308,14 @@ def main() -> None:
     ap.add_argument("--moves", default="y_x90,x_during_y", help="moves of the perturbed cases")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="5 seeds, 1 tuning seed")
+    ap.add_argument("--no-margins", action="store_true", help="skip the stability margins")
     args = ap.parse_args()
     if args.quick:
         args.seeds, args.tune_seeds = 5, 1
     t0 = time.perf_counter()
     best = tune([float(b) for b in args.bandwidths.split(",")], args.tune_seeds, args.workers)
+    if not args.no_margins:
+        margins(best, args.workers)
     table(best, args.seeds, args.moves.split(","), args.workers)
     print(f"bench_honest: {time.perf_counter() - t0:.0f} s")
 
