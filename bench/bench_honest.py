@@ -18,6 +18,9 @@ holds the nominal parameter file; the plant is nominal, perturbed (``--perturb 0
    (the plant's thrust constants scaled up) and the lag margin (the drives' current loop
    slowed) at which the supervisor first stops a run as oscillating, the controller always
    on the nominal file: a ratio bought with thinner margins shows here.
+4. **Over CAN** (:func:`bus_path`): ``computed-torque`` and the observer, nominal and on two
+   unknown plants, through the mock as its own process on a loopback bus (lockstep) beside
+   the same runs in ``simulate``.
 
 Rows: ``computed-torque`` (rigid inverse dynamics with the load split, per-motor constants,
 friction); ``ff-only`` (the observer's flexible feedforward and deflection-corrected references,
@@ -247,6 +250,64 @@ def margins(best: dict[str, float], workers: int, steps: int = 4) -> None:
         print(f"  {row:<16} {best[row]:5g} {g_txt:>28} {f_txt:>32}")
 
 
+def _on_bus(job: tuple[str, float, str, float, int, str]) -> float:
+    """Peak true yaw (urad) of one job over the bus: the mock as its own process on a fresh
+    loopback bus in lockstep, the host through ``run_move`` (``nan`` if the run stopped)."""
+    import uuid
+
+    from hdrive_hil.control.moves import load_move
+    from hdrive_hil.control.registry import make_strategy
+    from hdrive_hil.link import HostLink
+    from hdrive_hil.loop.figures import RunFigures
+    from hdrive_hil.loop.mockproc import MockProcess
+    from hdrive_hil.loop.runner import LoopOptions, run_move
+    from hdrive_hil.loop.session import SETTLE_S
+    from hdrive_hil.model import load_params
+
+    row, bw, move, perturb, seed, plant = job
+    name, options = ROWS[row]
+    params = load_params()
+    plan = load_move(REPO / "moves" / f"{move}.toml", params).plan(1e-3, SETTLE_S)
+    channel = f"honest-bus-{uuid.uuid4().hex[:8]}"
+    mock = MockProcess("loopback", channel, lockstep=True, perturb=perturb, seed=seed,
+                       plant_params=Path(plant) if plant else None)  # fmt: skip
+    with mock, HostLink.open("loopback", channel) as link:
+        strategy = make_strategy(name, bandwidth_hz=bw, **options)
+        result = run_move(link, strategy, plan, params, LoopOptions(lockstep=True))
+    if not result.record["completed"]:
+        return float("nan")
+    return RunFigures(result.rows).peak_yaw_rad * 1e6
+
+
+def bus_path(best: dict[str, float], workers: int) -> None:
+    """The nominal and two unknown-plant cases of ``computed-torque`` and the observer over
+    CAN (the mock process, loopback, lockstep) beside the same runs in ``simulate``: the
+    figures of the table hold on the bus path (lockstep makes them equal to the bit)."""
+    structural = sorted(p for p in PLANTS.glob("*.toml") if p.stem != "ideal_sensing")
+    cases = [("nominal", 0.0, 0, ""), ("perturb 0.1 seed 1", 0.1, 1, "")]
+    if structural:
+        cases.append((structural[0].stem, 0.0, 0, str(structural[0])))
+    jobs = [
+        (row, best[row], move, p, seed, plant)
+        for row in ("computed-torque", "+kalman")
+        for _, p, seed, plant in cases
+        for move in MARGIN_MOVES
+    ]
+    sim = _run(jobs, workers)
+    with ProcessPoolExecutor(workers) as pool:
+        bus = list(pool.map(_on_bus, jobs))
+    print()
+    print("over CAN (the mock as its own process, loopback, lockstep) beside simulate, peak "
+          "true yaw in urad")  # fmt: skip
+    labels = {(p, seed, plant): label for label, p, seed, plant in cases}
+    for job, s_res, b_yaw in zip(jobs, sim, bus, strict=True):
+        row, _, move, p, seed, plant = job
+        s_yaw = s_res.get("yaw_urad", float("nan"))
+        same = "equal" if abs(s_yaw - b_yaw) <= 1e-9 * max(1.0, abs(s_yaw)) else "DIFFER"
+        print(f"  {labels[(p, seed, plant)]:<20} {row:<16} {move:<11} bus {b_yaw:7.2f}  "
+              f"simulate {s_yaw:7.2f}  {same}")  # fmt: skip
+
+
 def table(best: dict[str, float], seeds: int, moves: list[str], workers: int) -> None:
     """The ablation table at each row's best bandwidth."""
     cases: list[tuple[str, list[tuple[str, float, int, str]]]] = [
@@ -309,6 +370,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="5 seeds, 1 tuning seed")
     ap.add_argument("--no-margins", action="store_true", help="skip the stability margins")
+    ap.add_argument("--no-bus", action="store_true", help="skip the runs over CAN")
     args = ap.parse_args()
     if args.quick:
         args.seeds, args.tune_seeds = 5, 1
@@ -316,6 +378,8 @@ def main() -> None:
     best = tune([float(b) for b in args.bandwidths.split(",")], args.tune_seeds, args.workers)
     if not args.no_margins:
         margins(best, args.workers)
+    if not args.no_bus:
+        bus_path(best, args.workers)
     table(best, args.seeds, args.moves.split(","), args.workers)
     print(f"bench_honest: {time.perf_counter() - t0:.0f} s")
 
