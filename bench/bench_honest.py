@@ -308,6 +308,28 @@ def bus_path(best: dict[str, float], workers: int) -> None:
               f"simulate {s_yaw:7.2f}  {same}")  # fmt: skip
 
 
+def _floor_line(res: list[dict[str, Any]], nominal: list[tuple[str, float, int, str]]) -> None:
+    """The physical floor and the observer's nominal median against it (target <= 2x).
+
+    A controller that reads counts cannot see a skew of the two Y carriages below one count:
+    one encoder count over the joint spacing ``2 d`` is the yaw it cannot tell from zero (the
+    velocity estimate adds no information: it is a difference of counts, docs/sensing.md).
+    """
+    from hdrive_hil.model import load_params
+
+    p = load_params()
+    floor_urad = p.drive.encoder_resolution_m / (2.0 * p.joint_offset_m) * 1e6
+    keys = {(m, pp, s, Path(pl).stem if pl else "") for m, pp, s, pl in nominal}
+    rr = [r for r in res if r["row"] == "+kalman"
+          and (r["move"], r["perturb"], r["seed"], r["plant"]) in keys]  # fmt: skip
+    med = float(np.nanmedian([r.get("yaw_urad", np.nan) for r in rr]))
+    ok = "OK" if med <= 2.0 * floor_urad else "MISS"
+    print(f"physical floor: one encoder count ({p.drive.encoder_resolution_m * 1e6:g} um) over "
+          f"the joint spacing 2d = {2 * p.joint_offset_m:g} m: {floor_urad:.2f} urad; observer "
+          f"nominal median {med:.2f} urad = {med / floor_urad:.1f}x the floor (target <= 2x) "
+          f"{ok}")  # fmt: skip
+
+
 def table(best: dict[str, float], seeds: int, moves: list[str], workers: int) -> None:
     """The ablation table at each row's best bandwidth."""
     cases: list[tuple[str, list[tuple[str, float, int, str]]]] = [
@@ -349,6 +371,7 @@ def table(best: dict[str, float], seeds: int, moves: list[str], workers: int) ->
                   f"{ref / med:5.1f}x {track:9.1f} {rms:6.2f} {noise:9.1f} "
                   f"{stable:>3}/{len(rr)}")  # fmt: skip
     print()
+    _floor_line(res, [k for _, runs in cases[:1] for k in runs])
     for case, runs in cases:
         keys = {(m, p, s, Path(pl).stem if pl else "") for m, p, s, pl in runs}
         med = {}
