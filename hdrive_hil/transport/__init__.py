@@ -326,8 +326,9 @@ def open_transport(
         Also receive the frames this endpoint sends.
     bitrate, data_bitrate : int, optional
         Nominal and CAN FD data-phase bit rates, bit/s, the ``[bus]`` keys the bus-budget
-        analysis uses: a python-can adapter is opened at them; a SocketCAN device has its
-        own (``ip link set can0 type can bitrate ...``) and an emulated bus none (ignored).
+        analysis uses: a python-can adapter is opened at them; a SocketCAN device keeps its
+        own (``ip link set can0 type can bitrate ...``), which must equal them (refused
+        otherwise); an emulated bus has none (ignored).
     serial_baudrate : int, optional
         Baud rate of a serial adapter's line (slcan, serial, seeedstudio, robotell).
     options : mapping, optional
@@ -359,9 +360,11 @@ def open_transport(
         if value is not None:
             merged[key] = value
     factory: Callable[..., Transport] = backend_class(choice.backend)
-    if choice.backend in EMULATED_BACKENDS or choice.backend == "socketcan":
-        for key in ADAPTER_SETTINGS:  # socketcan's bit rates are the device's (`ip link`)
+    if choice.backend in EMULATED_BACKENDS:
+        for key in ADAPTER_SETTINGS:  # an emulated bus has no bit rate
             merged.pop(key, None)
+    elif choice.backend == "socketcan":  # the device keeps its own rates: compared, not set
+        merged.pop("serial_baudrate", None)
     return factory(
         choice.channel, fd=fd, log_path=log_path, receive_own_messages=receive_own_messages,
         **merged,

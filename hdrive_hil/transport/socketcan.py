@@ -46,7 +46,15 @@ from can.interfaces.socketcan.socketcan import build_can_frame, dissect_can_fram
 from hdrive_hil.errors import BusTimeoutError, TransportError
 from hdrive_hil.transport.base import Transport
 
-__all__ = ["DEFAULT_RCVBUF", "SocketCanTransport", "can_netdev_state", "exact_id_filters"]
+__all__ = [
+    "DEFAULT_RCVBUF",
+    "SocketCanTransport",
+    "can_netdev_state",
+    "check_bit_rates",
+    "device_bit_rates",
+    "exact_id_filters",
+    "parse_ip_link",
+]
 
 #: Requested receive buffer in bytes.
 DEFAULT_RCVBUF = 4 * 1024 * 1024
@@ -137,6 +145,110 @@ def can_netdev_state(channel: str, sys_net: Path | None = None) -> tuple[bool, b
     return True, is_can, is_up, mtu
 
 
+def parse_ip_link(text: str) -> tuple[str, int | None, int | None]:
+    """``(kind, bitrate, data_bitrate)`` of one device from ``ip -json -details link show``.
+
+    ``kind`` is the link kind (``can``, ``vcan``, ...; ``""`` if not given); the bit rates are
+    bit/s, ``None`` where the device reports none (vcan has no bit timing, a classic CAN
+    controller no data phase).
+
+    Raises
+    ------
+    ValueError
+        The text is not that JSON.
+    """
+    import json
+
+    doc = json.loads(text)
+    if not isinstance(doc, list) or not doc or not isinstance(doc[0], dict):
+        raise ValueError("expected a list of one link")
+    info = doc[0].get("linkinfo") or {}
+    data = info.get("info_data") or {}
+
+    def rate(key: str) -> int | None:
+        value = (data.get(key) or {}).get("bitrate")
+        return int(value) if isinstance(value, int | float) and value > 0 else None
+
+    return str(info.get("info_kind", "")), rate("bittiming"), rate("data_bittiming")
+
+
+def device_bit_rates(
+    channel: str, timeout_s: float = 2.0
+) -> tuple[str, int | None, int | None] | None:
+    """The link kind and bit rates of a SocketCAN device from iproute2 (:func:`parse_ip_link`);
+    ``None`` when ``ip`` is missing, fails or answers nothing readable."""
+    import shutil
+    import subprocess
+
+    ip = shutil.which("ip")
+    if ip is None:
+        return None
+    try:
+        out = subprocess.run(
+            [ip, "-json", "-details", "link", "show", "dev", channel],
+            capture_output=True, text=True, timeout=timeout_s, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0:
+        return None
+    try:
+        return parse_ip_link(out.stdout)
+    except ValueError:
+        return None
+
+
+def check_bit_rates(
+    channel: str,
+    bitrate: int | None,
+    data_bitrate: int | None,
+    fd: bool,
+    device: tuple[str, int | None, int | None] | None,
+) -> None:
+    """Refuse a SocketCAN device whose bit rates differ from the configured ones.
+
+    The ``[bus]`` bit rates (``--bitrate``, ``--data-bitrate``) mean the same for every bus:
+    the rate the bus-budget analysis assumed.  A SocketCAN device keeps its own (set with
+    ``ip link``), so it is compared, not set; a device that reports no bit timing (vcan) or
+    no answer from iproute2 (``device`` None) is not checked.
+
+    Raises
+    ------
+    TransportError
+        A reported rate differs from a configured one (the message gives the command).
+    """
+    if device is None:
+        return
+    kind, dev_rate, dev_data_rate = device
+    if kind != "can":
+        return
+
+    def fix(rate: int | None, data_rate: int | None) -> str:
+        fd_part = f" dbitrate {data_rate} fd on" if fd and data_rate is not None else ""
+        return (
+            f"`ip link set {channel} down && ip link set {channel} type can bitrate {rate}"
+            f"{fd_part} && ip link set {channel} up`"
+        )
+
+    if bitrate is not None and dev_rate is not None and dev_rate != bitrate:
+        raise TransportError(
+            f"CAN interface '{channel}' runs at {dev_rate} bit/s, the configuration says "
+            f"{bitrate} (--bitrate, [bus] bitrate): set the device with "
+            + fix(bitrate, data_bitrate)
+        )
+    if (
+        fd
+        and data_bitrate is not None
+        and dev_data_rate is not None
+        and dev_data_rate != data_bitrate
+    ):
+        raise TransportError(
+            f"CAN interface '{channel}' has a data phase of {dev_data_rate} bit/s, the "
+            f"configuration says {data_bitrate} (--data-bitrate, [bus] data_bitrate): set the "
+            "device with " + fix(dev_rate or bitrate, data_bitrate)
+        )
+
+
 def _probe_af_can() -> None:
     """Open and close a CAN_RAW socket; a kernel without CAN fails with EAFNOSUPPORT (97)."""
     socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
@@ -157,6 +269,9 @@ class SocketCanTransport(Transport):
         Record every frame sent and received (see :class:`Transport`).
     rcvbuf : int
         Requested receive buffer in bytes.
+    bitrate, data_bitrate : int, optional
+        The configured bit rates (bit/s): compared with the device's own (``ip link``), which
+        a SocketCAN device keeps; a difference is refused (:func:`check_bit_rates`).
     **kwargs
         Passed to ``can.Bus(interface="socketcan", ...)``; ``can_filters`` become kernel
         filters (see :func:`exact_id_filters`), kept in :attr:`kernel_filters`.
@@ -183,11 +298,15 @@ class SocketCanTransport(Transport):
         receive_own_messages: bool = False,
         log_path: str | os.PathLike[str] | None = None,
         rcvbuf: int = DEFAULT_RCVBUF,
+        bitrate: int | None = None,
+        data_bitrate: int | None = None,
         **kwargs: Any,
     ) -> None:
         if not channel:
             raise TransportError("--channel is required for interface socketcan")
         self._check_channel(channel, fd)
+        if bitrate is not None or data_bitrate is not None:
+            check_bit_rates(channel, bitrate, data_bitrate, fd, device_bit_rates(channel))
         try:
             bus = can.Bus(
                 interface="socketcan",

@@ -13,7 +13,7 @@ import pytest
 
 from hdrive_hil.errors import TransportError
 from hdrive_hil.transport import open_transport, resolve_interface
-from hdrive_hil.transport.socketcan import SocketCanTransport, can_netdev_state
+from hdrive_hil.transport.socketcan import SocketCanTransport, can_netdev_state, device_bit_rates
 
 pytestmark = pytest.mark.vcan
 
@@ -118,3 +118,15 @@ def test_frame_log_on_vcan(tmp_path: Path) -> None:
         assert b.recv(2.0) is not None
     read = list(can.LogReader(path))
     assert [(m.arbitration_id, bytes(m.data)) for m in read] == [(0x77, b"log")]
+
+
+def test_vcan_has_no_bit_timing_so_any_configured_rate_opens() -> None:
+    """iproute2 reports vcan0 as kind vcan without bit timing: the configured rates (which
+    the bus budget assumed) cannot be compared and the device opens."""
+    device = device_bit_rates(CHANNEL)
+    if shutil.which("ip") is None:
+        assert device is None
+    else:
+        assert device == ("vcan", None, None)
+    with open_transport("socketcan", CHANNEL, bitrate=1_000_000) as bus:
+        assert isinstance(bus, SocketCanTransport)
