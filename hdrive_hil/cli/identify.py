@@ -101,13 +101,20 @@ def identify(
         from hdrive_hil.loop.interrupt import stop_on_signals
         from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError
         from hdrive_hil.model.params import load_params
+        from hdrive_hil.transport.emulated import is_emulated_bus
 
         config = JogConfig(axis, jog_mps=jog_mps, noise_a=noise_a, seed=seed)
         require_arm(interface, channel, arm, f"enable the drives and jog the {axis} axis")
         params = load_params(params_path)
         try:
             with stop_on_signals() as stop:
-                options = LoopOptions(lockstep=lockstep, realtime_setup=not no_rt, stop=stop)
+                options = LoopOptions(
+                    lockstep=lockstep,
+                    realtime_setup=not no_rt,
+                    stop=stop,
+                    # an adapter's latency must fit the cycle, as for run (runner.check_round_trip)
+                    check_round_trip=not is_emulated_bus(interface, channel)[0],
+                )
                 with HostLink.open(
                     interface, channel, fd=fd, log_path=log_path, **bus_settings
                 ) as link:

@@ -144,6 +144,19 @@ def test_slow_adapter_is_refused_naming_the_round_trip(
     assert sent_setpoints(stub) and all(d[1] >> 4 in (0, DISABLE) for d in sent_setpoints(stub))
 
 
+def test_identify_on_a_slow_adapter_is_refused_as_run_is(
+    drives: Callable[..., SlcanStub],
+) -> None:
+    """identify jogs through the same loop: its cycle must hold the adapter's round trip."""
+    stub = drives(delay_s=0.005)
+    res = invoke("identify", "-i", "slcan", "-c", stub.path, "--arm", "--no-rt", "--axis", "x")
+    assert res.exit_code == 2, res.output
+    (line,) = error_lines(res)
+    assert line.startswith(f"hdrive-hil: error: the round trip on slcan {stub.path} is "), line
+    assert "a 1000 Hz cycle leaves for the answers" in line
+    assert sent_setpoints(stub) and all(d[1] >> 4 in (0, DISABLE) for d in sent_setpoints(stub))
+
+
 @pytest.mark.parametrize(
     ("event", "expected"),
     [
