@@ -34,8 +34,11 @@ def test_1khz_classic_fits_under_60_percent_with_four_frames_per_cycle() -> None
     assert code == 0
     assert out["per_loop_frames"] == 4
     assert out["frames_per_cycle"] >= 4
-    # 4 x 135 bits + 3 status frames per 10 cycles + 4 heartbeats per 100 cycles
-    assert out["bits_per_cycle_worst"] == pytest.approx(4 * 135 + 0.3 * 135 + 0.04 * 75)
+    # 4 x 135 bits + 3 status frames per 10 cycles + 3 home frames and 4 heartbeats per
+    # 100 cycles
+    assert out["bits_per_cycle_worst"] == pytest.approx(
+        4 * 135 + 0.3 * 135 + 0.03 * 135 + 0.04 * 75
+    )
     assert out["load_worst_case"] <= 0.60
 
 

@@ -29,6 +29,9 @@ def test_e2e_messages_are_the_cyclic_ones() -> None:
         "Status_Y1",
         "Status_Y2",
         "Status_X",
+        "Home_Y1",
+        "Home_Y2",
+        "Home_X",
     }
 
 

@@ -37,10 +37,15 @@ def test_readme_table_is_the_generated_one() -> None:
 def test_every_frame_is_a_row_with_its_id_dlc_and_period() -> None:
     db = load_dbc()
     rows = [line for line in protocol_table(db).splitlines()[2:]]
-    assert len(rows) == len(db.messages) == 17
+    assert len(rows) == len(db.messages) == 20
     cells = {r.split(" | ")[0].strip("| "): r.split(" | ") for r in rows}
     assert cells["Setpoint"][1:5] == ["0x010", "8", "HOST", "1 ms, per loop cycle"]
     assert cells["Status_X"][1:6] == ["0x103", "8", "X", "10 ms", "operational"]
+    assert cells["Home_X"][1:6] == ["0x113", "8", "X", "100 ms", "operational"]
+    assert (
+        "`IndexPosition` -8.388608..8.388607 m (bit 16, signed 24 bit, scale 1e-06)"
+        in cells["Home_Y1"][6]
+    )
     assert cells["EStop"][3:5] == ["HOST, Y1, Y2, X", "event"]
     assert cells["Bemf_Y1"][5] == "measurement"
     assert cells["Truth_Beam"][5] == "emulator only"
