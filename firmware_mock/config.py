@@ -119,8 +119,8 @@ class BusTiming:
     cycle_s : float
         Control cycle: the Setpoint's cycle time (1 ms); the lockstep advance, the truth and
         back-EMF sample period.
-    status_s, heartbeat_s, bemf_s, truth_s : float
-        Cycle times of Status_*, Heartbeat_*, Bemf_* and Truth_* frames.
+    status_s, heartbeat_s, bemf_s, truth_s, home_s : float
+        Cycle times of Status_*, Heartbeat_*, Bemf_*, Truth_* and Home_* frames.
     """
 
     cycle_s: float
@@ -128,6 +128,7 @@ class BusTiming:
     heartbeat_s: float
     bemf_s: float
     truth_s: float
+    home_s: float
 
     def every(self, period_s: float) -> int:
         """A period as a whole number of cycles (>= 1)."""
@@ -152,4 +153,5 @@ def bus_timing(proto: Protocol) -> BusTiming:
         heartbeat_s=_cycle_time_s(proto, "Heartbeat_Y1"),
         bemf_s=_cycle_time_s(proto, "Bemf_Y1"),
         truth_s=_cycle_time_s(proto, "Truth_Carriages"),
+        home_s=_cycle_time_s(proto, "Home_Y1"),
     )

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from firmware_mock.bemf import BemfConfig, BemfSampler, Hand, HandMotion
 from firmware_mock.drive import Drive, DriveConfig, skew_exceeded
+from firmware_mock.home_sensors import HomeSensor
 from firmware_mock.stops import StopMonitor
 from hdrive_hil.errors import DbcError, ModelError
 from hdrive_hil.model.drive import run_steps
@@ -111,7 +112,27 @@ class Firmware:
             )
             for k, name in enumerate(AXES)
         )
+        homing = m.params.homing
+        # incremental scales: at power-on both Y encoders read the same position, however
+        # skewed the gantry was left (homing measures the skew from the index marks)
+        self.drives[0].encoder_offset_m = 0.5 * homing.start_skew_m
+        self.drives[1].encoder_offset_m = -0.5 * homing.start_skew_m
         self._emulations = tuple(d.emulation for d in self.drives)
+        plant0 = self.plant
+        self.home_sensors: tuple[HomeSensor, HomeSensor, HomeSensor] = tuple(  # type: ignore[assignment]
+            HomeSensor(
+                homing.switch_m(k),
+                homing.index_m(k),
+                homing.index_pitch_m,
+                e.encoder_counts,
+                m.params.drive.encoder_resolution_m,
+                pos,
+            )
+            for k, (e, pos) in enumerate(
+                zip(self._emulations, (plant0.y1_m, plant0.y2_m, plant0.x_m), strict=True)
+            )
+        )
+        self.home_every = timing.every(timing.home_s)
         sensing = m.params.sensing
         #: Drive-realistic sensing (the default) or the comparison's ideal sensing.
         self.ideal_sensing = sensing.ideal
@@ -208,6 +229,7 @@ class Firmware:
         self.reports.heartbeats(NodeState.BOOTUP)
         for k in range(3):
             self.reports.status(k, self.drives[k])
+            self.reports.home(k, self.home_sensors[k])
 
     # -- the plant and the tick ---------------------------------------------------------------
     def advance(self, n_steps: int) -> None:
@@ -286,6 +308,12 @@ class Firmware:
         for k in range(3):
             if status_due or changed[k]:
                 reports.status(k, self.drives[k])
+        home_due = cycle % self.home_every == 0
+        for k, (sensor, pos) in enumerate(
+            zip(self.home_sensors, (plant.y1_m, plant.y2_m, plant.x_m), strict=True)
+        ):
+            if sensor.update(pos) or home_due:
+                reports.home(k, sensor)
         if cycle % self.heartbeat_every == 0:
             reports.heartbeats(self.node_state)
         self.stop_monitor.tick(t_s, self.drives, plant)

@@ -98,7 +98,8 @@ class InProcessMock:
         proto = load_protocol()
         machine = build_machine(config.plant_params, config.perturb, config.seed, config.plant_dt_s)
         y0, x0 = self.start_m
-        machine.plant.reset(rest_state(machine.params, y0, x0))
+        skew = machine.params.homing.start_skew_m
+        machine.plant.reset(rest_state(machine.params, y0, x0, skew))
         self._transport = open_transport("virtual", self.channel)
         try:
             emulator = Emulator(config, proto, self._transport, machine=machine)

@@ -74,7 +74,8 @@ def build_machine(
     """Load the parameters, perturb them, and build the plant at rest at home.
 
     Home is ``y = 0`` (the gantry) and ``x = 0`` (the X carriage mid-beam): where every move
-    starts (the move files' convention), inside the travel of both axes.
+    starts (the move files' convention), inside the travel of both axes.  The carriages stand
+    ``homing.start_skew_m`` apart (0 in the shipped file: a square gantry).
 
     Parameters
     ----------
@@ -96,7 +97,8 @@ def build_machine(
     if perturb > 0:
         params = params.perturbed(perturb, seed)
     lim = params.limits
-    plant = FixedStepPlant(params, dt_s=dt_s, x0=rest_state(params, HOME_Y_M, HOME_X_M))
+    x0 = rest_state(params, HOME_Y_M, HOME_X_M, params.homing.start_skew_m)
+    plant = FixedStepPlant(params, dt_s=dt_s, x0=x0)
     motors = (params.motor("y1"), params.motor("y2"), params.motor("x"))
     y_travel = (lim.y_min_m, lim.y_max_m)
     return Machine(params, plant, motors, (y_travel, y_travel, (lim.x_min_m, lim.x_max_m)))

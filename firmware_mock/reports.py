@@ -16,6 +16,7 @@ from hdrive_hil.protocol.enums import AXES, DriveState, NodeState, StatusMode
 
 if TYPE_CHECKING:
     from firmware_mock.drive import Drive
+    from firmware_mock.home_sensors import HomeSensor
     from firmware_mock.sender import FrameSender
     from hdrive_hil.model.integrate import FixedStepPlant
     from hdrive_hil.protocol import Protocol
@@ -68,6 +69,15 @@ class Reports:
         self.sender = sender
         enc = [proto.sender(f"Encoder_{n}") for n in AXES]
         self._status_tx = [proto.sender(f"Status_{n}") for n in AXES]
+        self._home_tx = [proto.sender(f"Home_{n}") for n in AXES]
+        self._home_values: list[dict[str, Any]] = [
+            {"HomeSwitch": 0, "IndexCount": 0, "IndexPosition": 0.0, "SwitchPosition": 0.0}
+            for _ in AXES
+        ]
+        self._home_clamps = [
+            (_Clamp(tx.codec, "IndexPosition"), _Clamp(tx.codec, "SwitchPosition"))
+            for tx in self._home_tx
+        ]
         self._bemf_codec = [proto.codec(f"Bemf_{n}") for n in AXES]
         self._hb_codec = [proto.codec(f"Heartbeat_{n}") for n in AXES]
         self._truth_c = proto.codec("Truth_Carriages")
@@ -138,6 +148,18 @@ class Reports:
         values["Mode"] = int(StatusMode.BEMF if drive.bemf else StatusMode.CURRENT)
         values["CurrentMeasured"] = self._current_clamp[k](drive.current_a)
         tx = self._status_tx[k]
+        self.sender.send(tx.codec.frame_id, tx.pack(values), True)
+
+    def home(self, k: int, sensor: HomeSensor) -> None:
+        """The Home frame of drive ``k``: its switch, index count and latches (own alive
+        counter)."""
+        values = self._home_values[k]
+        clamp_index, clamp_switch = self._home_clamps[k]
+        values["HomeSwitch"] = 1 if sensor.active else 0
+        values["IndexCount"] = sensor.index_count
+        values["IndexPosition"] = clamp_index(sensor.index_pos_m)
+        values["SwitchPosition"] = clamp_switch(sensor.switch_pos_m)
+        tx = self._home_tx[k]
         self.sender.send(tx.codec.frame_id, tx.pack(values), True)
 
     def heartbeats(self, node_state: NodeState) -> None:

@@ -383,10 +383,17 @@ def energy(x: Sequence[float] | FloatArray, params: HDriveParams) -> tuple[float
     return float(kin), float(pot)
 
 
-def rest_state(params: HDriveParams, y_m: float = 0.0, x_m: float = 0.0) -> FloatArray:
-    """State at rest with both carriages and the beam at ``y_m`` and the X carriage at ``x_m``."""
+def rest_state(
+    params: HDriveParams, y_m: float = 0.0, x_m: float = 0.0, skew_m: float = 0.0
+) -> FloatArray:
+    """State at rest with the beam centre at ``y_m``, the X carriage at ``x_m`` and the
+    carriages ``skew_m`` apart (``Y2 - Y1``, centred on ``y_m``; the beam yawed by
+    ``atan(skew / 2 d)`` so that the joints carry no sideways load)."""
     n = 15 if uses_lugre(params) else 12
     s = np.zeros(n)
-    s[0] = s[1] = s[2] = y_m
+    s[0] = y_m - 0.5 * skew_m
+    s[1] = y_m + 0.5 * skew_m
+    s[2] = y_m
+    s[3] = math.atan2(skew_m, 2.0 * params.joint_offset_m)
     s[5] = x_m
     return s

@@ -121,6 +121,54 @@ class DriveParams:
 
 
 @dataclass(frozen=True)
+class HomingParams:
+    """Where each axis's home switch and index (reference) marks are (``[homing]``).
+
+    Positions are in the plant's coordinates, the frame the moves and the truth frames use.
+    Each axis has a *negative home switch* (active on the negative side of its edge, near the
+    travel's negative end) and a scale whose index marks repeat every ``index_pitch_m``; the
+    axis's home mark is the first mark on the positive side of the switch edge (CiA 402
+    homing method 5).  The host reads the same section of its own file as the known mount
+    offsets of the marks (calibrated once: where each scale's home mark is on a square
+    gantry), so a skew between the two Y sides is measured from the marks.
+
+    Attributes
+    ----------
+    y1_switch_m, y2_switch_m, x_switch_m : float
+        Home switch edges, m.
+    y1_index_m, y2_index_m, x_index_m : float
+        Home marks, m (within ``(0.1, 0.9)`` pitches above the switch edge).
+    index_pitch_m : float
+        Spacing of a scale's index marks, m.
+    start_skew_m : float
+        ``Y2 - Y1`` of the plant at power-on (an emulated gantry left skewed); the incremental
+        encoders of both Y sides read the same start position, so only homing can see it.
+    """
+
+    y1_switch_m: float
+    y2_switch_m: float
+    x_switch_m: float
+    y1_index_m: float
+    y2_index_m: float
+    x_index_m: float
+    index_pitch_m: float
+    start_skew_m: float = 0.0
+
+    def switch_m(self, axis: int) -> float:
+        """Home switch edge of drive ``axis`` (bus order Y1, Y2, X), m."""
+        return (self.y1_switch_m, self.y2_switch_m, self.x_switch_m)[axis]
+
+    def index_m(self, axis: int) -> float:
+        """Home mark of drive ``axis`` (bus order Y1, Y2, X), m."""
+        return (self.y1_index_m, self.y2_index_m, self.x_index_m)[axis]
+
+
+#: Where a home mark may lie above its switch edge, in index pitches: a mark too close to the
+#: edge could be taken for the one before it when the switch's edge repeats less well.
+HOME_MARK_WINDOW = (0.1, 0.9)
+
+
+@dataclass(frozen=True)
 class HDriveParams:
     """All parameters of the model (SI units), immutable.
 
@@ -150,6 +198,8 @@ class HDriveParams:
     #: The drives' encoder sampling and velocity estimation (``[sensing]``; a file without the
     #: section, or a record written before it existed, takes the shipped file's).
     sensing: SensingParams = field(default_factory=lambda: _nominal_sensing())
+    #: Home switches and index marks (``[homing]``; a file without it takes the shipped one's).
+    homing: HomingParams = field(default_factory=lambda: _nominal_homing())
     source: str = field(default="", compare=False)
 
     @property
@@ -244,6 +294,10 @@ def _nominal_sensing() -> SensingParams:
     return nominal_params().sensing
 
 
+def _nominal_homing() -> HomingParams:
+    return nominal_params().homing
+
+
 # --- loading and validation ------------------------------------------------------------------
 
 # key -> (unit, rule); rule "pos" > 0, "nonneg" >= 0, "any" finite
@@ -314,6 +368,16 @@ _SPEC: dict[str, dict[str, tuple[str, str]]] = {
         "noise_m": ("m", "nonneg"),
         "difference_window_s": ("s", "pos"),
     },
+    "homing": {
+        "y1_switch_m": ("m", "any"),
+        "y2_switch_m": ("m", "any"),
+        "x_switch_m": ("m", "any"),
+        "y1_index_m": ("m", "any"),
+        "y2_index_m": ("m", "any"),
+        "x_index_m": ("m", "any"),
+        "index_pitch_m": ("m", "pos"),
+        "start_skew_m": ("m", "any"),
+    },
 }
 #: Rules whose value is one of a fixed set of names.
 _CHOICES = {"friction_model": FRICTION_MODELS, "estimator": ESTIMATORS}
@@ -323,7 +387,8 @@ _OPTION_CODES: dict[str, tuple[int, ...]] = {"abort_option": ABORT_CONNECTION_OP
 _OPTIONAL: dict[str, frozenset[str]] = {
     "drive": frozenset(
         {"quick_stop_decel_mps2", "quick_stop_gain_a_s_per_m", "abort_connection_option"}
-    )
+    ),
+    "homing": frozenset({"start_skew_m"}),
 }
 _SUBTABLES = {"joints": ("y1", "y2"), "motor": AXES, "friction": AXES}
 
@@ -452,8 +517,40 @@ def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParam
             if "sensing" in doc
             else nominal_params().sensing
         ),
+        homing=_homing(doc, g, lim["max_skew_m"]),
         source=source,
     )
+
+
+def _homing(doc: dict[str, Any], geometry: dict[str, Any], max_skew_m: float) -> HomingParams:
+    """``[homing]`` (the shipped file's without it), checked against the travel: each switch
+    edge and home mark inside its axis's travel, the mark within :data:`HOME_MARK_WINDOW`
+    pitches above the edge, the start skew below the skew limit."""
+    if "homing" not in doc:
+        return nominal_params().homing
+    h = HomingParams(**_section(doc, "homing"))
+    lo_w, hi_w = HOME_MARK_WINDOW
+    for axis, name in enumerate(("y1", "y2", "x")):
+        t = "x" if name == "x" else "y"
+        lo, hi = geometry[f"{t}_min_m"], geometry[f"{t}_max_m"]
+        for kind, pos in (("switch", h.switch_m(axis)), ("index", h.index_m(axis))):
+            if not lo <= pos <= hi:
+                raise ParamsError(
+                    f"params: homing.{name}_{kind}_m = {pos:g} m is outside the travel "
+                    f"{lo:g}..{hi:g} m"
+                )
+        above = (h.index_m(axis) - h.switch_m(axis)) / h.index_pitch_m
+        if not lo_w <= above <= hi_w:
+            raise ParamsError(
+                f"params: homing.{name}_index_m must lie {lo_w:g}..{hi_w:g} index pitches above "
+                f"homing.{name}_switch_m, got {above:.3g}"
+            )
+    if not abs(h.start_skew_m) < max_skew_m:
+        raise ParamsError(
+            f"params: homing.start_skew_m = {h.start_skew_m:g} m is not below the skew limit "
+            f"{max_skew_m:g} m"
+        )
+    return h
 
 
 def _drive(doc: dict[str, Any]) -> DriveParams:

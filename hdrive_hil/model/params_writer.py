@@ -52,6 +52,8 @@ def value_of(params: HDriveParams, section: str, axis: str | None, key: str) -> 
         obj = params.drive
     elif section == "sensing":
         obj = params.sensing
+    elif section == "homing":
+        obj = params.homing
     elif section == "limits" or (section == "geometry" and key in Limits.__dataclass_fields__):
         obj = params.limits
     else:

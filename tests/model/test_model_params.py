@@ -28,7 +28,7 @@ def test_nominal_file_every_value_has_unit_and_source() -> None:
             n += 1
             assert set(entry) == {"value", "unit", "source"}
             assert entry["source"].strip()
-    assert n == 51  # 41 + the seven of [sensing] + the three stop keys of [drive]
+    assert n == 59  # 41 + the seven of [sensing] + the three stop keys of [drive] + [homing]
 
 
 def test_nominal_values_match_the_thesis() -> None:
@@ -170,3 +170,23 @@ def test_abort_connection_option_1_loads() -> None:
     doc = _doc()
     doc["drive"]["abort_connection_option"]["value"] = 1
     assert params_from_dict(doc).drive.abort_connection_option == 1
+
+
+def test_homing_positions_are_checked_against_the_travel_and_the_pitch() -> None:
+    import copy
+
+    from hdrive_hil.model.params import params_from_dict
+
+    doc = _doc()
+    assert params_from_dict(copy.deepcopy(doc)).homing.x_index_m == -0.270
+    without = copy.deepcopy(doc)
+    without.pop("homing")
+    assert params_from_dict(without).homing == load_params().homing
+    close = copy.deepcopy(doc)
+    close["homing"]["y2_index_m"]["value"] = -0.0295  # 0.5 mm above the switch edge
+    with pytest.raises(ParamsError, match=r"homing\.y2_index_m must lie 0\.1\.\.0\.9 index"):
+        params_from_dict(close)
+    outside = copy.deepcopy(doc)
+    outside["homing"]["x_switch_m"]["value"] = -0.35
+    with pytest.raises(ParamsError, match=r"homing\.x_switch_m = -0\.35 m is outside"):
+        params_from_dict(outside)

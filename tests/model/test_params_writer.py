@@ -47,7 +47,8 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
     # shipped values, written out
     optional = {"quick_stop_decel_mps2", "quick_stop_gain_a_s_per_m", "abort_connection_option"}
     assert all(
-        k in sources or k[0] == "sensing" or (k[0] == "drive" and k[2] in optional) for k in written
+        k in sources or k[0] in ("sensing", "homing") or (k[0] == "drive" and k[2] in optional)
+        for k in written
     )
     assert path.read_text(encoding="utf-8").startswith("# a header\n# of two lines\n")
 
