@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "demo": "hdrive_hil.cli.demo:demo",
     "dump": "hdrive_hil.cli.dump:dump",
     "frf": "hdrive_hil.cli.frf:frf",
+    "home": "hdrive_hil.cli.home:home",
     "identify": "hdrive_hil.cli.identify:identify",
     "kemf": "hdrive_hil.cli.kemf:kemf",
     "plot": "hdrive_hil.cli.plot:plot",

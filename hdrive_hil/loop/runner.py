@@ -137,6 +137,11 @@ class LoopOptions:
         differ by orders of magnitude.
     inject : tuple of Injected
         Host-side events at move time (``--inject``, :mod:`hdrive_hil.loop.inject`).
+    until : callable, optional
+        Checked after every move cycle: when it returns True the move ends there with the
+        planned stop (the strategy on a stop ramp spliced into its plan), and the run counts
+        as completed with ``record["until_met"]`` True (a homing search that saw its switch:
+        :mod:`hdrive_hil.loop.homing`).  A plan that ends first gives ``until_met`` False.
     """
 
     lockstep: bool = False
@@ -151,6 +156,7 @@ class LoopOptions:
     stop: StopRequest | None = None
     check_round_trip: bool = False
     inject: tuple[Injected, ...] = ()
+    until: Callable[[], bool] | None = None
 
 
 @dataclass
@@ -277,6 +283,10 @@ class _InjectedStopError(Exception):
     """``--inject stop``: handled as Ctrl-C."""
 
 
+class _UntilMetError(Exception):
+    """:attr:`LoopOptions.until` returned True: the planned stop, then a completed run."""
+
+
 class _HostSilentError(Exception):
     """``--inject host-silent``: the host stops sending for ``for_s`` seconds."""
 
@@ -366,6 +376,7 @@ def _cycles(
     window = options.answer_window * dt
     currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
     events = {e.cycle(dt): e for e in reversed(options.inject)}
+    until = options.until
     if not lockstep:
         pacer.start(clock() + dt)
     try:
@@ -394,6 +405,10 @@ def _cycles(
             )
             if k >= 0:
                 stats.record(k, lateness, clock() - t_rx, answers.rtt_s)
+                if until is not None and until():
+                    progress.j = j + 1
+                    progress.currents = currents
+                    raise _UntilMetError
             if not lockstep:  # syncs the journal, then writes the log in the slack
                 flush(pacer.deadline(j + 1) - clock() - pacer.spin_s - _LOG_MARGIN_S)
             elif k >= 0 and k % 64 == 0:
@@ -488,6 +503,7 @@ def _run_move(
     progress = _Progress()
     moving = [False]  # the move's cycles began (a stop before them has nothing to stop)
     trace: StopTrace | None = None
+    until_met = False
     link.watch_heartbeats = not lockstep  # a lockstep mock's heartbeats run in plant time
     try:
         try:
@@ -498,6 +514,14 @@ def _run_move(
             moving[0] = True
             _cycles(link, step, n, options, stats, lost, progress)
             completed = True
+        except _UntilMetError:
+            reason = "completed: until met"
+            trace = _stop(link, step, plan, params, options, progress, reason, "planned", True)
+            fallback = None if trace is None else trace.details.get("fallback")
+            if fallback is None:
+                completed = until_met = True
+            else:  # the supervisor stopped the planned stop: a safety stop after all
+                reason = str(fallback)
         except SafetyStopError as err:
             reason = str(err)
             trace = _stop(link, step, plan, params, options, progress, reason, "quick", moving[0])
@@ -543,6 +567,8 @@ def _run_move(
     )
     if trace is not None:
         record["stop"] = trace.entry()
+    if options.until is not None:
+        record["until_met"] = until_met
     result = RunResult(record, rows, link.stats.as_dict(), supervisor.bridged, timing)
     if failure is not None:
         failure.result = result  # type: ignore[attr-defined]  # the record, stop included
