@@ -359,3 +359,7 @@ class ObserverStrategy(Strategy):
         self._applied[:] = self._last
         self._last = out
         return out
+
+    def sent(self, currents: Currents) -> None:
+        """The Kalman filter's next prediction uses the currents that really left."""
+        self._last = (float(currents[0]), float(currents[1]), float(currents[2]))

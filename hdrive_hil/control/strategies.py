@@ -189,6 +189,14 @@ class Strategy(ABC):
     def update(self, k: int, meas: Measurement) -> Currents:
         """Currents (Y1, Y2, X) in A for cycle ``k`` from its measurement."""
 
+    def sent(self, currents: Currents) -> None:
+        """The currents that leave for cycle ``k`` were ``currents``, not necessarily what
+        this strategy's last :meth:`update` returned (a strategy run beside another, e.g. the
+        kept model of a guarded learning trial: :mod:`hdrive_hil.control.guarded`).  A
+        strategy whose state depends on what was applied (an observer) takes them; the
+        baselines keep nothing of their output."""
+        return None
+
     def _index(self, k: int) -> int:
         n = self.n
         if n == 0:

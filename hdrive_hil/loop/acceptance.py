@@ -1,15 +1,17 @@
 """Which learned update a learning session keeps: the next run must confirm it.
 
 A learned update (the parameters :func:`~hdrive_hil.control.learning.identify` and the joint
-fit propose, and the strategy's switch to its identified-model mode) is a *candidate*.  The
-repetition after an identification is prepared with the candidate and scored; the candidate
-is kept only if that score is strictly below the best score of every run prepared with kept
-parameters so far.  Otherwise it is rejected: the kept parameters are restored for the next
-run, the rejected run's score never becomes the baseline, and the session proposes no further
-update (its data said that the next model is no better; the remaining repetitions run the
-kept model).  A fit whose own confidence check fails (a fit that is not a machine,
-:attr:`~hdrive_hil.control.learning.Identification.rejected_fit`, or a rejected joint fit) is
-not part of a candidate at all.
+fit propose, and the strategy's switch to its identified-model mode) is a *candidate*. The
+repetition after an identification is prepared with the candidate and scored; the candidate is
+kept only if that score is strictly below the best score of every run prepared with kept
+parameters so far, and the candidate ran the whole move: the trial is guarded
+(:mod:`hdrive_hil.control.guarded`), the kept model taking over once the candidate is worse so
+far than the kept best run was at the same cycle. Otherwise it is rejected: the kept parameters
+are restored for the next run, the rejected run's score never becomes the baseline, and the
+session proposes no further update (its data said that the next model is no better; the
+remaining repetitions run the kept model). A fit whose own confidence check fails (a fit that
+is not a machine, :attr:`~hdrive_hil.control.learning.Identification.rejected_fit`, or a
+rejected joint fit) is not part of a candidate at all.
 
 The score is what a real machine measures: the peak of the strategy's estimated beam yaw
 (``peak_yaw_est_rad``, the Kalman observer on the encoders and the currents sent), or, for a
@@ -115,21 +117,27 @@ class Acceptance:
                 "score_rad": self.best_rad,
                 "best_kept_score_rad": None,
                 "kept": True,
+                "guard": None,
             }
         ]
 
-    def judge(self, prepared: Candidate, record: dict[str, Any]) -> bool:
+    def judge(
+        self, prepared: Candidate, record: dict[str, Any], guard: dict[str, Any] | None = None
+    ) -> bool:
         """Score the run ``record`` that was prepared with ``prepared``; keep or reject it.
 
         A run prepared with the kept model only measures it again (its score may lower the
         baseline).  A run prepared with a candidate keeps it when its score is strictly
-        below the baseline; else the kept model stays and the session closes.  Returns
-        whether ``prepared`` is the kept model after this run.
+        below the baseline and the candidate ran the whole move (``guard``, the guarded
+        trial's report: a candidate the kept model had to take over from is rejected, even
+        if the run it did not finish scored lower); else the kept model stays and the session
+        closes.  Returns whether ``prepared`` is the kept model after this run.
         """
         score, _ = run_score(record, prepared.params)
         trial = not prepared.same_model(self.kept)
         before = self.best_rad
-        kept = (score < before) if trial else True
+        handed_over = guard is not None and guard.get("switched_at_cycle") is not None
+        kept = (score < before and not handed_over) if trial else True
         if kept:
             self.kept = prepared
             self.best_rad = min(before, score)
@@ -145,6 +153,7 @@ class Acceptance:
                 "score_rad": score,
                 "best_kept_score_rad": before,
                 "kept": kept,
+                "guard": guard,
             }
         )
         return kept

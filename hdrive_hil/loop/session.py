@@ -22,6 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from hdrive_hil.control.guarded import GuardedStrategy
 from hdrive_hil.control.learning import identify
 from hdrive_hil.control.moves import load_move
 from hdrive_hil.control.registry import make_strategy
@@ -405,6 +408,7 @@ def _repetitions(
         results = [result]
         back = return_plan(plan, link.cycle_s)
         accept = Acceptance(params, result.record) if spec.learn else None
+        best = result  # the kept model's best run: the envelope of a guarded trial
         joints = JointExcitation(plan) if spec.learn else None
         while len(results) < spec.repeat and result.completed:
             rep = len(results) + 1
@@ -430,14 +434,23 @@ def _repetitions(
                     break
                 fit = joints.fit(ident.params, link.cycle_s)
                 prepared = candidate_from_fits(ident, fit, kept)
+            runner: Strategy = strategy
             if accept is not None:
+                if not prepared.same_model(accept.kept):
+                    # the kept model's instance is made while the strategy is in its mode
+                    runner = _guarded(strategy, accept, best, params, options)
                 strategy.use_identified_model(prepared.identified)
             on_start = hook(kind="move", repetition=rep)
-            result = run_move(link, strategy, plan, prepared.params, options, on_start)
+            result = run_move(link, runner, plan, prepared.params, options, on_start)
+            # the record's ``learned`` entry of the run says whether the kept model took over
+            guard = runner.report() if isinstance(runner, GuardedStrategy) else None
             results.append(result)
-            if accept is not None and not accept.judge(prepared, result.record):
+            before = accept.best_rad if accept is not None else math.inf
+            if accept is not None and not accept.judge(prepared, result.record, guard):
                 # rejected: the next run (and the return move before it) is the kept model's
                 strategy.use_identified_model(accept.kept.identified)
+            elif accept is not None and accept.best_rad < before:
+                best = result
             if progress is not None:
                 progress(len(results), spec.repeat)
         reps = [dict(r.record) for r in results]
@@ -448,6 +461,49 @@ def _repetitions(
             if spec.learned_out is not None:
                 write_learned(spec.learned_out, accept.kept, spec.params, spec.move.stem, command)
         return result
+
+
+#: A guarded trial's envelope (:func:`_guarded`): the kept best run's running peak score plus
+#: this many encoder counts over the joint spacing (identical runs scatter by about one), and
+#: never below this fraction of the kept best score (the first cycles' estimates are a few
+#: counts of noise, not a trend).
+GUARD_MARGIN_COUNTS = 2.0
+GUARD_FLOOR = 0.5
+
+
+def _guarded(
+    strategy: Strategy,
+    accept: Acceptance,
+    best: RunResult,
+    params: HDriveParams,
+    options: LoopOptions,
+) -> GuardedStrategy:
+    """The trial of a learned candidate with the kept model beside it (a second instance of
+    the strategy, made in the kept model's mode), which takes over once the candidate's
+    running score exceeds the envelope of ``best``, the kept model's best run: its running
+    peak score per cycle plus one encoder count over the joint spacing
+    (:mod:`hdrive_hil.control.guarded`): no trial run is much worse than the kept ones."""
+    kept = type(strategy)(**strategy.options)
+    kept.options = dict(strategy.options)
+    kept.use_identified_model(accept.kept.identified)
+    half_span = 1.0 / (2.0 * params.joint_offset_m)
+    rows = best.rows
+    est = np.abs(rows.yaw_est_rad[: rows.n])
+    if rows.n == 0 or not np.all(np.isfinite(est)):  # no estimate: the encoder skew
+        est = np.abs(rows.pos_m[: rows.n, 1] - rows.pos_m[: rows.n, 0]) * half_span
+    margin = GUARD_MARGIN_COUNTS * params.drive.encoder_resolution_m * half_span
+    envelope = np.maximum(
+        np.maximum.accumulate(np.nan_to_num(est, nan=0.0)) + margin,
+        GUARD_FLOOR * accept.best_rad,
+    )
+    return GuardedStrategy(
+        strategy,
+        kept,
+        accept.kept.params,
+        envelope.tolist() if envelope.size else [accept.best_rad + margin],
+        half_span,
+        from_cycle=max(0, options.hold_cycles),
+    )
 
 
 def _logged(spec: RunSpec, settings: RunSettings, run: Callable[[], RunResult]) -> RunResult:
