@@ -28,6 +28,13 @@ its rates zero, the equations of motion ``M(q) q'' = Q(q, q') + Q_applied`` of
   and each current from the motor's own thrust law, cogging and ripple included:
   ``i = (F - A_cog sin(2 pi pos / tau + p_c)) / (K_f (1 + r6 cos 6 theta_e))``.
 
+"Integrated exactly": the input is linear between the fine grid's points, as
+``scipy.signal.lsim(..., interp=True)`` takes it, and the responses are the recursion of that
+exact discretisation (one matrix exponential per system and step, cached, then a linear
+filter): what lsim computes, without its Python loop over the samples, so that a stop's
+inverse (:meth:`~hdrive_hil.control.observer_strategy.ObserverStrategy.retarget`) is ready
+within its cycle.
+
 Everything is computed before the move on a grid ``oversample`` times finer than the loop
 (the plan's piecewise-cubic S-curve reconstructed between its samples), then averaged over the
 interval where each cycle's current acts: the current returned in cycle ``k`` is applied from
@@ -41,12 +48,13 @@ which the anti-tilt term is measured.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import signal
+from scipy import linalg, signal
 
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.errors import ControlError
@@ -54,7 +62,7 @@ from hdrive_hil.model import equations as eq
 from hdrive_hil.model.dynamics import friction_force
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
-__all__ = ["Feedforward", "antitilt_feedforward"]
+__all__ = ["Feedforward", "antitilt_feedforward", "prepare_discretisations"]
 
 #: Cycles of held final state appended to the fine grid (the lead looks past the plan's end).
 _TAIL_CYCLES = 4
@@ -85,9 +93,10 @@ class Feedforward:
 
 
 def _fine_trajectory(
-    plan: Plan, row: int, oversample: int, n_fine: int
+    plan: Plan, rows: list[int], oversample: int, n_fine: int
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Position, velocity and acceleration of plan row ``row`` on the fine grid.
+    """Position, velocity and acceleration of plan rows ``rows`` on the fine grid (arrays of
+    shape ``(len(rows), n_fine)``).
 
     Between samples the S-curve is a cubic; where the jerk changes inside an interval the
     switching instant is recovered from the two sampled accelerations, so the acceleration is
@@ -95,41 +104,96 @@ def _fine_trajectory(
     """
     dt = plan.dt_s
     n = plan.n
-    rows = (plan.pos_m, plan.vel_mps, plan.acc_mps2, plan.jerk_mps3)
-    p, v, a, j = (np.asarray(arr[row], dtype=float) for arr in rows)
-    idx = np.minimum(np.arange(n_fine) // oversample, n - 1)
-    h = (np.arange(n_fine) - idx * oversample) * (dt / oversample)
-    past = np.arange(n_fine) >= (n - 1) * oversample
-    h[past] = 0.0  # hold the last sample
+    p, v, a, j = (arr[rows] for arr in (plan.pos_m, plan.vel_mps, plan.acc_mps2, plan.jerk_mps3))
+    fine = np.arange(n_fine)
+    idx = np.minimum(fine // oversample, n - 1)
+    h = (fine - idx * oversample) * (dt / oversample)
+    h[fine >= (n - 1) * oversample] = 0.0  # hold the last sample
     k0 = idx
     k1 = np.minimum(idx + 1, n - 1)
-    j0, j1 = j[k0], j[k1]
-    a0, a1 = a[k0], a[k1]
+    j0, j1 = j[:, k0], j[:, k1]
+    a0, a1 = a[:, k0], a[:, k1]
     dj = j0 - j1
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(np.abs(dj) > 1e-12, (a1 - a0 - j1 * dt) / dj, dt)
     s = np.clip(np.nan_to_num(s, nan=dt), 0.0, dt)
     acc = a0 + j0 * np.minimum(h, s) + j1 * np.maximum(h - s, 0.0)
-    vel = v[k0] + a0 * h + 0.5 * j0 * h * h
-    pos = p[k0] + v[k0] * h + 0.5 * a0 * h * h + j0 * h**3 / 6.0
+    v0 = v[:, k0]
+    vel = v0 + a0 * h + 0.5 * j0 * h * h
+    pos = p[:, k0] + v0 * h + 0.5 * a0 * h * h + j0 * h**3 / 6.0
     return pos, vel, acc
 
 
+@functools.lru_cache(maxsize=32)
+def _foh(a: tuple[tuple[float, ...], ...], b: tuple[float, ...], h_s: float) -> FloatArray:
+    """Exact discretisation of ``x' = A x + b u`` over one step ``h_s`` with ``u`` linear
+    between the samples (``scipy.signal.lsim(..., interp=True)``): the stacked
+    ``[Ad, Bd0, Bd1]`` of ``x[i+1] = Ad x[i] + Bd0 u[i] + Bd1 u[i+1]``, shape (n, n + 2).
+
+    One matrix exponential of the augmented system per (system, step), cached: a plan's
+    inverse and a stop's use the same few.
+    """
+    n = len(b)
+    m = np.zeros((n + 2, n + 2))
+    m[:n, :n] = np.asarray(a) * h_s
+    m[:n, n] = np.asarray(b) * h_s
+    m[n, n + 1] = 1.0
+    e = linalg.expm(m)
+    bd1 = e[:n, n + 1]
+    out = np.empty((n, n + 2))
+    out[:, :n] = e[:n, :n]
+    out[:, n] = e[:n, n] - bd1
+    out[:, n + 1] = bd1
+    out.setflags(write=False)
+    return out
+
+
+def _from_rest(num: FloatArray, den: FloatArray, imp: FloatArray, u: FloatArray) -> FloatArray:
+    """One state of the recursion from ``x[0] = 0``: the filter ``num / den`` of ``u`` (which
+    starts at ``Bd1 u[0]``, the input's direct term) less ``Ad^i Bd1 u[0]``, the response to
+    that start (the filter ``imp / den`` of an impulse)."""
+    x = signal.lfilter(num, den, u)
+    if u[0] != 0.0:
+        pulse = np.zeros(u.size)
+        pulse[0] = u[0]
+        x -= signal.lfilter(imp, den, pulse)
+    return np.asarray(x)
+
+
 def _second_order(
-    m: float, c: float, k: float, u: FloatArray, t: FloatArray
+    m: float, c: float, k: float, u: FloatArray, h_s: float
 ) -> tuple[FloatArray, FloatArray]:
-    """``m z'' + c z' + k z = u(t)`` from rest (input linear between samples): z, z'."""
-    sys = signal.StateSpace([[0.0, 1.0], [-k / m, -c / m]], [[0.0], [1.0 / m]], np.eye(2),
-                            np.zeros((2, 1)))  # fmt: skip
-    _, _, xs = signal.lsim(sys, u, t, interp=True)
-    return xs[:, 0], xs[:, 1]
+    """``m z'' + c z' + k z = u(t)`` from rest, ``u`` sampled every ``h_s`` and linear between
+    the samples: z, z' at the samples.
+
+    The exact recursion ``x[i+1] = Ad x[i] + Bd0 u[i] + Bd1 u[i+1]`` (:func:`_foh`) of the
+    state ``x = (z, z')``, run as two second-order filters: with ``q`` the delay,
+    ``X = adj(I - Ad q) (Bd1 + Bd0 q) U / det(I - Ad q)``.
+    """
+    d = _foh(((0.0, 1.0), (-k / m, -c / m)), (0.0, 1.0 / m), h_s)
+    (a11, a12, p0, q0), (a21, a22, p1, q1) = d.tolist()  # Ad, Bd0 (p), Bd1 (q) rows
+    den = np.array([1.0, -(a11 + a22), a11 * a22 - a12 * a21])
+    z = _from_rest(
+        np.array([q0, p0 - a22 * q0 + a12 * q1, a12 * p1 - a22 * p0]),
+        den,
+        np.array([q0, a12 * q1 - a22 * q0]),
+        u,
+    )
+    zd = _from_rest(
+        np.array([q1, p1 - a11 * q1 + a21 * q0, a21 * p0 - a11 * p1]),
+        den,
+        np.array([q1, a21 * q0 - a11 * q1]),
+        u,
+    )
+    return z, zd
 
 
-def _first_order(c: float, k: float, u: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``c z' + k z = u(t)`` from rest: z, z'."""
-    sys = signal.StateSpace([[-k / c]], [[1.0 / c]], [[1.0]], [[0.0]])
-    _, z, _ = signal.lsim(sys, u, t, interp=True)
-    z = np.asarray(z, dtype=float)
+def _first_order(c: float, k: float, u: FloatArray, h_s: float) -> tuple[FloatArray, FloatArray]:
+    """``c z' + k z = u(t)`` from rest, ``u`` sampled every ``h_s`` and linear between the
+    samples: z, z' (the exact recursion of :func:`_foh`, one first-order filter)."""
+    ((ad, p, q),) = _foh(((-k / c,),), (1.0 / c,), h_s).tolist()
+    den = np.array([1.0, -ad])
+    z = _from_rest(np.array([q, p]), den, np.array([q]), u)
     return z, (u - k * z) / c
 
 
@@ -147,15 +211,21 @@ def _current(
 
 
 def _window_mean(fine: FloatArray, oversample: int, n: int, lead_s: float, dt: float) -> FloatArray:
-    """Mean of a fine-grid signal over ``[t_k + lead - dt/2, t_k + lead + dt/2]`` per cycle k
-    (trapezoid on the fine grid, the window's ends interpolated)."""
+    """Mean of fine-grid signals (rows of ``fine``) over ``[t_k + lead - dt/2, t_k + lead +
+    dt/2]`` per cycle k (trapezoid on the fine grid, the window's ends interpolated)."""
     h = dt / oversample
-    t = np.arange(fine.size) * h
-    cum = np.concatenate(([0.0], np.cumsum(0.5 * (fine[1:] + fine[:-1]) * h)))
+    size = fine.shape[1]
+    cum = np.zeros(fine.shape)
+    np.cumsum(0.5 * (fine[:, 1:] + fine[:, :-1]) * h, axis=1, out=cum[:, 1:])
     tk = np.arange(n) * dt
-    lo = np.clip(tk + lead_s - 0.5 * dt, 0.0, t[-1])
-    hi = np.clip(tk + lead_s + 0.5 * dt, 0.0, t[-1])
-    return np.asarray((np.interp(hi, t, cum) - np.interp(lo, t, cum)) / dt)
+    t_end = (size - 1) * h
+    ends = np.clip(np.concatenate([tk + lead_s - 0.5 * dt, tk + lead_s + 0.5 * dt]), 0.0, t_end)
+    # the fine grid is uniform: the interval of each end and the weight within it
+    pos = ends / h
+    i = np.minimum(pos.astype(np.intp), size - 2)
+    w = pos - i
+    at = cum[:, i] + (cum[:, i + 1] - cum[:, i]) * w
+    return np.asarray((at[:, n:] - at[:, :n]) / dt)
 
 
 def _matrices(params: HDriveParams, x: FloatArray) -> tuple[Any, Any, Any]:
@@ -167,6 +237,17 @@ def _matrices(params: HDriveParams, x: FloatArray) -> tuple[Any, Any, Any]:
     k = eq.stiffness_matrix(*q, *mech)
     c = eq.damping_matrix(*q, *mech)
     return m, k, c
+
+
+def prepare_discretisations(params: HDriveParams, h_s: float) -> None:
+    """Compute the exact discretisations :func:`antitilt_feedforward` uses on a fine grid of
+    step ``h_s`` (the beam's X row and the two joints; cached), so that an inverse computed
+    later at that step pays no matrix exponential: a stop's, in the cycle it is asked for."""
+    m, k, c = _matrices(params, np.zeros(1))
+    m_uu = float(m[4][4])
+    _second_order(m_uu, float(c[4][4]), float(k[4][4]), np.zeros(2), h_s)
+    for row in (0, 1):
+        _first_order(float(c[row][row]), float(k[row][row]), np.zeros(2), h_s)
 
 
 def antitilt_feedforward(
@@ -206,13 +287,12 @@ def antitilt_feedforward(
         raise ControlError(f"anti-tilt: lead {lead_s} s outside 0..{10 * dt:g} s")
     n = plan.n
     n_fine = (n + _TAIL_CYCLES) * oversample + 1
-    t: FloatArray = np.arange(n_fine, dtype=np.float64) * (dt / oversample)
-    yb, ybd, ybdd = _fine_trajectory(plan, 0, oversample, n_fine)
-    x, xd, xdd = _fine_trajectory(plan, 2, oversample, n_fine)
+    h = dt / oversample  # the fine grid is uniform: one discretisation per system
+    (yb, x), (ybd, xd), (ybdd, xdd) = _fine_trajectory(plan, [0, 2], oversample, n_fine)
     m, k, c = _matrices(params, x)
     # beam along X (row ub, no input): M_uu ub'' + C_uu ub' + K_uu ub = -M_ux x''
     m_uu, m_ux = float(m[4][4]), float(m[4][5])
-    ub, ubd = _second_order(m_uu, float(c[4][4]), float(k[4][4]), -m_ux * xdd, t)
+    ub, ubd = _second_order(m_uu, float(c[4][4]), float(k[4][4]), -m_ux * xdd, h)
     ubdd = (-m_ux * xdd - float(c[4][4]) * ubd - float(k[4][4]) * ub) / m_uu
     # beam Y and yaw rows: what the two Y joints must apply
     r_y = m[2][2] * ybdd + m[2][4] * ubdd + m[2][5] * xdd
@@ -223,30 +303,25 @@ def antitilt_feedforward(
         f2 = 0.5 * (r_y + r_phi / d)
     else:
         f1 = f2 = 0.5 * r_y
-    f1 = np.broadcast_to(f1, t.shape).astype(float)
-    f2 = np.broadcast_to(f2, t.shape).astype(float)
+    f1 = np.broadcast_to(f1, (n_fine,)).astype(float)
+    f2 = np.broadcast_to(f2, (n_fine,)).astype(float)
     # joints: c e' + k e = f (k, c: the diagonal of the carriage rows)
-    e1, e1d = _first_order(float(c[0][0]), float(k[0][0]), f1, t)
-    e2, e2d = _first_order(float(c[1][1]), float(k[1][1]), f2, t)
-    currents = []
-    refs, vrefs = [], []
-    for e, ed, f, row, axis in ((e1, e1d, f1, 0, "y1"), (e2, e2d, f2, 1, "y2")):
-        y = yb + e
-        yd = ybd + ed
-        ydd = np.gradient(yd, t)
-        force = float(m[row][row]) * ydd + f + friction_force(yd, params.friction(axis))
-        currents.append(_current(force, y, params.motor(axis), cogging))
-        refs.append(y[: n * oversample : oversample])
-        vrefs.append(yd[: n * oversample : oversample])
+    e1, e1d = _first_order(float(c[0][0]), float(k[0][0]), f1, h)
+    e2, e2d = _first_order(float(c[1][1]), float(k[1][1]), f2, h)
+    y = np.stack([yb + e1, yb + e2])
+    yd = np.stack([ybd + e1d, ybd + e2d])
+    ydd = np.gradient(yd, h, axis=1)
+    currents = np.empty((3, n_fine))
+    for row, f, axis in ((0, f1, "y1"), (1, f2, "y2")):
+        force = float(m[row][row]) * ydd[row] + f + friction_force(yd[row], params.friction(axis))
+        currents[row] = _current(force, y[row], params.motor(axis), cogging)
     force_x = m[5][5] * xdd + m[5][4] * ubdd + friction_force(xd, params.friction("x"))
-    currents.append(_current(np.broadcast_to(force_x, t.shape), x, params.motor_x, cogging))
-    refs.append(x[: n * oversample : oversample])
-    vrefs.append(xd[: n * oversample : oversample])
-    cur = np.stack([_window_mean(ci, oversample, n, lead_s, dt) for ci in currents])
+    currents[2] = _current(np.broadcast_to(force_x, (n_fine,)), x, params.motor_x, cogging)
     at = slice(0, n * oversample, oversample)
+    cur = _window_mean(currents, oversample, n, lead_s, dt)
     return Feedforward(
-        ref_m=np.stack(refs),
-        vref_mps=np.stack(vrefs),
+        ref_m=np.stack([y[0, at], y[1, at], x[at]]),
+        vref_mps=np.stack([yd[0, at], yd[1, at], xd[at]]),
         current_a=cur,
         joint_force_n=np.stack([f1[at], f2[at]]),
         deflection_m=np.stack([e1[at], e2[at]]),
