@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from hdrive_hil.errors import ControlError
@@ -129,6 +130,15 @@ class Biquad:
         y = self.coeffs.dc_gain * x
         self.z2 = self.b2 * x - self.a2 * y
         self.z1 = self.b1 * x - self.a1 * y + self.z2
+
+    def resume(self, x: Sequence[float], y: Sequence[float]) -> None:
+        """The state :meth:`update` left after filtering ``x`` into ``y`` from rest, from their
+        last two samples alone (bit for bit: the same operations), so that a filter can go on
+        from the middle of a signal without running through its beginning again."""
+        self.z1 = self.z2 = 0.0
+        for xi, yi in zip(x[-2:], y[-2:], strict=True):
+            self.z1 = self.b1 * xi - self.a1 * yi + self.z2
+            self.z2 = self.b2 * xi - self.a2 * yi
 
 
 class FilterChain:

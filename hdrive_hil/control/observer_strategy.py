@@ -42,7 +42,7 @@ import dataclasses
 import math
 from typing import Any
 
-from hdrive_hil.control.antitilt import Feedforward, antitilt_feedforward
+from hdrive_hil.control.antitilt import Feedforward, antitilt_feedforward, prepare_discretisations
 from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.filters import Biquad, first_order_lowpass
 from hdrive_hil.control.strategies import (
@@ -213,6 +213,7 @@ class ObserverStrategy(Strategy):
             antitilt=self.antitilt,
             cogging=self.cogging,
         )
+        prepare_discretisations(params, dt_s / self.RETARGET_OVERSAMPLE)  # a stop's, ahead
         self.ff = ff
         self.ref_m = ff.ref_m.tolist()
         self.vdef_mps = ff.vref_mps.tolist()
@@ -230,18 +231,28 @@ class ObserverStrategy(Strategy):
         ) and self.observer is not None
         self.reset()
 
-    def _velocity_references(self) -> None:
+    def _velocity_references(
+        self, start: int = 0, previous: tuple[list[list[float]], list[float]] | None = None
+    ) -> None:
         """The loops' velocity references: the deflection-corrected ones through each axis's
-        velocity low-pass, from rest."""
+        velocity low-pass, from rest.  With ``previous`` (the axes' and the skew's references
+        made before a retarget at ``start``) only ``start`` on is filtered again."""
+        old_v, old_s = previous if previous is not None else ([None, None, None], None)
         self.vref_mps = [
-            filtered_reference(row, c.tuning)
-            for row, c in zip(self.vdef_mps, (self.c1, self.c2, self.cx), strict=True)
+            filtered_reference(row, c.tuning, start, old)
+            for row, c, old in zip(self.vdef_mps, (self.c1, self.c2, self.cx), old_v, strict=True)
         ]
         if self.skew is not None:
-            vd = self.vdef_mps
-            self.vskew_mps = filtered_reference(
-                [0.5 * (b - a) for a, b in zip(vd[0], vd[1], strict=True)], self.skew[0].tuning
+            # only what the filter reads: from two samples before ``start`` (all without one)
+            s0 = max(0, start - 2) if old_s is not None else 0
+            vd0, vd1 = self.vdef_mps[0][s0:], self.vdef_mps[1][s0:]
+            skew = filtered_reference(
+                [0.5 * (b - a) for a, b in zip(vd0, vd1, strict=True)],
+                self.skew[0].tuning,
+                start - s0,
+                None if old_s is None else old_s[s0:start],
             )
+            self.vskew_mps = skew if old_s is None else old_s[:s0] + skew
 
     def retarget(self, plan: Plan, params: HDriveParams, dt_s: float, from_index: int) -> None:
         """Follow ``plan`` from ``from_index`` on (see :meth:`Strategy.retarget`), with the
@@ -254,6 +265,7 @@ class ObserverStrategy(Strategy):
         cycles' computation; before ``from_index`` everything stays as prepared.
         """
         old_ref, old_vdef, old_ff = self.ref_m, self.vdef_mps, self.ff_a
+        old_vel = (self.vref_mps, self.vskew_mps)
         super().retarget(plan, params, dt_s, from_index)
         j = max(0, min(from_index, plan.n - 1))
         w0 = max(0, j - self.RETARGET_WINDOW_CYCLES)
@@ -278,7 +290,7 @@ class ObserverStrategy(Strategy):
             a[:j] + b for a, b in zip(old_vdef, ff.vref_mps[:, cut:].tolist(), strict=True)
         ]
         self.ff_a = [a[:j] + b for a, b in zip(old_ff, ff.current_a[:, cut:].tolist(), strict=True)]
-        self._velocity_references()
+        self._velocity_references(j, old_vel)
 
     def build(self, tuning: MachineTuning) -> None:
         """Y1, Y2 with the ``y`` axis, X with ``x``; the yaw damping from ``skew``, the skew

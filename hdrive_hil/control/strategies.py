@@ -196,12 +196,23 @@ class Strategy(ABC):
         return k if k < n else n - 1
 
 
-def filtered_reference(values: list[float], tuning: AxisTuning) -> list[float]:
+def filtered_reference(
+    values: list[float], tuning: AxisTuning, start: int = 0, previous: list[float] | None = None
+) -> list[float]:
     """``values`` through the axis's velocity low-pass (as the controller filters the
     measured velocity), from rest: a velocity reference that agrees with the filtered
-    measurement, so an acceleration does not read as a velocity error."""
+    measurement, so an acceleration does not read as a velocity error.
+
+    With ``previous``, the filtered reference of values that equal ``values`` before
+    ``start`` (a plan retargeted at ``start``), only ``start`` on is filtered, from the state
+    the filter had there: the same list, bit for bit, at a fraction of the cost.
+    """
     filt = Biquad(first_order_lowpass(tuning.d_filter_hz, 1.0 / tuning.dt_s))
-    return [filt.update(v) for v in values]
+    if previous is None or start <= 0:
+        return [filt.update(v) for v in values]
+    head = previous[:start]
+    filt.resume(values[max(0, start - 2) : start], head[-2:])
+    return head + [filt.update(v) for v in values[start:]]
 
 
 def _clamp(v: float, lim: float) -> float:

@@ -70,6 +70,19 @@ def test_running_biquad_matches_lfilter() -> None:
         np.testing.assert_allclose(y, sig.lfilter(c.b, c.a, x), rtol=0, atol=1e-9)
 
 
+def test_a_resumed_biquad_goes_on_bit_for_bit() -> None:
+    """:meth:`Biquad.resume` from the last two samples of a signal and its output: the rest
+    filtered from there is exactly (==) what the filter run through the whole gives."""
+    x = np.random.default_rng(4).standard_normal(300).tolist()
+    for c in (notch(110.0, FS, 3.0), lowpass(200.0, FS), first_order_lowpass(300.0, FS)):
+        f = Biquad(c)
+        y = [f.update(v) for v in x]
+        for start in (1, 2, 3, 150):
+            g = Biquad(c)
+            g.resume(x[max(0, start - 2) : start], y[max(0, start - 2) : start])
+            assert [g.update(v) for v in x[start:]] == y[start:]
+
+
 def test_chain_matches_cascaded_lfilter_and_resets_to_steady_state() -> None:
     cs = [notch(110.0, FS, 3.0), notch(153.0, FS, 3.0)]
     chain = FilterChain(cs)

@@ -16,11 +16,12 @@ from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.stopping import (
     check_stops_in_travel,
     ramp_to_rest,
+    splice_stop,
     stop_decel_mps2,
     stop_distance_m,
 )
 from hdrive_hil.control.strategies import Independent
-from hdrive_hil.control.trajectory import Trajectory, Waypoint, sample
+from hdrive_hil.control.trajectory import Trajectory, Waypoint, sample, with_lead_in
 from hdrive_hil.errors import MoveError
 from hdrive_hil.loop.inject import InjectSpecError, parse_inject
 from hdrive_hil.loop.runner import LoopOptions
@@ -122,6 +123,22 @@ def test_inject_grammar() -> None:
 
 
 # -- the host's planned stop ----------------------------------------------------------------
+
+
+def test_a_stop_retargets_the_observer_as_a_whole_plan_would(params, plan) -> None:
+    """The retarget filters only the stop's part of the velocity references again: they are
+    exactly the ones of the spliced plan's references filtered whole."""
+    lead = with_lead_in(plan, 200)
+    j = 200 + round(T_FULL_SPEED_S / 1e-3)
+    strategy = make_strategy("observer")
+    strategy.prepare(lead, params, 1e-3)
+    spliced, a_y, _ = splice_stop(lead, j, params)
+    strategy.retarget(spliced, params, 1e-3, j)
+    got = ([list(r) for r in strategy.vref_mps], list(strategy.vskew_mps))
+    strategy._velocity_references()
+    assert got == (strategy.vref_mps, strategy.vskew_mps)
+    # and the references stop: rest at the end, the deceleration of the stop on the way
+    assert spliced.vel_mps[0, -1] == 0.0 and spliced.acc_mps2[0].min() == pytest.approx(-a_y)
 
 
 def test_planned_stop_from_1_mps_with_x_off_centre(params, plan) -> None:
