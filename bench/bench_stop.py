@@ -10,15 +10,20 @@ A move at 1 m/s in Y with the X carriage at 0.2 m; at the instant of full speed:
   target: at most 60 mm);
 * the drives' quick stop after an X fault, and a Y1 fault (the partner stops alone).
 
-Figures are the emulator's truth (the record's ``stop`` entry), deterministic.
+Figures are the emulator's truth (the record's ``stop`` entry), deterministic.  The first
+line is the time a planned stop's plan takes to compute (splice and retarget, what a real-time
+run spends between the request and the stop's first cycle): it must fit well inside a cycle.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 
 from hdrive_hil.control.registry import make_strategy
-from hdrive_hil.control.trajectory import Trajectory, Waypoint, sample
+from hdrive_hil.control.stopping import retarget_to_stop
+from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample, with_lead_in
 from hdrive_hil.loop.inject import parse_inject
 from hdrive_hil.loop.runner import LoopOptions
 from hdrive_hil.loop.session import simulate_plan
@@ -27,6 +32,24 @@ from hdrive_hil.model.params import load_params
 X_M = 0.2
 T_STOP_S = 0.75  # the move reaches 1 m/s here
 T_PLANT_S = T_STOP_S + 0.208  # plant time: the start-up cycles and the hold come first
+HOLD_CYCLES = 200  # the loop's hold before the move (LoopOptions.hold_cycles)
+COMPUTE_RUNS = 200
+
+
+def stop_compute_ms(strategy: str, plan: Plan, params: object, runs: int) -> tuple[float, float]:
+    """Median and least time of :func:`retarget_to_stop` at full speed (the strategy prepared
+    afresh before each run, as the loop has it), ms: on a shared machine the median carries
+    the other processes' load, the least is what the computation itself costs."""
+    lead = with_lead_in(plan, HOLD_CYCLES)
+    j = HOLD_CYCLES + round(T_STOP_S / plan.dt_s)
+    times = []
+    for _ in range(runs):
+        s = make_strategy(strategy)
+        s.prepare(lead, params, plan.dt_s)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        retarget_to_stop(s, lead, j, params)  # type: ignore[arg-type]
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3, min(times) * 1e3
 
 
 def _line(name: str, stop: dict, target: str) -> str:
@@ -41,6 +64,7 @@ def main() -> None:
     """Run the stops and print one line each."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--strategy", default="observer")
+    parser.add_argument("--runs", type=int, default=COMPUTE_RUNS, help="timed stop plans")
     args = parser.parse_args()
     params = load_params()
     traj = Trajectory.through(
@@ -48,6 +72,11 @@ def main() -> None:
         name="y_1mps_x0.2",
     )
     plan = sample(traj, 1e-3, 0.2)
+    ms, least = stop_compute_ms(args.strategy, plan, params, args.runs)
+    print(
+        f"stop plan compute: {ms:.3f} ms (median of {args.runs}, least {least:.3f} ms, "
+        f"{args.strategy})"
+    )
 
     def run(**kw: object) -> dict:
         return simulate_plan(make_strategy(args.strategy), plan, params, **kw).record  # type: ignore[arg-type]

@@ -33,6 +33,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from hdrive_hil.control.strategies import Strategy
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.errors import MoveError
 from hdrive_hil.model.params import HDriveParams
@@ -44,6 +45,7 @@ __all__ = [
     "check_stops_in_travel",
     "drive_stop_distance_m",
     "ramp_to_rest",
+    "retarget_to_stop",
     "splice_stop",
     "stop_decel_mps2",
     "stop_distance_m",
@@ -192,6 +194,24 @@ def splice_stop(plan: Plan, j: int, params: HDriveParams) -> tuple[Plan, float, 
         motion_end_s=end_s,
         name=f"{plan.name} stop",
     )
+    return spliced, a_y, a_x
+
+
+def retarget_to_stop(
+    strategy: Strategy, plan: Plan, j: int, params: HDriveParams
+) -> tuple[Plan, float, float]:
+    """Splice a stop into ``plan`` at sample ``j`` (:func:`splice_stop`) and retarget the
+    prepared ``strategy`` to it: everything a planned stop computes between the cycle it is
+    asked for and its first cycle, so in real time it must take a fraction of a cycle
+    (``bench/bench_stop.py`` times it).
+
+    Returns
+    -------
+    spliced, decel_y, decel_x
+        As :func:`splice_stop`.
+    """
+    spliced, a_y, a_x = splice_stop(plan, j, params)
+    strategy.retarget(spliced, params, plan.dt_s, j)
     return spliced, a_y, a_x
 
 

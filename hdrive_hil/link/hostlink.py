@@ -173,6 +173,7 @@ class HostLink(FrameDispatcher):
         *,
         deadline_s: float | None = None,
         timeout_s: float | None = None,
+        after_send: Callable[[], None] | None = None,
     ) -> Answers:
         """Send one Setpoint payload and collect its three Encoder answers.
 
@@ -186,6 +187,10 @@ class HostLink(FrameDispatcher):
         timeout_s : float, optional
             Collection time after the send (default :attr:`answer_timeout_s`); ignored when
             ``deadline_s`` is given.
+        after_send : callable, optional
+            Called once right after the send, before collecting: work that must not delay
+            the setpoint and whose result is needed only with the answers (the answers
+            queue meanwhile and are read after it, within ``deadline_s`` or not).
 
         Returns
         -------
@@ -207,6 +212,8 @@ class HostLink(FrameDispatcher):
         try:
             t_send = self.send_setpoint(setpoint)
             a.t_send_s = t_send
+            if after_send is not None:
+                after_send()
             transport, dispatch = self.transport, self.dispatch
             if deadline_s is None:
                 deadline_s = t_send + (self.answer_timeout_s if timeout_s is None else timeout_s)

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from hdrive_hil.control.stopping import STOP_HEADROOM, splice_stop
+from hdrive_hil.control.stopping import STOP_HEADROOM, retarget_to_stop
 from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError, TransportError
@@ -263,14 +263,16 @@ def _fitting_rate(max_hz: float) -> str:
 
 
 class _Progress:
-    """Where the cycles are: the next cycle ``j`` (from the start of the hold) and the currents
-    computed for it, so that a stop can go on from there."""
+    """Where the cycles are: the next cycle ``j`` (from the start of the hold), the currents
+    computed for it and, in real time, the cycles' pacer, so that a stop can go on from there
+    on the same deadlines."""
 
-    __slots__ = ("currents", "j")
+    __slots__ = ("currents", "j", "pacer")
 
     def __init__(self) -> None:
         self.j = 0
         self.currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.pacer: Pacer | None = None
 
 
 class _InjectedStopError(Exception):
@@ -368,6 +370,7 @@ def _cycles(
     events = {e.cycle(dt): e for e in reversed(options.inject)}
     if not lockstep:
         pacer.start(clock() + dt)
+        progress.pacer = pacer
     try:
         for j in range(hold + n):
             progress.j = j
@@ -616,12 +619,24 @@ _SILENT_AXIS_WAIT_S = 0.05
 
 
 def _stop_cycle(
-    link: HostLink, setpoint: bytes, options: LoopOptions, short: bool = False
+    link: HostLink,
+    setpoint: bytes,
+    options: LoopOptions,
+    short: bool = False,
+    pacer: Pacer | None = None,
+    after_send: Callable[[], None] | None = None,
 ) -> Answers:
+    """One cycle of a stop: in lockstep as the move's; in real time on ``pacer``'s next
+    deadline (the move's schedule goes on) or, without one, at once."""
     if options.lockstep:
         wait = min(options.lockstep_timeout_s, _SILENT_AXIS_WAIT_S) if short else None
-        return link.cycle(setpoint, timeout_s=wait or options.lockstep_timeout_s)
-    return link.cycle(setpoint, timeout_s=options.answer_window * link.cycle_s)
+        timeout = wait or options.lockstep_timeout_s
+        return link.cycle(setpoint, timeout_s=timeout, after_send=after_send)
+    window = options.answer_window * link.cycle_s
+    if pacer is not None:
+        _, deadline, _ = pacer.wait()
+        return link.cycle(setpoint, deadline_s=deadline + window, after_send=after_send)
+    return link.cycle(setpoint, timeout_s=window, after_send=after_send)
 
 
 def _planned_stop(
@@ -634,13 +649,28 @@ def _planned_stop(
     trace: StopTrace,
 ) -> None:
     """The strategy closed-loop on a stop spliced into its plan at the present cycle (see
-    :mod:`hdrive_hil.control.stopping`), through a :class:`CycleStep` of its own."""
-    dt = link.cycle_s
+    :mod:`hdrive_hil.control.stopping`), through a :class:`CycleStep` of its own, on the
+    move's deadlines.
+
+    The stop's first cycle sends the currents already computed for it (the spliced plan
+    equals the move's up to there) and computes the stop while its answers are on the way:
+    the stop costs the setpoints no delay as long as it computes within the cycle.
+    """
     j = progress.j
     lead = with_lead_in(plan, step.hold)
-    spliced, a_y, a_x = splice_stop(lead, j, params)
     strategy = step.strategy
-    strategy.retarget(spliced, params, dt, j)
+    planned: list[tuple[Plan, float, float]] = []
+
+    def plan_stop() -> None:
+        planned.append(retarget_to_stop(strategy, lead, j, params))
+
+    currents = progress.currents
+    pacer = progress.pacer
+    truth = link.truth
+    answers = _stop_cycle(
+        link, link.make_setpoint(currents), options, pacer=pacer, after_send=plan_stop
+    )
+    spliced, a_y, a_x = planned[0]  # a failed send raised before: nothing to stop with
     n_stop = spliced.n - min(j, lead.n - 1)
     rows = RunRecord(n_stop)
     stop_step = CycleStep(strategy, step.supervisor, rows, spliced.n - n_stop, step.current_step_a)
@@ -657,10 +687,9 @@ def _planned_stop(
             "headroom_a": round(STOP_HEADROOM * params.limits.max_current_a, 4),
         }
     )
-    currents = progress.currents
-    truth = link.truth
     for jj in range(stop_step.hold, spliced.n):
-        answers = _stop_cycle(link, link.make_setpoint(currents), options)
+        if jj > stop_step.hold:
+            answers = _stop_cycle(link, link.make_setpoint(currents), options, pacer=pacer)
         sent = currents
         currents = stop_step.step(
             jj, sent, answers, (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad), link.tracker
