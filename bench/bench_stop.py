@@ -25,7 +25,7 @@ from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.stopping import retarget_to_stop
 from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample, with_lead_in
 from hdrive_hil.loop.inject import parse_inject
-from hdrive_hil.loop.runner import LoopOptions
+from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError
 from hdrive_hil.loop.session import simulate_plan
 from hdrive_hil.model.params import load_params
 
@@ -79,7 +79,10 @@ def main() -> None:
     )
 
     def run(**kw: object) -> dict:
-        return simulate_plan(make_strategy(args.strategy), plan, params, **kw).record  # type: ignore[arg-type]
+        try:
+            return simulate_plan(make_strategy(args.strategy), plan, params, **kw).record  # type: ignore[arg-type]
+        except RunInterruptedError as err:  # the injected stop, as Ctrl-C
+            return err.result.record  # type: ignore[attr-defined, no-any-return]
 
     whole = run()
     print(

@@ -78,7 +78,8 @@ def run(
     """Run a move with a strategy on the drives of a bus.
 
     Enables the drives, runs the move, and stops them (zero current, disabled) on every way
-    out: end of the move, safety stop (exit 3, one line why), Ctrl-C or SIGTERM (exit 130).
+    out: end of the move, safety stop (exit 3, one line why), Ctrl-C, SIGTERM or an injected
+    stop (exit 130).
     On a hardware interface it needs --arm (vcan, loopback and virtual do not).
     """
     require_log_format(log_path)

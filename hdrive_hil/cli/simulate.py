@@ -65,7 +65,8 @@ def simulate(
 
     The same loop, strategy and supervisor as ``run``, over an in-process virtual bus in
     lockstep, so the result record equals ``run --lockstep`` against ``hdrive-hil mock
-    --lockstep`` (timing fields aside).  Exit 3 after a safety stop.
+    --lockstep`` (timing fields aside).  Exit 3 after a safety stop, 130 after ``--inject
+    stop`` (as Ctrl-C).
     """
     require_log_format(log_path)
     with user_errors():

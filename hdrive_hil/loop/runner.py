@@ -91,7 +91,8 @@ HOLD_CYCLES = 200
 
 
 class RunInterruptedError(HdriveError):
-    """The run was interrupted (SIGINT/SIGTERM); the drives were safe-stopped."""
+    """The run was interrupted (SIGINT, SIGTERM or ``--inject stop``); the drives were stopped
+    (the planned stop, then zero current and DISABLE)."""
 
 
 class StartError(HdriveError):
@@ -276,7 +277,8 @@ class _Progress:
 
 
 class _InjectedStopError(Exception):
-    """``--inject stop``: handled as Ctrl-C."""
+    """``--inject stop``: handled exactly as Ctrl-C (the same stop, record and
+    :class:`RunInterruptedError`)."""
 
 
 class _HostSilentError(Exception):
@@ -445,8 +447,9 @@ def run_move(
     StartError
         The drives could not be enabled, or the machine is not at the move's start.
     RunInterruptedError
-        On KeyboardInterrupt (after the safe stop; the partial result is attached as
-        ``err.result``).
+        On a stop request (KeyboardInterrupt, :attr:`LoopOptions.stop`, an injected
+        ``stop``), after the planned stop and the safe stop; the partial result, its
+        ``stop`` entry included, is attached as ``err.result``.
     """
     dt = link.cycle_s
     if not math.isclose(plan.dt_s, dt, rel_tol=1e-9):
@@ -508,11 +511,9 @@ def _run_move(
             reason = f"bus failure: {err}"
             trace = _trace(link, step, params, progress, reason)
             trace.kind = "drives' own reaction"
-        except (KeyboardInterrupt, _InjectedStopError) as err:
-            injected = isinstance(err, _InjectedStopError)
-            reason = f"stop (injected: {err})" if injected else "interrupted"
-            if not injected:
-                interrupted = err
+        except (KeyboardInterrupt, _InjectedStopError) as err:  # one and the same stop
+            reason = "interrupted"
+            interrupted = err
             trace = _stop(link, step, plan, params, options, progress, reason, "planned", moving[0])
         except _HostSilentError as err:
             reason = f"host silent for {err.event.for_s:g} s (injected: {err.event.text})"

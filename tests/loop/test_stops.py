@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import signal
 import tomllib
 import uuid
 from pathlib import Path
@@ -9,9 +11,11 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from firmware_mock.config import MockConfig
 from firmware_mock.emulator import Emulator
+from hdrive_hil.cli import cli
 from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.stopping import (
     check_stops_in_travel,
@@ -20,11 +24,14 @@ from hdrive_hil.control.stopping import (
     stop_decel_mps2,
     stop_distance_m,
 )
-from hdrive_hil.control.strategies import Independent
+from hdrive_hil.control.strategies import Independent, Measurement
 from hdrive_hil.control.trajectory import Trajectory, Waypoint, sample, with_lead_in
 from hdrive_hil.errors import MoveError
+from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.inject import InjectSpecError, parse_inject
-from hdrive_hil.loop.runner import LoopOptions
+from hdrive_hil.loop.interrupt import StopRequest
+from hdrive_hil.loop.machines import open_machine
+from hdrive_hil.loop.runner import HOLD_CYCLES, LoopOptions, RunInterruptedError, run_move
 from hdrive_hil.loop.session import RunSpec, simulate, simulate_plan
 from hdrive_hil.model.dynamics import rest_state
 from hdrive_hil.model.params import load_params, params_from_dict
@@ -143,8 +150,11 @@ def test_a_stop_retargets_the_observer_as_a_whole_plan_would(params, plan) -> No
 
 def test_planned_stop_from_1_mps_with_x_off_centre(params, plan) -> None:
     options = LoopOptions(lockstep=True, inject=parse_inject(f"stop:t={T_FULL_SPEED_S}"))
-    rec = simulate_plan(make_strategy("observer"), plan, params, options=options).record
+    with pytest.raises(RunInterruptedError) as err:  # exactly as Ctrl-C
+        simulate_plan(make_strategy("observer"), plan, params, options=options)
+    rec = err.value.result.record  # type: ignore[attr-defined]
     stop = rec["stop"]
+    assert rec["reason"] == stop["reason"] == "interrupted"
     assert not rec["completed"] and stop["kind"] == "planned" and stop["source"] == "truth"
     assert stop["speed_mps"] == pytest.approx(1.0) and stop["x_m"] == pytest.approx(X_M)
     assert 0.035 < stop["distance_m"] <= 0.050
@@ -156,8 +166,10 @@ def test_ctrl_c_and_an_injected_stop_end_in_zero_current_and_disable(tmp_path) -
     move = tmp_path / "y_1mps.toml"
     move.write_text(MOVE_TOML, encoding="utf-8")
     log = tmp_path / "stop.log"
-    result = simulate(RunSpec(move, "observer", log=log, inject=f"stop:t={T_FULL_SPEED_S}"))
-    assert result.record["stop"]["distance_m"] <= 0.050
+    with pytest.raises(RunInterruptedError):
+        simulate(RunSpec(move, "observer", log=log, inject=f"stop:t={T_FULL_SPEED_S}"))
+    record = json.loads(log.with_suffix(".json").read_text(encoding="utf-8"))  # still written
+    assert record["reason"] == "interrupted" and record["stop"]["distance_m"] <= 0.050
     for values in _last_setpoints(log, 3):
         assert values["Control"] == Control.DISABLE
         assert values["CurrentY1"] == values["CurrentY2"] == values["CurrentX"] == 0.0
@@ -251,3 +263,78 @@ def test_the_watchdog_reaction_in_lockstep_runs_to_its_end(params, option, most_
         assert stop["distance_m"] <= most_m and stop["peak_skew_m"] < 0.005
     else:
         assert stop["distance_m"] > 0.3  # disable only: the pair coasts
+
+
+# -- an injected stop is Ctrl-C -------------------------------------------------------------
+
+#: The line Ctrl-C and SIGTERM print (exit 130).
+INTERRUPTED = "hdrive-hil: interrupted: drives stopped (zero current, disabled)"
+TIMING = ("missed_deadlines", "lateness_us", "compute_us")
+
+
+def _interrupted_record(
+    plan, params, options: LoopOptions, stop_in_cycle: int | None = None
+) -> dict[str, object]:
+    """The record of an in-process lockstep run that a stop request ends (``stop_in_cycle``:
+    a request set while move cycle ``stop_in_cycle`` computes, as a signal arrives)."""
+    strategy = make_strategy("observer")
+    if stop_in_cycle is not None and options.stop is not None:
+        request, update = options.stop, strategy.update
+
+        def update_then_stop(j: int, meas: Measurement) -> tuple[float, float, float]:
+            if j == HOLD_CYCLES + stop_in_cycle:
+                request.set(signal.SIGINT)
+            return update(j, meas)
+
+        strategy.update = update_then_stop  # type: ignore[method-assign]
+    start = (float(plan.pos_m[0, 0]), float(plan.pos_m[2, 0]))
+    with (
+        open_machine("mock", start_m=start) as machine,
+        HostLink.open(machine.interface, machine.channel) as link,
+        pytest.raises(RunInterruptedError) as err,
+    ):
+        run_move(link, strategy, plan, params, options)
+    record = dict(err.value.result.record)  # type: ignore[attr-defined]
+    return {k: v for k, v in record.items() if k not in TIMING}
+
+
+def test_an_injected_stop_is_a_ctrl_c_at_that_cycle(params, plan) -> None:
+    """A SIGINT that arrives while cycle k computes is honoured at the top of cycle k + 1,
+    where ``--inject stop:t=(k + 1) dt`` falls: the two runs are one and the same, record for
+    record (its ``stop`` entry included), both end in RunInterruptedError."""
+    k = round(T_FULL_SPEED_S / 1e-3) - 1
+    by_signal = _interrupted_record(
+        plan, params, LoopOptions(lockstep=True, stop=StopRequest()), stop_in_cycle=k
+    )
+    injected = _interrupted_record(
+        plan, params, LoopOptions(lockstep=True, inject=parse_inject(f"stop:t={T_FULL_SPEED_S}"))
+    )
+    assert injected == by_signal
+    assert injected["reason"] == "interrupted" and injected["stop"]["kind"] == "planned"  # type: ignore[index]
+    assert injected["stop"]["t_s"] == T_FULL_SPEED_S  # type: ignore[index]
+
+
+@pytest.mark.parametrize("command", ["simulate", "run"])
+def test_inject_stop_on_the_command_line_exits_as_ctrl_c(tmp_path: Path, command: str) -> None:
+    """``simulate`` and ``run --lockstep`` (against the in-process mock on a virtual bus)
+    with ``--inject stop``: exit 130, Ctrl-C's one line, and the planned stop's record."""
+    move = tmp_path / "y_1mps.toml"
+    move.write_text(MOVE_TOML, encoding="utf-8")
+    log = tmp_path / f"{command}.log"
+    args = ["--move", str(move), "--log", str(log), "--inject", f"stop:t={T_FULL_SPEED_S}"]
+    if command == "simulate":
+        out = CliRunner().invoke(cli, ["simulate", *args])
+    else:
+        with open_machine("mock", start_m=(0.0, 0.0)) as machine:  # the move's home
+            out = CliRunner().invoke(
+                cli, ["run", "-i", "virtual", "-c", machine.channel, "--lockstep", *args]
+            )
+    assert out.exit_code == 130, out.output
+    assert [ln for ln in out.stderr.splitlines() if ln.startswith("hdrive-hil:")][-1:] == [
+        INTERRUPTED
+    ]
+    assert "Traceback" not in out.output
+    record = json.loads(log.with_suffix(".json").read_text(encoding="utf-8"))
+    stop = record["stop"]
+    assert record["reason"] == stop["reason"] == "interrupted" and stop["kind"] == "planned"
+    assert 0.035 < stop["distance_m"] <= 0.050 and stop["peak_yaw_rad"] <= 50e-6
