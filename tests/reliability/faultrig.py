@@ -81,6 +81,7 @@ class Seen:
     mock_all: list[can.Message] = field(default_factory=list)
     flood_sent: int = 0
     settings: dict[str, Any] | None = None  # the run's settings from the sidecar
+    mock_report: dict[str, Any] = field(default_factory=dict)  # mock --report (empty: none)
 
     @property
     def reason_lines(self) -> list[str]:
@@ -232,10 +233,11 @@ def run_case(
         linger_s = watchdog_ms * 1e-3 + 0.5 if watchdog_ms < 1000.0 else 0.3
     mock_log, host_log = tmp / "mock.asc", tmp / "host.asc"
     mock_err = tmp / "mock.stderr"
+    mock_report = tmp / "mock.report.json"
     mock_cmd = [
         sys.executable, "-m", "firmware_mock", "-i", interface, "-c", channel, "--lockstep",
         "--perturb", "0.1", "--seed", "2", "--watchdog-ms", f"{watchdog_ms:g}",
-        "--log", str(mock_log),
+        "--log", str(mock_log), "--report", str(mock_report),
     ]  # fmt: skip
     if faults:
         mock_cmd += ["--faults", faults]
@@ -297,6 +299,7 @@ def run_case(
         mock_summary=summary[-1] if summary else mock_err.read_text(),
         mock_all=mock_frames,
         flood_sent=flood_sent,
+        mock_report=json.loads(mock_report.read_text()) if mock_report.exists() else {},
     )
 
 

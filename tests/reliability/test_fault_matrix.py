@@ -12,7 +12,10 @@ Every row also asserts what holds for every fault:
   log), byte for byte and in order: nothing received up to the fault is missing;
 * a host that is still alive ended with zero current and DISABLE, its last frames;
 * an exit for a safety stop (3) or an interrupt (130) says why in one ``hdrive-hil:`` line
-  and no traceback.
+  and no traceback;
+* the stop: its kind, distance and peak skew (:func:`stop_figures`: the host record's
+  ``stop`` entry, or the mock's ``--report`` where the host saw nothing), within the row's
+  :class:`StopBound` (printed with ``-s``: the table's last column).
 
 The vcan-only rows (a kernel filter under a cangen flood, vcan taken down) are in
 ``test_fault_matrix_vcan.py``.
@@ -67,6 +70,10 @@ SCHED_SLACK_S = 0.025
 #: test_fault_matrix_vcan.py.
 LOOPBACK_FLOOD_HZ = 1000.0
 DISABLED = (DriveState.SWITCH_ON_DISABLED, FaultCode.NONE)
+#: Move time at which the rig's move (y_x50) runs at its 1 m/s, and the plant time of it (the
+#: start-up cycles and the 0.2 s hold come first): the rows whose stop distance matters.
+FULL_SPEED_S = 0.75
+FULL_SPEED_PLANT_S = FULL_SPEED_S + 0.208
 
 
 @functools.cache
@@ -166,6 +173,17 @@ def interrupted(seen: Seen) -> None:
     assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), DISABLED)
 
 
+def host_went_silent(seen: Seen) -> None:
+    """Exit 3 naming the silence; the drives' watchdog tripped and their abort connection
+    option stopped the machine (COMM_TIMEOUT latched)."""
+    assert seen.rc == 3, seen.stderr
+    assert seen.record["reason"].startswith("host silent for 3 s"), seen.record["reason"]
+    assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
+    assert seen.summary_count("watchdog trips") >= 1
+    latched = (DriveState.FAULT, FaultCode.COMM_TIMEOUT)
+    assert last_states(seen.mock_tx) == dict.fromkeys(("Y1", "Y2", "X"), latched)
+
+
 def mock_crashed(seen: Seen) -> None:
     host_stops_silent(seen)
     alignment = log_alignment(seen.mock_tx, seen.host_rx)
@@ -231,6 +249,59 @@ def flood(seen: Seen) -> None:
 
 
 @dataclass(frozen=True)
+class StopFigures:
+    """How far the gantry ran and how far it skewed in a row's stop, and who measured it."""
+
+    source: str  # "host" (the record's stop entry) or "mock" (its --report, plant truth)
+    kind: str  # the record's stop kind, or the mock's stop reason
+    distance_m: float
+    peak_skew_m: float
+
+    def line(self) -> str:
+        return (f"stop ({self.source}, {self.kind}): distance {self.distance_m * 1e3:.1f} mm, "
+                f"peak skew {self.peak_skew_m * 1e3:.3f} mm")  # fmt: skip
+
+
+def stop_figures(seen: Seen) -> StopFigures | None:
+    """The row's stop: the host record's ``stop`` entry (from the request on, on the
+    emulator's truth) if the host saw the stop, else the last stop the mock measured on its
+    plant (a host that is gone, or that received nothing after the request), else None
+    (nothing stopped a moving machine)."""
+    stop = seen.record.get("stop")
+    if stop is not None and stop["samples"] > 1:
+        return StopFigures("host", stop["kind"], stop["distance_m"], stop["peak_skew_m"])
+    stops = seen.mock_report.get("stops", [])
+    if stops:
+        last = stops[-1]
+        return StopFigures("mock", last["reason"], last["distance_m"], last["peak_skew_m"])
+    return None
+
+
+@dataclass(frozen=True)
+class StopBound:
+    """What a row's stop must be: its kind (the record's, or the mock's reason), and the most
+    the gantry may run and skew (the move is at most 1 m/s: a planned stop ends within 50 mm,
+    the drives' own ramp within 60 mm, docs/reliability.md "Stops")."""
+
+    kind: str
+    most_m: float
+    skew_most_m: float = 0.005
+    #: the machine may have been still (slower than the drives' 2 mm/s) when the drives left
+    #: OPERATION_ENABLED: no stop then (the mock measures only a moving machine's)
+    if_moving: bool = False
+
+
+#: The stops' bounds from 1 m/s (docs/reliability.md, "Stops"): the host's planned stop within
+#: 50 mm with the beam straight (the lockstep bench: 46 mm, 0.03 mm skew); the drives' quick
+#: stop, on their own ramps, and their reaction to a lost host within 60 mm (50 mm, 1.4 mm).
+PLANNED = StopBound("planned", 0.050, skew_most_m=0.001)
+QUICK = StopBound("drive quick stop", 0.060)
+OWN_REACTION = StopBound("drives' own reaction", 0.060)
+#: a host killed in lockstep leaves the plant where its last setpoint did: a crawl at most
+WATCHDOG_IF_MOVING = StopBound("watchdog", 0.060, if_moving=True)
+
+
+@dataclass(frozen=True)
 class FaultCase:
     """One row of the matrix: the fault, how it is made, the outcome asserted."""
 
@@ -242,6 +313,8 @@ class FaultCase:
     trigger: Trigger | None = None
     flood_hz: float = 0.0
     tight_skew: bool = False
+    stop: StopBound | None = None  # None: nothing stops a moving machine (the move completes)
+    host_args: tuple[str, ...] = ()
 
 
 CASES = [
@@ -249,60 +322,83 @@ CASES = [
               "bridged (3 answers predicted), move completes, no watchdog trip", bridges_one),
     FaultCase("burst of 3 lost setpoints (< watchdog)", "drop:burst=3@t=0.3,dir=rx",
               "host: exit 3 at the 2nd missing cycle; drives ride through (no watchdog trip), "
-              "then zero current + DISABLE", host_stops_drives_ride_through),
+              "then zero current + DISABLE", host_stops_drives_ride_through, stop=QUICK),
     FaultCase("total setpoint loss", "drop:p=1,t=0.3,dir=rx",
               "host: exit 3 within 2 cycles; drives: COMM_TIMEOUT latched within watchdog + 1 "
-              "cycle", total_loss, watchdog_ms=WATCHDOG_MS),
+              "cycle", total_loss, watchdog_ms=WATCHDOG_MS, stop=QUICK),
     FaultCase("answers delayed 5 ms (< answer timeout)", "delay:ms=5,t=0.3",
               "no effect in lockstep: record equals the offline run", completes_as_offline),
     FaultCase("answers delayed 1.5 s (> answer timeout)", "delay:ms=1500,t=0.3",
               "late answers count as missing: exit 3 within 2 cycles", host_stops_silent,
-              watchdog_ms=10000.0),
+              watchdog_ms=10000.0, stop=QUICK),
     FaultCase("CRC corruption", "corrupt-crc:p=1,t=0.3",
-              "answers rejected by E2E: exit 3 within 2 cycles", host_stops_silent),
+              "answers rejected by E2E: exit 3 within 2 cycles", host_stops_silent, stop=QUICK),
     FaultCase("repeated counters", "repeat-counter:p=1,t=0.3",
-              "answers rejected (repeated): exit 3 within 2 cycles", host_stops_silent),
+              "answers rejected (repeated): exit 3 within 2 cycles", host_stops_silent, stop=QUICK),
     FaultCase("stale counters", "stale-counter:p=1,t=0.3,by=4",
               "answers echo an old setpoint, match no cycle: exit 3 within 2 cycles",
-              host_stops_silent),
+              host_stops_silent, stop=QUICK),
     FaultCase("wrong DLC", "wrong-dlc:p=1,t=0.3,dlc=6",
-              "answers rejected (DLC): exit 3 within 2 cycles", host_stops_silent),
+              "answers rejected (DLC): exit 3 within 2 cycles", host_stops_silent, stop=QUICK),
     FaultCase(f"foreign-ID flood {LOOPBACK_FLOOD_HZ:g} frames/s", "",
               "ignored (dropped by the dispatcher on loopback): completes, no answer lost",
               flood,
               flood_hz=LOOPBACK_FLOOD_HZ),
     FaultCase("host SIGKILL mid-move", "",
               "drives: COMM_TIMEOUT latched within watchdog + 1 cycle", host_killed,
-              watchdog_ms=WATCHDOG_MS, trigger=Trigger(signal.SIGKILL)),
+              watchdog_ms=WATCHDOG_MS, trigger=Trigger(signal.SIGKILL),
+              stop=WATCHDOG_IF_MOVING),
     FaultCase("host SIGINT mid-move", "",
               "exit 130, one line; zero current + DISABLE last; no watchdog trip", interrupted,
-              trigger=Trigger(signal.SIGINT)),
+              trigger=Trigger(signal.SIGINT), stop=PLANNED),
     FaultCase("host SIGTERM mid-move", "",
               "exit 130, one line; zero current + DISABLE last; no watchdog trip", interrupted,
-              trigger=Trigger(signal.SIGTERM)),
+              trigger=Trigger(signal.SIGTERM), stop=PLANNED),
     FaultCase("mock crash mid-move", "crash:t=0.3",
-              "exit 3 within 2 cycles; raw log holds every frame the mock sent", mock_crashed),
+              "exit 3 within 2 cycles; raw log holds every frame the mock sent", mock_crashed,
+              stop=QUICK),
     FaultCase("encoder jump Y1 +40 mm", "encoder-jump:axis=Y1,um=40000,t=0.3",
               "Y drives latch SKEW (their guard sees the jump), host: exit 3 naming it",
-              encoder_jump),
+              encoder_jump, stop=QUICK),
     FaultCase("drive fault X OVERCURRENT", "drive-fault:axis=X,code=OVERCURRENT,t=0.3",
-              "exit 3 naming X and OVERCURRENT; X stays latched, Y disabled", drive_fault),
+              "exit 3 naming X and OVERCURRENT; X stays latched, Y disabled", drive_fault,
+              stop=QUICK),
+    FaultCase("host stop at 1 m/s (--inject stop:t=0.75)", "",
+              "as SIGINT: exit 130, one line; the planned stop within 50 mm, no watchdog trip",
+              interrupted, host_args=("--inject", f"stop:t={FULL_SPEED_S}"), stop=PLANNED),
+    FaultCase("host silent at 1 m/s (--inject host-silent)", "",
+              "drives: COMM_TIMEOUT, their own ramp within 60 mm; host: exit 3 naming the "
+              "silence", host_went_silent, watchdog_ms=WATCHDOG_MS,
+              host_args=("--inject", f"host-silent:t={FULL_SPEED_S},for=3"), stop=OWN_REACTION),
+    FaultCase("drive fault X at 1 m/s",
+              f"drive-fault:axis=X,code=OVERCURRENT,t={FULL_SPEED_PLANT_S}",
+              "exit 3 naming X; the drives' quick stop within 60 mm", drive_fault, stop=QUICK),
     FaultCase("skew over threshold (limit 5 um)", "",
               "exit 3 on the first cycle whose |Y1 - Y2| exceeds the limit", real_skew,
-              tight_skew=True),
+              tight_skew=True, stop=QUICK),
 ]  # fmt: skip
 
 
 @pytest.mark.timeout(600)  # two processes started per row; on a loaded VM a row takes 20-60 s
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_fault_matrix(case: FaultCase, tmp_path: Path, unique_channel: str) -> None:
-    host_args = ["--params", str(skew_params(tmp_path, 5e-6))] if case.tight_skew else []
+    host_args = [*case.host_args]
+    if case.tight_skew:
+        host_args += ["--params", str(skew_params(tmp_path, 5e-6))]
     seen = run_case(
         tmp_path, "loopback", unique_channel, faults=case.faults, watchdog_ms=case.watchdog_ms,
         host_args=host_args, trigger=case.trigger, flood_hz=case.flood_hz,
     )  # fmt: skip
     assert "Traceback" not in seen.stderr, seen.stderr
     case.check(seen)
+    figures = stop_figures(seen)
+    print(f"{case.name}: {'no stop' if figures is None else figures.line()}")
+    if case.stop is None:
+        assert figures is None, figures
+    elif figures is not None or not case.stop.if_moving:
+        assert figures is not None and figures.kind == case.stop.kind, figures
+        assert figures.distance_m <= case.stop.most_m, figures
+        assert figures.peak_skew_m <= case.stop.skew_most_m, figures
     # the raw log: every frame the host received is there, in order, byte for byte
     ours = [m for m in seen.host_rx if m.arbitration_id in DBC_IDS]
     alignment = log_alignment(seen.mock_tx, ours)

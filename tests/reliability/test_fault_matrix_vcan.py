@@ -30,7 +30,7 @@ from faultrig import (
     sent_before_safe_stop,
     witnessed_missing,
 )
-from test_fault_matrix import close_to_offline
+from test_fault_matrix import close_to_offline, stop_figures
 
 from hdrive_hil.link import HostLink
 from hdrive_hil.transport import open_transport
@@ -106,6 +106,7 @@ def test_cangen_flood_5000_per_s_with_candump_beside(tmp_path: Path) -> None:
     foreign = [m for m in dumped if m.arbitration_id == FOREIGN_IDS[0]]
     print(f"cangen flood: {len(foreign)} foreign frames on {CHANNEL} during the run")
     close_to_offline(seen)
+    assert stop_figures(seen) is None  # nothing stopped the moving machine
     assert len(foreign) > 1000  # the flood was on the bus while the host ran
     assert not [m for m in seen.host_rx if m.arbitration_id not in DBC_IDS]  # filtered
     assert log_alignment(seen.mock_tx, seen.host_rx) is not None
@@ -129,7 +130,11 @@ def test_vcan_down_mid_run(tmp_path: Path) -> None:
                               watchdog_ms=2000.0, linger_s=3.0)  # fmt: skip
     finally:
         subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=False, timeout=10)
-    print(f"host: exit {seen.rc}: {seen.reason_lines}; mock: {seen.mock_summary}")
+    figures = stop_figures(seen)  # the host saw nothing after the fault: the mock's plant
+    print(f"host: exit {seen.rc}: {seen.reason_lines}; mock: {seen.mock_summary}; "
+          f"{'no stop' if figures is None else figures.line()}")  # fmt: skip
+    # the drives' own reaction to the lost bus, on their ramps (a stop from rest, if any)
+    assert figures is None or (figures.kind == "watchdog" and figures.distance_m <= 0.060)
     assert seen.rc == 3, seen.stderr
     assert "Traceback" not in seen.stderr
     assert seen.reason_lines == [f"hdrive-hil: safety stop: {seen.record['reason']}"]
