@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from hdrive_hil.control.stopping import STOP_HEADROOM, splice_stop
+from hdrive_hil.control.stopping import STOP_HEADROOM, retarget_to_stop
 from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.control.trajectory import Plan, with_lead_in
 from hdrive_hil.errors import HdriveError, TransportError
@@ -91,7 +91,8 @@ HOLD_CYCLES = 200
 
 
 class RunInterruptedError(HdriveError):
-    """The run was interrupted (SIGINT/SIGTERM); the drives were safe-stopped."""
+    """The run was interrupted (SIGINT, SIGTERM or ``--inject stop``); the drives were stopped
+    (the planned stop, then zero current and DISABLE)."""
 
 
 class StartError(HdriveError):
@@ -269,18 +270,21 @@ def _fitting_rate(max_hz: float) -> str:
 
 
 class _Progress:
-    """Where the cycles are: the next cycle ``j`` (from the start of the hold) and the currents
-    computed for it, so that a stop can go on from there."""
+    """Where the cycles are: the next cycle ``j`` (from the start of the hold), the currents
+    computed for it and, in real time, the cycles' pacer, so that a stop can go on from there
+    on the same deadlines."""
 
-    __slots__ = ("currents", "j")
+    __slots__ = ("currents", "j", "pacer")
 
     def __init__(self) -> None:
         self.j = 0
         self.currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.pacer: Pacer | None = None
 
 
 class _InjectedStopError(Exception):
-    """``--inject stop``: handled as Ctrl-C."""
+    """``--inject stop``: handled exactly as Ctrl-C (the same stop, record and
+    :class:`RunInterruptedError`)."""
 
 
 class _UntilMetError(Exception):
@@ -379,6 +383,7 @@ def _cycles(
     until = options.until
     if not lockstep:
         pacer.start(clock() + dt)
+        progress.pacer = pacer
     try:
         for j in range(hold + n):
             progress.j = j
@@ -457,8 +462,9 @@ def run_move(
     StartError
         The drives could not be enabled, or the machine is not at the move's start.
     RunInterruptedError
-        On KeyboardInterrupt (after the safe stop; the partial result is attached as
-        ``err.result``).
+        On a stop request (KeyboardInterrupt, :attr:`LoopOptions.stop`, an injected
+        ``stop``), after the planned stop and the safe stop; the partial result, its
+        ``stop`` entry included, is attached as ``err.result``.
     """
     dt = link.cycle_s
     if not math.isclose(plan.dt_s, dt, rel_tol=1e-9):
@@ -529,11 +535,9 @@ def _run_move(
             reason = f"bus failure: {err}"
             trace = _trace(link, step, params, progress, reason)
             trace.kind = "drives' own reaction"
-        except (KeyboardInterrupt, _InjectedStopError) as err:
-            injected = isinstance(err, _InjectedStopError)
-            reason = f"stop (injected: {err})" if injected else "interrupted"
-            if not injected:
-                interrupted = err
+        except (KeyboardInterrupt, _InjectedStopError) as err:  # one and the same stop
+            reason = "interrupted"
+            interrupted = err
             trace = _stop(link, step, plan, params, options, progress, reason, "planned", moving[0])
         except _HostSilentError as err:
             reason = f"host silent for {err.event.for_s:g} s (injected: {err.event.text})"
@@ -642,12 +646,24 @@ _SILENT_AXIS_WAIT_S = 0.05
 
 
 def _stop_cycle(
-    link: HostLink, setpoint: bytes, options: LoopOptions, short: bool = False
+    link: HostLink,
+    setpoint: bytes,
+    options: LoopOptions,
+    short: bool = False,
+    pacer: Pacer | None = None,
+    after_send: Callable[[], None] | None = None,
 ) -> Answers:
+    """One cycle of a stop: in lockstep as the move's; in real time on ``pacer``'s next
+    deadline (the move's schedule goes on) or, without one, at once."""
     if options.lockstep:
         wait = min(options.lockstep_timeout_s, _SILENT_AXIS_WAIT_S) if short else None
-        return link.cycle(setpoint, timeout_s=wait or options.lockstep_timeout_s)
-    return link.cycle(setpoint, timeout_s=options.answer_window * link.cycle_s)
+        timeout = wait or options.lockstep_timeout_s
+        return link.cycle(setpoint, timeout_s=timeout, after_send=after_send)
+    window = options.answer_window * link.cycle_s
+    if pacer is not None:
+        _, deadline, _ = pacer.wait()
+        return link.cycle(setpoint, deadline_s=deadline + window, after_send=after_send)
+    return link.cycle(setpoint, timeout_s=window, after_send=after_send)
 
 
 def _planned_stop(
@@ -660,13 +676,28 @@ def _planned_stop(
     trace: StopTrace,
 ) -> None:
     """The strategy closed-loop on a stop spliced into its plan at the present cycle (see
-    :mod:`hdrive_hil.control.stopping`), through a :class:`CycleStep` of its own."""
-    dt = link.cycle_s
+    :mod:`hdrive_hil.control.stopping`), through a :class:`CycleStep` of its own, on the
+    move's deadlines.
+
+    The stop's first cycle sends the currents already computed for it (the spliced plan
+    equals the move's up to there) and computes the stop while its answers are on the way:
+    the stop costs the setpoints no delay as long as it computes within the cycle.
+    """
     j = progress.j
     lead = with_lead_in(plan, step.hold)
-    spliced, a_y, a_x = splice_stop(lead, j, params)
     strategy = step.strategy
-    strategy.retarget(spliced, params, dt, j)
+    planned: list[tuple[Plan, float, float]] = []
+
+    def plan_stop() -> None:
+        planned.append(retarget_to_stop(strategy, lead, j, params))
+
+    currents = progress.currents
+    pacer = progress.pacer
+    truth = link.truth
+    answers = _stop_cycle(
+        link, link.make_setpoint(currents), options, pacer=pacer, after_send=plan_stop
+    )
+    spliced, a_y, a_x = planned[0]  # a failed send raised before: nothing to stop with
     n_stop = spliced.n - min(j, lead.n - 1)
     rows = RunRecord(n_stop)
     stop_step = CycleStep(strategy, step.supervisor, rows, spliced.n - n_stop, step.current_step_a)
@@ -683,10 +714,9 @@ def _planned_stop(
             "headroom_a": round(STOP_HEADROOM * params.limits.max_current_a, 4),
         }
     )
-    currents = progress.currents
-    truth = link.truth
     for jj in range(stop_step.hold, spliced.n):
-        answers = _stop_cycle(link, link.make_setpoint(currents), options)
+        if jj > stop_step.hold:
+            answers = _stop_cycle(link, link.make_setpoint(currents), options, pacer=pacer)
         sent = currents
         currents = stop_step.step(
             jj, sent, answers, (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad), link.tracker
