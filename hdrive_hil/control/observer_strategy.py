@@ -266,6 +266,7 @@ class ObserverStrategy(Strategy):
         """
         old_ref, old_vdef, old_ff = self.ref_m, self.vdef_mps, self.ff_a
         old_vel = (self.vref_mps, self.vskew_mps)
+        self.retire(old_ref, old_vdef, old_ff, *old_vel)
         super().retarget(plan, params, dt_s, from_index)
         j = max(0, min(from_index, plan.n - 1))
         w0 = max(0, j - self.RETARGET_WINDOW_CYCLES)

@@ -125,11 +125,15 @@ class Strategy(ABC):
         self.ref_m: list[list[float]] = []
         self.vref_mps: list[list[float]] = []
         self.acc_ff_mps2: list[list[float]] = []
+        #: Per-cycle lists a retarget replaced, kept alive until the next :meth:`prepare`:
+        #: freeing a long plan's floats takes milliseconds, too long inside a stop's cycle.
+        self._retired: list[Any] = []
 
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
         """Tune from ``params`` and sample references and feedforward for ``plan``."""
         if not math.isclose(plan.dt_s, dt_s, rel_tol=1e-9):
             raise ControlError(f"strategy: plan sampled at {plan.dt_s} s, loop at {dt_s} s")
+        self._retired.clear()
         self.tuning = self.tune(params, dt_s)
         self.lead_s = self.feedforward_lead_s(params, dt_s)
         self._sample(plan)
@@ -157,7 +161,34 @@ class Strategy(ABC):
             raise ControlError(f"strategy {self.name}: retarget before prepare")
         if not math.isclose(plan.dt_s, dt_s, rel_tol=1e-9):
             raise ControlError(f"strategy: plan sampled at {plan.dt_s} s, loop at {dt_s} s")
-        self._sample(plan)
+        self._sample_from(plan, from_index)
+
+    def retire(self, *lists: Any) -> None:
+        """Keep ``lists`` (replaced per-cycle lists) alive until the next :meth:`prepare`."""
+        self._retired.extend(lists)
+
+    def _sample_from(self, plan: Plan, start: int) -> None:
+        """:meth:`_sample` of ``plan``, which equals the prepared plan before ``start``: only
+        from ``start`` on (the feedforward from its lead earlier), the same lists bit for bit
+        at a cost that does not grow with the plan (a homing search is tens of seconds)."""
+        old_n = len(self.ref_m[0]) if self.ref_m else 0
+        start = max(0, min(int(start), plan.n, old_n - 1))
+        lead = self.lead_s
+        t = plan.t_s
+        s0 = max(0, start - math.ceil(lead / plan.dt_s) - 2)
+        old = (self.ref_m, self.vref_mps, self.acc_ff_mps2)
+        self.retire(*old)
+        self.n = plan.n
+        self.ref_m = [
+            a[:start] + row[start:].tolist() for a, row in zip(old[0], plan.pos_m, strict=True)
+        ]
+        self.vref_mps = [
+            a[:start] + row[start:].tolist() for a, row in zip(old[1], plan.vel_mps, strict=True)
+        ]
+        self.acc_ff_mps2 = [
+            a[:s0] + np.interp(t[s0:] + lead, t, row).tolist()
+            for a, row in zip(old[2], plan.acc_mps2, strict=True)
+        ]
 
     def feedforward_lead_s(self, params: HDriveParams, dt_s: float) -> float:
         """How far ahead the feedforward is sampled: ``ff_lead_s``, or by default the bus path's
