@@ -32,6 +32,7 @@ import dataclasses
 import datetime
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -248,8 +249,14 @@ class _Session:
         """Zero-current cycles (drives not enabled) until every drive has sent a Home frame;
         the encoders' positions into :attr:`pos_m`."""
         link = self.link
-        wait = self.loop.lockstep_timeout_s if self.loop.lockstep else 3.0 * link.cycle_s
+        lockstep = self.loop.lockstep
+        wait = self.loop.lockstep_timeout_s if lockstep else 3.0 * link.cycle_s
+        t_next = time.monotonic()
         for _ in range(_SENSE_CYCLES):
+            if not lockstep:  # one cycle per period: the Home frames come every 100 ms
+                t_next += link.cycle_s
+                if (pause := t_next - time.monotonic()) > 0:
+                    time.sleep(pause)
             answers = link.cycle(link.make_setpoint(ZERO_CURRENTS), timeout_s=wait)
             self.cycles += 1
             if answers.complete:
