@@ -24,7 +24,16 @@ from hdrive_hil.errors import MoveError
 
 FloatArray = npt.NDArray[np.float64]
 
-__all__ = ["Plan", "SCurve", "Segment", "Trajectory", "Waypoint", "sample", "with_lead_in"]
+__all__ = [
+    "Plan",
+    "SCurve",
+    "Segment",
+    "Trajectory",
+    "Waypoint",
+    "axis_plan",
+    "sample",
+    "with_lead_in",
+]
 
 
 @dataclass(frozen=True)
@@ -307,3 +316,67 @@ def sample(traj: Trajectory, dt_s: float, settle_s: float = 0.0) -> Plan:
     for arr in (pos, vel, acc, jerk):
         arr.setflags(write=False)
     return Plan(dt_s, pos, vel, acc, jerk, motion_end_s=traj.motion_end_s, name=traj.name)
+
+
+def axis_plan(
+    start_m: tuple[float, float, float],
+    targets: list[tuple[tuple[float, float, float], float]],
+    accel_mps2: float,
+    jerk_mps3: float,
+    dt_s: float,
+    name: str,
+    dwell_s: float = 0.2,
+) -> Plan:
+    """Rest-to-rest S-curves of each axis through ``targets``, in bus order (Y1, Y2, X).
+
+    Unlike a move (:class:`Trajectory`: X and the gantry on one path), each axis has its own
+    row: segment ``i`` goes from the previous target to ``targets[i] = (end_m, v_max_mps)``,
+    every axis on its own minimum-time S-curve stretched so that all finish together, then
+    rests ``dwell_s``.  What homing's searches and calibration's measurement runs are made of:
+    one axis (or one Y side, squaring) may move while the others stand.
+
+    Parameters
+    ----------
+    start_m : (float, float, float)
+        Where the plan starts (encoder coordinates).
+    targets : list of ((float, float, float), float)
+        Each segment's end and speed limit.
+    accel_mps2, jerk_mps3 : float
+        Limits of every segment.
+    dt_s : float
+        Sample period (the loop's cycle).
+    name : str
+    dwell_s : float
+        Rest after each segment.
+    """
+    parts: list[FloatArray] = []
+    here = tuple(float(v) for v in start_m)
+    motion_end = 0.0
+    elapsed = 0.0
+    for i, (end_m, v_mps) in enumerate(targets):
+        curves = [
+            SCurve.minimum_time(s, e, v_mps, accel_mps2, jerk_mps3)
+            for s, e in zip(here, end_m, strict=True)
+        ]
+        duration = max(c.duration_s for c in curves)
+        curves = [c.stretched(duration) if c.duration_s > 0 else c for c in curves]
+        last = i == len(targets) - 1
+        n = math.ceil((duration + dwell_s) / dt_s - 1e-9) + (1 if last else 0)
+        t = np.arange(n, dtype=np.float64) * dt_s
+        rows = np.zeros((4, 3, n))
+        for k, curve in enumerate(curves):
+            if curve.duration_s == 0.0:
+                rows[0, k] = curve.start_m
+                continue
+            pos, vel, acc, jerk = curve.evaluate(t)
+            rows[0, k], rows[1, k], rows[2, k], rows[3, k] = pos, vel, acc, jerk
+        parts.append(rows)
+        if duration > 0.0:
+            motion_end = elapsed + duration
+        elapsed += n * dt_s
+        here = tuple(float(v) for v in end_m)
+    rows = np.concatenate(parts, axis=2)
+    arrays = [rows[q].copy() for q in range(4)]
+    for arr in arrays:
+        arr.setflags(write=False)
+    return Plan(dt_s, arrays[0], arrays[1], arrays[2], arrays[3], motion_end, name=name)

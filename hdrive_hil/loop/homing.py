@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from hdrive_hil.control.registry import make_strategy
-from hdrive_hil.control.trajectory import Plan, SCurve
+from hdrive_hil.control.trajectory import Plan, axis_plan
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
@@ -203,23 +203,9 @@ def _plan(
 ) -> Plan:
     """Rest-to-rest S-curves of each axis from ``start_m`` to ``end_m`` (encoder coordinates,
     bus order), stretched to finish together, sampled every ``dt_s`` and settled."""
-    a, j = options.accel_mps2, options.jerk_mps3
-    curves = [SCurve.minimum_time(s, e, v_mps, a, j) for s, e in zip(start_m, end_m, strict=True)]
-    duration = max(c.duration_s for c in curves)
-    curves = [c.stretched(duration) if c.duration_s > 0 else c for c in curves]
-    n = math.ceil((duration + _SETTLE_S) / dt_s - 1e-9) + 1
-    t = np.arange(n, dtype=np.float64) * dt_s
-    rows = np.zeros((4, 3, n))
-    for k, curve in enumerate(curves):
-        if curve.duration_s == 0.0:
-            rows[0, k] = curve.start_m
-            continue
-        p, v, acc, jerk = curve.evaluate(t)
-        rows[0, k], rows[1, k], rows[2, k], rows[3, k] = p, v, acc, jerk
-    arrays = [rows[q].copy() for q in range(4)]
-    for arr in arrays:
-        arr.setflags(write=False)
-    return Plan(dt_s, arrays[0], arrays[1], arrays[2], arrays[3], duration, name=name)
+    return axis_plan(
+        start_m, [(end_m, v_mps)], options.accel_mps2, options.jerk_mps3, dt_s, name, _SETTLE_S
+    )
 
 
 class _Session:
