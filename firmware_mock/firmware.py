@@ -296,8 +296,13 @@ class Firmware:
         reports = self.reports
         if self._hand is not None:
             k = self._hand_axis
-            pos = (plant.y1_m, plant.y2_m, plant.x_m)[k]
-            self._hand_current_a[k] = self._hand.equivalent_current_a(t_s, pos, true_vel[k])
+            if any(d.powered for d in self.drives):
+                # nobody's hand is on a machine that drives itself: with another drive
+                # powered (calibrate's back-EMF steps) the translator moves with the machine
+                self._hand_current_a[k] = 0.0
+            else:
+                pos = (plant.y1_m, plant.y2_m, plant.x_m)[k]
+                self._hand_current_a[k] = self._hand.equivalent_current_a(t_s, pos, true_vel[k])
         if self._sampler is not None:
             k = self._hand_axis
             pos = (plant.y1_m, plant.y2_m, plant.x_m)[k]

@@ -142,6 +142,12 @@ class LoopOptions:
         planned stop (the strategy on a stop ramp spliced into its plan), and the run counts
         as completed with ``record["until_met"]`` True (a homing search that saw its switch:
         :mod:`hdrive_hil.loop.homing`).  A plan that ends first gives ``until_met`` False.
+    mode : callable, optional
+        ``mode(k)`` is the ``Setpoint.Mode`` of move cycle ``k`` (negative in the hold;
+        default CURRENT throughout): a back-EMF measurement while the other drives move the
+        machine (:mod:`hdrive_hil.identify.calibrate`).  A planned stop keeps the mode of the
+        cycle it starts in (the measured drive has no power stage: its partners brake); the
+        drives' quick stop and the safe stop go back to CURRENT.
     """
 
     lockstep: bool = False
@@ -157,6 +163,7 @@ class LoopOptions:
     check_round_trip: bool = False
     inject: tuple[Injected, ...] = ()
     until: Callable[[], bool] | None = None
+    mode: Callable[[int], int] | None = None
 
 
 @dataclass
@@ -272,11 +279,13 @@ class _Progress:
     """Where the cycles are: the next cycle ``j`` (from the start of the hold) and the currents
     computed for it, so that a stop can go on from there."""
 
-    __slots__ = ("currents", "j")
+    __slots__ = ("currents", "j", "mode")
 
     def __init__(self) -> None:
         self.j = 0
         self.currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        #: The Setpoint.Mode of the last cycle sent (:attr:`LoopOptions.mode`).
+        self.mode = 0
 
 
 class _InjectedStopError(Exception):
@@ -377,6 +386,8 @@ def _cycles(
     currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
     events = {e.cycle(dt): e for e in reversed(options.inject)}
     until = options.until
+    mode_at = options.mode
+    mode = 0
     if not lockstep:
         pacer.start(clock() + dt)
     try:
@@ -392,12 +403,17 @@ def _cycles(
                 raise _HostSilentError(event)
             if k == 0:
                 lost_at_move[0] = link.stats.missing
+            if mode_at is not None:
+                mode = mode_at(k)
+                progress.mode = mode
             if lockstep:
                 lateness = math.nan
-                answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)
+                answers = link.cycle(link.make_setpoint(currents, mode=mode), timeout_s=timeout)
             else:
                 _, deadline, lateness = pacer.wait()
-                answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
+                answers = link.cycle(
+                    link.make_setpoint(currents, mode=mode), deadline_s=deadline + window
+                )
             t_rx = clock()
             sent = currents
             currents = step.step(
@@ -685,8 +701,9 @@ def _planned_stop(
     )
     currents = progress.currents
     truth = link.truth
+    mode = progress.mode
     for jj in range(stop_step.hold, spliced.n):
-        answers = _stop_cycle(link, link.make_setpoint(currents), options)
+        answers = _stop_cycle(link, link.make_setpoint(currents, mode=mode), options)
         sent = currents
         currents = stop_step.step(
             jj, sent, answers, (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad), link.tracker
