@@ -48,7 +48,7 @@ from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
-__all__ = ["PARAMETERS", "Identification", "RecordedRun", "identify"]
+__all__ = ["PARAMETERS", "Identification", "RecordedRun", "applied_current", "identify"]
 
 FloatArray = NDArray[np.float64]
 
@@ -146,7 +146,7 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
     return np.array(mean), np.array(sd)
 
 
-def _applied_current(cmd: FloatArray, dt: float, bandwidth_hz: float) -> FloatArray:
+def applied_current(cmd: FloatArray, dt: float, bandwidth_hz: float) -> FloatArray:
     """Mean current of each cycle interval ``[T_j, T_j+1]`` (setpoint ``cmd[j]`` through the
     first-order current loop, from rest)."""
     w = 2.0 * math.pi * bandwidth_hz * dt
@@ -175,7 +175,7 @@ def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[Float
         if n < 2 * _EDGE + 10:
             raise ControlError(f"learning: a run of {n} complete cycles is too short to learn from")
     pos = rows.pos_m[:n]
-    ibar = _applied_current(rows.current_a[:n], dt, p.drive.current_bandwidth_hz)
+    ibar = applied_current(rows.current_a[:n], dt, p.drive.current_bandwidth_hz)
     # samples s = 1 .. n-2: centred accelerations and the current over [T_s-1, T_s+1]
     acc = (pos[2:] - 2.0 * pos[1:-1] + pos[:-2]) / dt**2
     vel = (pos[2:] - pos[:-2]) / (2.0 * dt)
