@@ -20,6 +20,7 @@ from hdrive_hil.cli._common import EXIT_CODES_HELP, OneLineErrors, verbosity_opt
 #: command name -> "module:attribute" of its click command.
 COMMANDS: dict[str, str] = {
     "bus-budget": "hdrive_hil.cli.bus_budget:bus_budget",
+    "calibrate": "hdrive_hil.cli.calibrate:calibrate",
     "compare": "hdrive_hil.cli.compare:compare",
     "config": "hdrive_hil.cli.config:config",
     "demo": "hdrive_hil.cli.demo:demo",

@@ -1,0 +1,205 @@
+"""``hdrive-hil calibrate``: measure the machine and write a calibrated parameter file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+from hdrive_hil.cli._common import (
+    EXIT_FAILED,
+    EXIT_SAFETY_STOP,
+    UserError,
+    arm_option,
+    bus_options,
+    config_option,
+    example,
+    require_arm,
+    require_log_format,
+    user_errors,
+)
+from hdrive_hil.cli._outputs import check_output_file
+from hdrive_hil.cli._runs import EXIT_INTERRUPTED
+
+#: The steps' names (kept here so that --help needs no import of the library).
+STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com", "cogging")
+
+
+@click.command(
+    "calibrate",
+    epilog=example(
+        "hdrive-hil calibrate --dry-run",
+        "hdrive-hil mock -i loopback -c bench --lockstep --perturb 0.1 --seed 3 &",
+        "hdrive-hil calibrate -i loopback -c bench --lockstep --out cal.toml --resume cal.json",
+        "hdrive-hil calibrate -i socketcan -c can0 --arm --only friction --params cal.toml "
+        "--out cal2.toml",
+    ),
+)
+@config_option
+@bus_options
+@arm_option
+@click.option(
+    "--params",
+    "params_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The parameter file the calibration starts from (default: the shipped one).",
+)
+@click.option(
+    "--out",
+    "out_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Write the calibrated parameter file (TOML, for every --params) to FILE.",
+)
+@click.option(
+    "--only",
+    type=click.Choice(STEP_NAMES),
+    default=None,
+    help="Run this step alone, on top of the --params file (and a --resume state).",
+)
+@click.option(
+    "--resume",
+    "state_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="State file: read first (finished steps are skipped) and written after every step.",
+)
+@click.option(
+    "--dry-run",
+    is_flag=True,
+    help="Print every step's motion envelope and stop reaction; open no bus, enable nothing.",
+)
+@click.option(
+    "--log",
+    "log_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Raw frame log of the whole calibration (.asc .blf .csv .log ...).",
+)
+@click.option(
+    "--lockstep",
+    is_flag=True,
+    help="No pacing: each cycle waits for its answers (against a lockstep mock).",
+)
+@click.option("--no-rt", "no_rt", is_flag=True, help="Do not ask for SCHED_FIFO and friends.")
+@click.option("--json", "as_json", is_flag=True, help="Print the state (every step) as JSON.")
+def calibrate(
+    interface: str,
+    channel: str | None,
+    fd: bool,
+    bus_settings: dict[str, Any],
+    arm: bool,
+    params_path: Path | None,
+    out_path: Path | None,
+    only: str | None,
+    state_path: Path | None,
+    dry_run: bool,
+    log_path: Path | None,
+    lockstep: bool,
+    no_rt: bool,
+    as_json: bool,
+) -> None:
+    """Calibrate the machine on a bus: home, directions, kemf, masses, friction, joints,
+    com, cogging, in that order.
+
+    Each step measures on the encoders, currents and Bemf frames only and moves the machine
+    through the loop (zero current and DISABLE on every way out: exit 3 after a safety stop,
+    130 on Ctrl-C, 1 when a check fails). --out writes the --params file with the calibrated
+    values and their provenance; the diff against --params is printed. On a hardware
+    interface it needs --arm.
+    """
+    require_log_format(log_path)
+    check_output_file(out_path, "--out")
+    if state_path is not None and (state_path.is_dir() or not state_path.parent.is_dir()):
+        raise UserError(f"--resume {state_path}: not a file in an existing folder")
+    with user_errors():
+        from hdrive_hil.identify.calibrate import dry_run_lines, load_state, select_steps
+        from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
+
+        params = load_params(params_path)
+        steps = select_steps(only)
+        if state_path is not None:
+            load_state(state_path, params_path or DEFAULT_PARAMS_PATH)  # refused before moving
+        if dry_run:
+            for line in dry_run_lines(params, steps):
+                click.echo(line)
+            return
+        require_arm(interface, channel, arm, "enable the drives Y1, Y2, X and calibrate them")
+        state = _run(interface, channel, fd, bus_settings, params_path, only, state_path,
+                     log_path, lockstep, no_rt)  # fmt: skip
+        _report(state, params_path, out_path, as_json)
+
+
+def _run(
+    interface: str,
+    channel: str | None,
+    fd: bool,
+    bus_settings: dict[str, Any],
+    params_path: Path | None,
+    only: str | None,
+    state_path: Path | None,
+    log_path: Path | None,
+    lockstep: bool,
+    no_rt: bool,
+) -> dict[str, Any]:
+    from hdrive_hil.identify.calib_motion import CalibrationError, CalibrationStopError
+    from hdrive_hil.identify.calibrate import calibrate as run_calibration
+    from hdrive_hil.link.hostlink import HostLink
+    from hdrive_hil.loop.homing import HomingError, HomingStopError
+    from hdrive_hil.loop.interrupt import stop_on_signals
+    from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, StartError
+    from hdrive_hil.transport.emulated import is_emulated_bus
+
+    def progress(line: str) -> None:
+        click.echo(f"calibrate: {line}", err=True)
+
+    try:
+        with (
+            stop_on_signals() as stop,
+            HostLink.open(interface, channel, fd=fd, log_path=log_path, **bus_settings) as link,
+        ):
+            loop = LoopOptions(
+                lockstep=lockstep,
+                realtime_setup=not no_rt,
+                stop=stop,
+                check_round_trip=not is_emulated_bus(interface, channel)[0],
+            )
+            return run_calibration(link, params_path, loop, only=only, state_path=state_path,
+                                   progress=progress)  # fmt: skip
+    except (CalibrationStopError, HomingStopError) as err:
+        click.echo(f"hdrive-hil: safety stop: calibrate: {err}", err=True)
+        raise SystemExit(EXIT_SAFETY_STOP) from err
+    except (KeyboardInterrupt, RunInterruptedError) as err:
+        click.echo("hdrive-hil: interrupted: drives stopped (zero current, disabled)", err=True)
+        raise SystemExit(EXIT_INTERRUPTED) from err
+    except (CalibrationError, HomingError, StartError) as err:
+        click.echo(f"hdrive-hil: calibration failed: {err}", err=True)
+        raise SystemExit(EXIT_FAILED) from err
+
+
+def _report(
+    state: dict[str, Any], params_path: Path | None, out_path: Path | None, as_json: bool
+) -> None:
+    from hdrive_hil.identify.calibrate import calibrated_params, diff_lines, write_calibrated
+    from hdrive_hil.model.params import load_params
+
+    before = load_params(params_path)
+    if out_path is not None:
+        after = write_calibrated(out_path, params_path, state)
+    else:
+        after = calibrated_params(params_path, state)
+    if as_json:
+        click.echo(json.dumps(state, indent=2))
+        return
+    lines = diff_lines(before, after)
+    click.echo(f"calibrated: {len(state['steps'])} steps; {len(lines)} values changed"
+               + (f", written to {out_path}" if out_path is not None else ""))  # fmt: skip
+    for line in lines:
+        click.echo(line)
+    for name, entry in state["steps"].items():
+        for key, why in entry.get("not_measured", {}).items():
+            click.echo(f"  {key}: {why.removeprefix('not measured by calibrate: ')} "
+                       f"({name})")  # fmt: skip

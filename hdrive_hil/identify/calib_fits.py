@@ -1,0 +1,335 @@
+"""The fits of a calibration: pure functions on recorded runs (encoders and currents only).
+
+Every fit reads what a real machine gives: the encoder positions and the current setpoints of
+each cycle of a run's record (``rows.pos_m``, ``rows.current_a``); never the emulator's truth.
+The current a motor carried over a cycle is the setpoint through the drives' first-order
+current loop (:func:`~hdrive_hil.control.learning.applied_current`, the learning's rule), the
+velocity and acceleration are centred differences of the encoders over the same window, and a
+zero-phase low-pass keeps the joint modes out where accelerations enter.
+
+With the motor constants known from the back-EMF (an absolute scale no motion gives), the
+force balances identify masses, friction and cogging, not just their ratios (the learning's
+limit, :mod:`hdrive_hil.control.learning`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from hdrive_hil.control.learning import applied_current
+from hdrive_hil.model import equations as eq
+from hdrive_hil.model.params import FrictionParams, HDriveParams, MotorParams
+
+__all__ = [
+    "LOWPASS_HZ",
+    "Kinematics",
+    "LinearFit",
+    "cogging_fit",
+    "com_offset_fit",
+    "friction_fit",
+    "kinematics",
+    "linear_fit",
+    "lowpassed",
+    "mass_fit",
+    "thrust_n",
+]
+
+FloatArray = NDArray[np.float64]
+#: Zero-phase low-pass on both sides of an acceleration regression, Hz (below the joint modes).
+LOWPASS_HZ = 40.0
+#: Samples dropped at each end after the low-pass.
+EDGE = 40
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Samples ``1 .. n-2`` of a run: positions, centred velocities and accelerations, the
+    mean current over the same two cycles, per axis (columns Y1, Y2, X)."""
+
+    pos_m: FloatArray
+    vel_mps: FloatArray
+    acc_mps2: FloatArray
+    current_a: FloatArray
+    dt_s: float
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    """A least-squares fit: estimate, standard deviation (white residual), residual RMS."""
+
+    theta: FloatArray
+    std: FloatArray
+    residual_rms: float
+    samples: int
+
+    def ci95(self, i: int) -> tuple[float, float]:
+        """95 % interval of parameter ``i``."""
+        return (
+            float(self.theta[i] - 1.96 * self.std[i]),
+            float(self.theta[i] + 1.96 * self.std[i]),
+        )
+
+
+def kinematics(rows: Any, dt_s: float, bandwidth_hz: float, start: int = 0) -> Kinematics:
+    """The :class:`Kinematics` of a run record from row ``start`` on (the currents through
+    the current loop from the run's first row)."""
+    n = rows.n
+    pos = np.asarray(rows.pos_m[:n], dtype=float)
+    ibar = applied_current(np.asarray(rows.current_a[:n], dtype=float), dt_s, bandwidth_hz)
+    acc = (pos[2:] - 2.0 * pos[1:-1] + pos[:-2]) / dt_s**2
+    vel = (pos[2:] - pos[:-2]) / (2.0 * dt_s)
+    cur = 0.5 * (ibar[:-2] + ibar[1:-1])
+    s = slice(max(0, start - 1), None)
+    return Kinematics(pos[1:-1][s], vel[s], acc[s], cur[s], dt_s)
+
+
+def lowpassed(x: Any, dt_s: float, hz: float = LOWPASS_HZ) -> FloatArray:
+    """Zero-phase 2nd-order Butterworth low-pass along axis 0, edges dropped."""
+    sos = signal.butter(2, hz, fs=1.0 / dt_s, output="sos")
+    return np.asarray(signal.sosfiltfilt(sos, np.asarray(x, dtype=float), axis=0)[EDGE:-EDGE])
+
+
+def linear_fit(a: Any, b: Any) -> LinearFit:
+    """Ordinary least squares ``a theta = b`` with the covariance of a white residual."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    theta, *_ = np.linalg.lstsq(a, b, rcond=None)
+    r = b - a @ theta
+    dof = max(1, len(b) - a.shape[1])
+    sigma2 = float(r @ r) / dof
+    cov = np.linalg.pinv(a.T @ a) * sigma2
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return LinearFit(theta, std, float(math.sqrt(float(np.mean(r**2)))), len(b))
+
+
+def ripple(pos_m: Any, motor: MotorParams) -> FloatArray:
+    """The model's thrust ripple factor ``1 + r6 cos 6 theta_e`` at the positions."""
+    th = math.pi * np.asarray(pos_m, dtype=float) / motor.pole_pitch_m
+    return np.asarray(1.0 + motor.ripple_6th * np.cos(6.0 * (th + motor.phase_offset_rad)))
+
+
+def thrust_n(current_a: Any, pos_m: Any, motor: MotorParams) -> FloatArray:
+    """Motor thrust without cogging, ``K_f i (1 + r6 cos 6 theta_e)``."""
+    return np.asarray(motor.k_f_n_per_a * np.asarray(current_a) * ripple(pos_m, motor))
+
+
+def cogging_n(pos_m: Any, motor: MotorParams) -> FloatArray:
+    """The model's cogging force ``A sin(2 pi pos / tau + p_c)``."""
+    ang = 2.0 * math.pi * np.asarray(pos_m, dtype=float) / motor.pole_pitch_m
+    return np.asarray(motor.cogging_n * np.sin(ang + motor.cogging_phase_rad))
+
+
+def friction_n(vel_mps: Any, f: FrictionParams) -> FloatArray:
+    """Steady friction of the model's law ``f.model`` (LuGre: its steady state)."""
+    v = np.asarray(vel_mps, dtype=float)
+    sm = (2.0 / math.pi) * np.arctan(f.atan_c_s_per_m * v)
+    if f.model == "coulomb_viscous":
+        return np.asarray(f.viscous_ns_per_m * v + f.coulomb_n * sm)
+    level = f.coulomb_n + (f.static_n - f.coulomb_n) * np.exp(-((v / f.stribeck_v_mps) ** 2))
+    return np.asarray(f.viscous_ns_per_m * v + level * sm)
+
+
+def mass_fit(
+    force_n: Any, acc_mps2: Any, vel_mps: Any, pos_m: Any, pitch_m: float, c_s_per_m: float,
+    dt_s: float,
+) -> LinearFit:  # fmt: skip
+    """``F = m a + b v + F_c (2/pi) atan(C v) + s sin + c cos`` (cogging per position column)
+    after the low-pass: theta = ``(m, b, F_c, s_1, c_1, ...)``."""
+    a = np.asarray(acc_mps2, dtype=float)
+    v = np.asarray(vel_mps, dtype=float)
+    p = np.atleast_2d(np.asarray(pos_m, dtype=float).T).T
+    cols = [a, v, (2.0 / math.pi) * np.arctan(c_s_per_m * v)]
+    for k in range(p.shape[1]):
+        ang = 2.0 * math.pi * p[:, k] / pitch_m
+        cols += [np.sin(ang), np.cos(ang)]
+    reg = np.stack(cols, axis=1)
+    return linear_fit(lowpassed(reg, dt_s), lowpassed(force_n, dt_s))
+
+
+@dataclass(frozen=True)
+class FrictionLaw:
+    """One friction law fitted to the steady forces of constant-velocity sections.
+
+    Attributes
+    ----------
+    model : str
+        ``coulomb_viscous`` or ``stribeck``.
+    coulomb_n, viscous_ns_per_m : float
+        Mean of the two directions.
+    coulomb_pos_n, coulomb_neg_n, viscous_pos_ns_per_m, viscous_neg_ns_per_m : float
+        Each direction's own (the law fitted to that direction's sections).
+    static_n : float
+        Stribeck static level (``coulomb_n`` for coulomb_viscous).
+    stribeck_v_mps : float
+    residual_n : float
+        RMS of the section means' residual.
+    coulomb_ci95_n : (float, float)
+    """
+
+    model: str
+    coulomb_n: float
+    viscous_ns_per_m: float
+    coulomb_pos_n: float
+    coulomb_neg_n: float
+    viscous_pos_ns_per_m: float
+    viscous_neg_ns_per_m: float
+    static_n: float
+    stribeck_v_mps: float
+    residual_n: float
+    coulomb_ci95_n: tuple[float, float]
+
+
+def _law_columns(v: FloatArray, c: float, vs: float | None) -> FloatArray:
+    sm = (2.0 / math.pi) * np.arctan(c * v)
+    cols = [sm, v]
+    if vs is not None:
+        cols.append(sm * np.exp(-((v / vs) ** 2)))
+    return np.stack(cols, axis=1)
+
+
+def friction_fit(
+    speeds_mps: Any, forces_n: Any, c_s_per_m: float, stribeck_grid_mps: Any
+) -> tuple[FrictionLaw, dict[str, float]]:
+    """Fit the steady friction of one axis from section means (signed speed, force).
+
+    Both laws are fitted to each direction on its own (``F = F_c sm + b v [+ (F_s - F_c) sm
+    exp(-(v/v_s)^2)]``, ``sm = (2/pi) atan(C v)``, ``v_s`` the best of a grid); the Stribeck
+    law is the better one when it removes at least half of the Coulomb-viscous residual and
+    its extra static level is positive and over three of its standard deviations.
+
+    Returns
+    -------
+    FrictionLaw, dict
+        The best law, and the residual of each law (N RMS).
+    """
+    v = np.asarray(speeds_mps, dtype=float)
+    f = np.asarray(forces_n, dtype=float)
+    fits: dict[str, list[Any]] = {"coulomb_viscous": [], "stribeck": []}
+    for sel in (v > 0, v < 0):
+        fits["coulomb_viscous"].append(linear_fit(_law_columns(v[sel], c_s_per_m, None), f[sel]))
+        best = None
+        for vs in stribeck_grid_mps:
+            fit = linear_fit(_law_columns(v[sel], c_s_per_m, float(vs)), f[sel])
+            if best is None or fit.residual_rms < best[0].residual_rms:
+                best = (fit, float(vs))
+        fits["stribeck"].append(best)
+    res_cv = float(np.hypot(*(x.residual_rms for x in fits["coulomb_viscous"])) / math.sqrt(2))
+    res_st = float(np.hypot(*(x[0].residual_rms for x in fits["stribeck"])) / math.sqrt(2))
+    extra = [x[0].theta[2] for x in fits["stribeck"]]
+    extra_sd = [x[0].std[2] for x in fits["stribeck"]]
+    stribeck = res_st <= 0.5 * res_cv and all(
+        e > 0 and e > 3.0 * s for e, s in zip(extra, extra_sd, strict=True)
+    )
+    if stribeck:
+        pos, neg = (x[0] for x in fits["stribeck"])
+        vs = float(np.mean([x[1] for x in fits["stribeck"]]))
+    else:
+        pos, neg = fits["coulomb_viscous"]
+        vs = math.nan
+    fc = 0.5 * (pos.theta[0] + neg.theta[0])
+    sd = 0.5 * math.hypot(pos.std[0], neg.std[0])
+    law = FrictionLaw(
+        model="stribeck" if stribeck else "coulomb_viscous",
+        coulomb_n=float(fc),
+        viscous_ns_per_m=float(0.5 * (pos.theta[1] + neg.theta[1])),
+        coulomb_pos_n=float(pos.theta[0]),
+        coulomb_neg_n=float(neg.theta[0]),
+        viscous_pos_ns_per_m=float(pos.theta[1]),
+        viscous_neg_ns_per_m=float(neg.theta[1]),
+        static_n=float(fc + 0.5 * (extra[0] + extra[1])) if stribeck else float(fc),
+        stribeck_v_mps=vs,
+        residual_n=res_st if stribeck else res_cv,
+        coulomb_ci95_n=(float(fc - 1.96 * sd), float(fc + 1.96 * sd)),
+    )
+    return law, {"coulomb_viscous": res_cv, "stribeck": res_st}
+
+
+def cogging_fit(
+    force_n: Any, pos_m: Any, direction: Any, pitch_m: float
+) -> tuple[float, float, LinearFit]:
+    """Cogging amplitude and phase of one motor from slow constant-speed runs.
+
+    At constant speed the motor's thrust balances friction (a constant per direction) and
+    the cogging: ``K_f i = F_dir - A sin(2 pi pos / tau + p_c)``.
+
+    Returns
+    -------
+    (float, float, LinearFit)
+        ``A`` (N), ``p_c`` (rad, in ``(-pi, pi]``) and the fit (theta: F_pos, F_neg, -s, -c).
+    """
+    p = np.asarray(pos_m, dtype=float)
+    d = np.asarray(direction, dtype=float)
+    ang = 2.0 * math.pi * p / pitch_m
+    reg = np.stack([(d > 0).astype(float), (d < 0).astype(float), np.sin(ang), np.cos(ang)], 1)
+    fit = linear_fit(reg, force_n)
+    s, c = -fit.theta[2], -fit.theta[3]
+    return float(math.hypot(s, c)), float(math.atan2(c, s)), fit
+
+
+def _yaw_rows(params: HDriveParams, x_m: FloatArray, qdd: list[FloatArray], e: float) -> Any:
+    mech = list(params.mech_tuple())
+    mech[-1] = e
+    zero = np.zeros_like(x_m)
+    m = eq.mass_matrix(zero, zero, zero, 0.0, zero, x_m, *mech)
+
+    def row(r: int) -> FloatArray:
+        return np.asarray(sum(np.asarray(m[r][c], dtype=float) * qdd[c] for c in range(6)))
+
+    return row(2), row(3)
+
+
+def com_offset_fit(params: HDriveParams, kin: Kinematics) -> tuple[float, LinearFit]:
+    """The X carriage's centre-of-mass offset across the beam from the yaw moment that X
+    accelerations need, measured on the Y motors' currents while the gantry holds.
+
+    Per sample the joint forces the Y carriages pass to the beam are what their motors push
+    less the carriages' own inertia and cogging (the parameters identified so far); their
+    friction, at micrometres of dither while the gantry holds, is no steady law (presliding)
+    and is fitted along as a damper per carriage;
+    the beam's yaw row of the model's mass matrix says which moment ``d (f2 - f1)`` the
+    measured motion needs, and its part proportional to the offset ``e`` (the X carriage's
+    ``m_x a_x e`` and its companions) is fitted after the low-pass, Gauss-Newton on ``e``
+    (the mass matrix holds ``e`` squared too).
+
+    Returns
+    -------
+    (float, LinearFit)
+        ``e`` (m) and the last linearised fit (theta: ``de``, a constant moment, the
+        carriages' friction as a damper each).
+    """
+    d = params.joint_offset_m
+    pos, vel, acc, cur = kin.pos_m, kin.vel_mps, kin.acc_mps2, kin.current_a
+    x = pos[:, 2]
+    phi = (pos[:, 1] - pos[:, 0]) / (2.0 * d)
+    qdd = [acc[:, 0], acc[:, 1], 0.5 * (acc[:, 0] + acc[:, 1]),
+           (acc[:, 1] - acc[:, 0]) / (2.0 * d), np.zeros_like(x), acc[:, 2]]  # fmt: skip
+    f_meas = []
+    for a, axis, m_c in ((0, "y1", params.y1_carriage_kg), (1, "y2", params.y2_carriage_kg)):
+        motor = params.motor(axis)
+        f = thrust_n(cur[:, a], pos[:, a], motor) + cogging_n(pos[:, a], motor)
+        f_meas.append(f - m_c * acc[:, a])
+    k_r = params.joint_y1.k_r_nm_per_rad + params.joint_y2.k_r_nm_per_rad
+    moment = d * (f_meas[1] - f_meas[0]) - k_r * phi
+    e = params.x_carriage_com_offset_m
+    fit = None
+    for _ in range(3):
+        _, r0 = _yaw_rows(params, x, qdd, e)
+        _, r1 = _yaw_rows(params, x, qdd, e + 1e-3)
+        de_col = (r1 - r0) / 1e-3
+        # the Y carriages' friction while they hold: micrometres of dither, where a steady
+        # law does not hold (presliding); taken as a damper per carriage (a spring too
+        # overfits: +12 % against -14 % on the LuGre plant)
+        reg = np.column_stack([de_col, np.ones_like(x), vel[:, 0], vel[:, 1]])
+        target = moment - r0
+        fit = linear_fit(lowpassed(reg, kin.dt_s), lowpassed(target, kin.dt_s))
+        e += float(fit.theta[0])
+        if abs(fit.theta[0]) < 1e-6:
+            break
+    assert fit is not None
+    return e, fit

@@ -1,0 +1,944 @@
+"""The steps of ``hdrive-hil calibrate``, in their order: each a name, a motion envelope, a stop
+reaction, and a run that measures on the encoders, the currents and the Bemf frames only.
+
+Each step's :meth:`Step.run` returns a :class:`StepResult`: the values it identified (with
+their provenance: method, date, interval or residual), the parameters it was meant to give and
+could not (``not_measured``: why, and what it would take), lines for the user and JSON data.
+Every motion goes through :func:`~hdrive_hil.identify.calib_motion.run_plan` (the one loop:
+its supervisor, the planned stop, zero current and DISABLE on every way out), inside the
+parameter file's travel less :data:`~hdrive_hil.identify.calib_motion.MARGIN_M`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hdrive_hil.control.joint_ident import ExcitationConfig
+from hdrive_hil.identify import calib_fits as fits
+from hdrive_hil.identify.calib_motion import (
+    CalibrationError,
+    Coast,
+    OneSided,
+    Scripted,
+    Travel,
+    machine_plan,
+    read_positions,
+    run_plan,
+)
+from hdrive_hil.identify.kemf import KemfError, analyze
+from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.homing import HomingOptions, home_machine
+from hdrive_hil.loop.joint_excitation import JointExcitation
+from hdrive_hil.loop.runner import LoopOptions, RunResult
+from hdrive_hil.model.params import HDriveParams
+from hdrive_hil.protocol.enums import Mode
+
+__all__ = ["STEPS", "Context", "Step", "StepResult", "step_names"]
+
+AXES3 = ("y1", "y2", "x")
+
+
+@dataclass
+class Context:
+    """What a step runs with.
+
+    Attributes
+    ----------
+    link : HostLink
+    params : HDriveParams
+        The working model: the ``--params`` file with every value calibrated so far.
+    loop : LoopOptions
+    travel : Travel
+    date : str
+        ISO date of the calibration (in every provenance).
+    progress : callable
+        Called with a line of progress.
+    """
+
+    link: HostLink
+    params: HDriveParams
+    loop: LoopOptions
+    travel: Travel
+    date: str
+    progress: Callable[[str], None]
+
+    @property
+    def dt_s(self) -> float:
+        """The loop's cycle."""
+        return self.link.cycle_s
+
+    def positions(self) -> tuple[float, float, float]:
+        """Where the machine stands, machine coordinates."""
+        return self.travel.to_machine(read_positions(self.link, self.loop))
+
+    def run(
+        self,
+        name: str,
+        targets: list[tuple[tuple[float, float, float], float]],
+        strategy: Any = "independent",
+        accel_mps2: float = 1.0,
+        mode: Callable[[int], int] | None = None,
+        hold: int | None = None,
+        dwell_s: float = 0.2,
+        jerk_mps3: float = 50.0,
+    ) -> RunResult:
+        """One plan from where the machine stands through machine-coordinate ``targets``."""
+        self.progress(f"  {name}")
+        start = read_positions(self.link, self.loop)
+        plan = machine_plan(
+            self.travel, start, targets, self.dt_s, name, accel_mps2, dwell_s, jerk_mps3
+        )
+        loop = self.loop if hold is None else dataclasses.replace(self.loop, hold_cycles=hold)
+        return run_plan(self.link, strategy, plan, self.params, loop, mode)
+
+    def goto(self, target: tuple[float, float, float], v_mps: float = 0.2) -> None:
+        """Move (squared) to a machine position with the standard loops."""
+        here = self.positions()
+        if max(abs(a - b) for a, b in zip(here, target, strict=True)) < 20e-6:
+            return
+        self.run(f"to ({target[0]:+.3f}, {target[1]:+.3f}, {target[2]:+.3f}) m", [(target, v_mps)])
+
+
+@dataclass
+class StepResult:
+    """What one step found.
+
+    Attributes
+    ----------
+    values : dict
+        ``"section.axis.key"`` (or ``"section.key"``) -> ``[value, source]``.
+    not_measured : dict
+        Key -> why it was not measured and what it would take.
+    summary : list of str
+        Lines for the user.
+    data : dict
+        JSON data (the home record's offsets, fit diagnostics).
+    """
+
+    values: dict[str, list[Any]] = field(default_factory=dict)
+    not_measured: dict[str, str] = field(default_factory=dict)
+    summary: list[str] = field(default_factory=list)
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def put(self, key: str, value: Any, source: str) -> None:
+        """Record an identified value."""
+        self.values[key] = [value, source]
+
+    def to_json(self) -> dict[str, Any]:
+        """The state file's entry."""
+        return dataclasses.asdict(self)
+
+
+class Step:
+    """One calibration step (subclasses set :attr:`name`, :attr:`what`, :attr:`stop`)."""
+
+    name = ""
+    #: One line: what the step measures.
+    what = ""
+    #: The step's stop reaction (what happens on a fault or Ctrl-C in it).
+    stop = ""
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """The positions and speeds the step will use (machine coordinates)."""
+        raise NotImplementedError
+
+    def run(self, ctx: Context) -> StepResult:
+        """Measure (the machine moves)."""
+        raise NotImplementedError
+
+
+def _src(step: str, date: str, method: str) -> str:
+    return f"calibrated by hdrive-hil calibrate ({step}) on {date}: {method}"
+
+
+def _mid_y(travel: Travel) -> float:
+    return 0.5 * (travel.y_m[0] + travel.y_m[1])
+
+
+# -- home -------------------------------------------------------------------------------------
+class Home(Step):
+    """CiA 402 homing method 5 and squaring (:func:`~hdrive_hil.loop.homing.home_machine`)."""
+
+    name = "home"
+    what = "reference every axis (home switch and index mark), square the gantry"
+    stop = (
+        "the loop's planned stop when the switch or mark is seen; a fault: the drives' quick "
+        "stop, then zero current and DISABLE (the searches at 20 mm/s stop within 17 um)"
+    )
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Homing's searches (they start from wherever the machine is)."""
+        h, lim = params.homing, params.limits
+        o = HomingOptions()
+        return [
+            f"Y1/Y2 down to their switches (edges {h.y1_switch_m:+.3f}/{h.y2_switch_m:+.3f} m) "
+            f"at {o.search_speed_mps * 1e3:g} mm/s, at most one Y stroke "
+            f"({lim.y_max_m - lim.y_min_m:g} m); creep to the marks at "
+            f"{o.creep_speed_mps * 1e3:g} mm/s",
+            f"Y2 alone by the skew (at most {o.max_square_m * 1e3:g} mm) at "
+            f"{o.creep_speed_mps * 1e3:g} mm/s",
+            f"X down to its switch ({h.x_switch_m:+.3f} m) the same way, then to machine home "
+            f"(0, 0) at {o.return_speed_mps:g} m/s",
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """Home; the offsets go into the state (every later position is relative to them)."""
+        record = home_machine(
+            ctx.link, ctx.params, HomingOptions(), ctx.loop, lambda s: ctx.progress(f"  {s}")
+        )
+        offsets = [record["axes"][a]["offset_m"] for a in ("Y1", "Y2", "X")]
+        res = StepResult()
+        skew = record["skew_m"]
+        res.summary.append(
+            f"homed in {record['duration_s']} s; skew {skew['before'] * 1e6:+.1f} um, "
+            f"squared {skew['after'] * 1e6:+.1f} um; offsets "
+            + ", ".join(f"{o * 1e3:+.3f} mm" for o in offsets)
+        )
+        res.data = {"offset_m": offsets, "skew_m": skew, "date": record["date"]}
+        return res
+
+
+# -- directions -------------------------------------------------------------------------------
+#: Direction pulse: current, and the duration of each half (push, then brake), per axis.
+PULSE_A = (0.5, 0.5, 0.3)
+PULSE_HALF_S = 0.04
+#: Smallest encoder travel a pulse must give, m.
+PULSE_MIN_M = 0.2e-3
+
+
+class Directions(Step):
+    """Each motor alone: a positive current pulse must move its own encoder positive."""
+
+    name = "directions"
+    what = "encoder directions and signs: a positive current pulse per motor moves it positive"
+    stop = (
+        "open loop, the other drives enabled at zero current; a fault: the drives' quick "
+        "stop, zero current and DISABLE; a wrong sign stops the calibration"
+    )
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """A few millimetres per motor at the middle of the Y travel, X at 0."""
+        return [
+            f"from (y {_mid_y(travel):+.3f}, x 0) m: per motor +{PULSE_A[0]:g} A "
+            f"({PULSE_A[2]:g} A on X) for {PULSE_HALF_S * 1e3:g} ms, then the opposite as "
+            "long: about 2-4 mm and 0.1 m/s at most"
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """Pulse Y1, Y2 and X in turn; refuse a wrong sign."""
+        res = StepResult()
+        y = _mid_y(ctx.travel)
+        half = round(PULSE_HALF_S / ctx.dt_s)
+        moved = {}
+        for a, axis in enumerate(("Y1", "Y2", "X")):
+            ctx.goto((y, y, 0.0))
+            table = np.zeros((4 * half, 3))
+            table[:half, a] = PULSE_A[a]
+            table[half : 2 * half, a] = -PULSE_A[a]
+            here = ctx.positions()
+            result = ctx.run(
+                f"pulse {axis}",
+                [(here, 0.1)],
+                Scripted(table, 0),
+                hold=0,
+                dwell_s=4 * half * ctx.dt_s,
+            )
+            pos = result.rows.pos_m[: result.rows.n, a]
+            d = float(pos[min(len(pos) - 1, 2 * half)] - pos[0])
+            moved[axis] = d
+            if not d > PULSE_MIN_M:
+                raise CalibrationError(
+                    f"directions: a +{PULSE_A[a]:g} A pulse on {axis} moved its encoder "
+                    f"{d * 1e3:+.3f} mm (at least +{PULSE_MIN_M * 1e3:g} mm expected): the "
+                    "encoder count direction or the motor's phase order is inverted; fix the "
+                    "drive's polarity before calibrating"
+                )
+        res.summary.append(
+            "encoder signs: " + ", ".join(f"{k} {v * 1e3:+.2f} mm" for k, v in moved.items())
+        )
+        res.data = {"moved_m": moved}
+        return res
+
+
+# -- kemf -------------------------------------------------------------------------------------
+#: Gantry speed of the one-sided back-EMF runs, m/s.
+KEMF_Y_MPS = 0.1
+#: X speed at the release of the coasting run, m/s, and the acceleration to it.
+KEMF_X_MPS = 0.6
+KEMF_X_ACCEL_MPS2 = 4.0
+
+
+class _BemfSamples:
+    """Bemf frames of one drive collected during a run (a link listener)."""
+
+    def __init__(self, link: HostLink, axis: str) -> None:
+        self.link = link
+        self.message = f"Bemf_{axis}"
+        codec = link.proto.codec(self.message)
+        names = codec.signal_names
+        self.i = tuple(names.index(s) for s in ("SampleIndex", "Position", "LineVoltageAB"))
+        self.rows: list[tuple[float, float, float]] = []
+        link.add_listener(self.message, self)
+
+    def __call__(self, _codec: Any, fields: tuple[Any, ...], _t: float) -> None:
+        self.rows.append(tuple(float(fields[k]) for k in self.i))  # type: ignore[arg-type]
+
+    def close(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stop listening; sample times (from the unwrapped sample index), position, u_ab."""
+        self.link.remove_listener(self.message, self)
+        s = np.asarray(self.rows, dtype=float).reshape(-1, 3)
+        idx = np.unwrap(s[:, 0] * (2 * math.pi / 256)) * (256 / (2 * math.pi))
+        return (idx - (idx[0] if len(idx) else 0.0)) * self.link.cycle_s, s[:, 1], s[:, 2]
+
+
+def _mode_from_move(mode: int) -> Callable[[int], int]:
+    """``Setpoint.Mode`` per move cycle: ``mode`` from cycle 0 on, CURRENT in the hold."""
+
+    def at(k: int) -> int:
+        return mode if k >= 0 else int(Mode.CURRENT)
+
+    return at
+
+
+def _kemf_source(step_date: str, r: Any, how: str) -> str:
+    lo, hi = r.k_phase_ci95_n_per_a
+    return _src(
+        "kemf",
+        step_date,
+        f"back-EMF flux fit ({how}, {r.samples} samples, pitch fitted "
+        f"{r.pole_pitch_m * 1e3:.4f} mm), 95 % CI [{lo:.4f}, {hi:.4f}] N/A; K_f = 1.5 K_phase",
+    )
+
+
+class Kemf(Step):
+    """Each motor's induced-voltage constant from its Bemf frames while the machine moves it.
+
+    Y1 in back-EMF mode while Y2 alone drives the gantry up, then Y2 while Y1 drives it back;
+    X by coasting: driven to speed, switched to back-EMF mode, measured while friction slows
+    it.  The force constants follow by the documented convention ``K_f = 1.5 K_phase``; the
+    check against the acceleration per ampere: the Y total mass each one-sided run implies
+    from its driving motor's constant must agree (a wrong constant shows as the ratio).
+    """
+
+    name = "kemf"
+    what = "K_phase of Y1, Y2 (back-EMF while the partner drives) and X (coasting)"
+    stop = (
+        "with a Y side in back-EMF mode only its partner can brake: the one-sided loop's "
+        f"planned stop from {KEMF_Y_MPS:g} m/s (one motor decelerates the gantry at 1 m/s^2 "
+        "within 5 mm); X coasting has no power stage: friction stops it within about 0.12 m "
+        "(0.25 m at half the friction), the gantry's loops hold Y; a fault: the drives' quick "
+        "stop (all in current mode again), zero current and DISABLE"
+    )
+
+    def _y_range(self, travel: Travel) -> tuple[float, float]:
+        return travel.y_m[0] + 0.02, travel.y_m[1] - 0.02
+
+    def _x_plan(self, travel: Travel) -> tuple[float, float]:
+        return travel.x_m[0] + 0.02, travel.x_m[1] - 0.02
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """The two one-sided runs and the coast."""
+        lo, hi = self._y_range(travel)
+        x0, x1 = self._x_plan(travel)
+        return [
+            f"gantry y {lo:+.3f} -> {hi:+.3f} m at {KEMF_Y_MPS:g} m/s, Y1 in back-EMF mode "
+            "(Y2 drives alone, X held at 0); then back with Y2 in back-EMF mode",
+            f"X from {x0:+.3f} m accelerated at {KEMF_X_ACCEL_MPS2:g} m/s^2 to "
+            f"{KEMF_X_MPS:g} m/s, then coasting in back-EMF mode (about 0.12 m; the plan "
+            f"never passes {x1:+.3f} m), gantry held",
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """The three recordings and their fits."""
+        res = StepResult()
+        lo, hi = self._y_range(ctx.travel)
+        p = ctx.params
+        masses = {}
+        for axis, driver, (a, b) in (("Y1", 1, (lo, hi)), ("Y2", 0, (hi, lo))):
+            ctx.goto((a, a, 0.0))
+            bemf = int(Mode.BEMF_Y1 if axis == "Y1" else Mode.BEMF_Y2)
+            samples = _BemfSamples(ctx.link, axis)
+            try:
+                run = ctx.run(
+                    f"{axis} in back-EMF mode, {AXES3[driver].upper()} drives",
+                    [((b, b, 0.0), KEMF_Y_MPS)],
+                    OneSided(driver),
+                    mode=_mode_from_move(bemf),
+                )
+            finally:
+                t, x, u = samples.close()
+            r = self._fit(t, x, u, axis)
+            res.put(f"motor.{axis.lower()}.k_phase_n_per_a", r.k_phase_n_per_a,
+                    _kemf_source(ctx.date, r, f"{axis} moved by its partner at "
+                                 f"{KEMF_Y_MPS:g} m/s"))  # fmt: skip
+            res.data[axis] = r.to_dict()
+            res.summary.append(
+                f"{axis}: K_phase {r.k_phase_n_per_a:.4f} N/A (95 % "
+                f"[{r.k_phase_ci95_n_per_a[0]:.4f}, {r.k_phase_ci95_n_per_a[1]:.4f}]), "
+                f"K_f {r.k_force_n_per_a:.3f} N/A, peak skew "
+                f"{run.record['peak_skew_m'] * 1e3:.1f} mm"
+            )
+            masses[AXES3[driver]] = (run, 1.5 * r.k_phase_n_per_a)
+        # the check: each one-sided run's driving force over the gantry's acceleration
+        implied = {}
+        for drv, (run, k_f) in masses.items():
+            motor = dataclasses.replace(p.motor(drv), k_phase_n_per_a=k_f / 1.5)
+            kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+            d = AXES3.index(drv)
+            force = fits.thrust_n(kin.current_a[:, d], kin.pos_m[:, d], motor)
+            acc = kin.acc_mps2[:, :2].mean(axis=1)
+            vel = kin.vel_mps[:, :2].mean(axis=1)
+            f = fits.mass_fit(force, acc, vel, kin.pos_m[:, :2], motor.pole_pitch_m,
+                              p.friction_y1.atan_c_s_per_m, ctx.dt_s)  # fmt: skip
+            implied[drv] = float(f.theta[0])
+        ratio = implied["y2"] / implied["y1"]
+        res.data["check"] = {"y_total_kg_from_y1": implied["y1"],
+                             "y_total_kg_from_y2": implied["y2"]}  # fmt: skip
+        res.summary.append(
+            f"check, acceleration per ampere: the Y total is {implied['y1']:.2f} kg driven by "
+            f"Y1, {implied['y2']:.2f} kg by Y2 (ratio {ratio:.4f}; the one-sided runs' "
+            "accelerations are short, so this checks the constants to about 1 %)"
+        )
+        # X by coasting
+        x0, x1 = self._x_plan(ctx.travel)
+        y = _mid_y(ctx.travel)
+        ctx.goto((y, y, x0))
+        hold = max(0, ctx.loop.hold_cycles)
+        ramp_s = KEMF_X_MPS / KEMF_X_ACCEL_MPS2 + KEMF_X_ACCEL_MPS2 / 50.0
+        release = round(ramp_s / ctx.dt_s)
+        samples = _BemfSamples(ctx.link, "X")
+        try:
+            run = ctx.run(
+                f"X coasting in back-EMF mode from {KEMF_X_MPS:g} m/s",
+                [((y, y, x1), KEMF_X_MPS)],
+                Coast(hold + release - 1),
+                accel_mps2=KEMF_X_ACCEL_MPS2,
+                mode=lambda k: int(Mode.BEMF_X) if k >= release else int(Mode.CURRENT),
+            )
+        finally:
+            t, x, u = samples.close()
+        v = np.gradient(x, t) if len(t) > 2 else np.zeros_like(t)
+        moving = np.abs(v) > 0.02
+        if moving.any():
+            last = int(np.nonzero(moving)[0][-1]) + 1
+            t, x, u = t[:last], x[:last], u[:last]
+        r = self._fit(t, x, u, "X")
+        res.put("motor.x.k_phase_n_per_a", r.k_phase_n_per_a,
+                _kemf_source(ctx.date, r, f"X coasting from {KEMF_X_MPS:g} m/s"))  # fmt: skip
+        res.data["X"] = r.to_dict()
+        coast = float(x[-1] - x[0]) if len(x) else 0.0
+        res.summary.append(
+            f"X: K_phase {r.k_phase_n_per_a:.4f} N/A (95 % [{r.k_phase_ci95_n_per_a[0]:.4f}, "
+            f"{r.k_phase_ci95_n_per_a[1]:.4f}]), K_f {r.k_force_n_per_a:.3f} N/A, coasted "
+            f"{coast * 1e3:.0f} mm"
+        )
+        del run
+        return res
+
+    @staticmethod
+    def _fit(t: Any, x: Any, u: Any, axis: str) -> Any:
+        try:
+            return analyze(t, x, u)
+        except KemfError as err:
+            raise CalibrationError(f"kemf: {axis}: {err}") from err
+
+
+# -- masses -----------------------------------------------------------------------------------
+MASS_Y_MPS, MASS_Y_ACCEL = 0.5, 4.0
+MASS_X_MPS, MASS_X_ACCEL = 0.8, 8.0
+
+
+class Masses(Step):
+    """The Y total and the X carriage from the force balance of vigorous moves.
+
+    The motor constants (from ``kemf``) fix the scale, so ``K_f i = m a + friction +
+    cogging`` gives the masses themselves.  The Y total cannot be split into the carriages and
+    the beam by Y motion alone: the Y carriages keep the ``--params`` file's values and the
+    beam takes the rest.
+    """
+
+    name = "masses"
+    what = "Y total mass (gantry moves) and X carriage mass (X moves), force balance"
+    stop = (
+        "the loop's planned stop on both Y motors (or X); a fault: the drives' quick stop "
+        f"(12 m/s^2 from at most {MASS_Y_MPS:g} m/s: 10 mm), zero current and DISABLE"
+    )
+
+    def _y(self, travel: Travel) -> tuple[float, float]:
+        return travel.y_m[0] + 0.05, travel.y_m[1] - 0.05
+
+    def _x(self, travel: Travel) -> tuple[float, float]:
+        return travel.x_m[0] + 0.05, travel.x_m[1] - 0.05
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Two gantry round trips, two X round trips."""
+        a, b = self._y(travel)
+        c, d = self._x(travel)
+        return [
+            f"gantry y {a:+.3f} <-> {b:+.3f} m twice at {MASS_Y_MPS:g} m/s, "
+            f"{MASS_Y_ACCEL:g} m/s^2, X at 0",
+            f"X {c:+.3f} <-> {d:+.3f} m twice at {MASS_X_MPS:g} m/s, {MASS_X_ACCEL:g} m/s^2, "
+            f"gantry at y {_mid_y(travel):+.3f} m",
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """The two force balances."""
+        res = StepResult()
+        p = ctx.params
+        a, b = self._y(ctx.travel)
+        ctx.goto((a, a, 0.0))
+        run = ctx.run("gantry round trips", [((b, b, 0.0), MASS_Y_MPS), ((a, a, 0.0), MASS_Y_MPS)]
+                      * 2, accel_mps2=MASS_Y_ACCEL)  # fmt: skip
+        kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+        force = fits.thrust_n(kin.current_a[:, 0], kin.pos_m[:, 0], p.motor_y1) + fits.thrust_n(
+            kin.current_a[:, 1], kin.pos_m[:, 1], p.motor_y2
+        )
+        fy = fits.mass_fit(force, kin.acc_mps2[:, :2].mean(axis=1),
+                           kin.vel_mps[:, :2].mean(axis=1), kin.pos_m[:, :2],
+                           p.motor_y1.pole_pitch_m, p.friction_y1.atan_c_s_per_m,
+                           ctx.dt_s)  # fmt: skip
+        c, d = self._x(ctx.travel)
+        y = _mid_y(ctx.travel)
+        ctx.goto((y, y, c))
+        run = ctx.run("X round trips", [((y, y, d), MASS_X_MPS), ((y, y, c), MASS_X_MPS)] * 2,
+                      accel_mps2=MASS_X_ACCEL)  # fmt: skip
+        kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+        fx = fits.mass_fit(fits.thrust_n(kin.current_a[:, 2], kin.pos_m[:, 2], p.motor_x),
+                           kin.acc_mps2[:, 2], kin.vel_mps[:, 2], kin.pos_m[:, 2],
+                           p.motor_x.pole_pitch_m, p.friction_x.atan_c_s_per_m,
+                           ctx.dt_s)  # fmt: skip
+        m_y, m_x = float(fy.theta[0]), float(fx.theta[0])
+        beam = m_y - m_x - p.y1_carriage_kg - p.y2_carriage_kg
+        if not (m_x > 0 and beam > 0):
+            raise CalibrationError(
+                f"masses: the fit gives a Y total of {m_y:.2f} kg and an X carriage of "
+                f"{m_x:.2f} kg, which leaves no beam: check the motor constants (kemf)"
+            )
+        ky = f"K_f from {'kemf' if 'calibrated' in p.source else 'the --params file'}"
+        lo, hi = fx.ci95(0)
+        res.put("masses.x_carriage_kg", m_x, _src(
+            "masses", ctx.date, f"X force balance over 2 round trips ({ky}), 95 % CI "
+            f"[{lo:.3f}, {hi:.3f}] kg, residual {fx.residual_rms:.3g} N RMS"))  # fmt: skip
+        lo, hi = fy.ci95(0)
+        res.put("masses.beam_kg", beam, _src(
+            "masses", ctx.date, f"Y total {m_y:.3f} kg (95 % CI [{lo:.3f}, {hi:.3f}], residual "
+            f"{fy.residual_rms:.3g} N RMS, gantry force balance) less the X carriage and the "
+            "Y carriages of the --params file"))  # fmt: skip
+        why = (
+            "not measured by calibrate: Y motion moves the carriages and the beam together, so "
+            "only the Y total is seen (the beam took the rest); the split would take weighing "
+            "a carriage, or a yaw-inertia test with the X carriage at several positions"
+        )
+        for key in ("masses.y1_carriage_kg", "masses.y2_carriage_kg", "inertias.beam_kgm2"):
+            res.not_measured[key] = why
+        res.not_measured["inertias.x_carriage_kgm2"] = (
+            "not measured by calibrate: the X carriage's own rotation is that of the beam; it "
+            "would take a yaw excitation with the carriage at both ends of the beam"
+        )
+        res.data = {"y_total_kg": m_y, "y_total_ci95_kg": [lo, hi], "x_carriage_kg": m_x}
+        res.summary.append(
+            f"Y total {m_y:.3f} kg (95 % [{lo:.3f}, {hi:.3f}]), X carriage {m_x:.3f} kg, "
+            f"beam {beam:.3f} kg (the Y carriages kept at {p.y1_carriage_kg:g}/"
+            f"{p.y2_carriage_kg:g} kg)"
+        )
+        return res
+
+
+# -- friction ---------------------------------------------------------------------------------
+FRICTION_SPEEDS_MPS = (0.003, 0.008, 0.025, 0.08, 0.25)
+#: Settling after the acceleration of a constant-speed section, s.
+_SETTLE_S = 0.15
+STRIBECK_GRID_MPS = (0.002, 0.003, 0.005, 0.007, 0.01, 0.015)
+
+
+def _sections(
+    run: RunResult, axes: tuple[int, ...], plan_speed: float, dt_s: float
+) -> list[tuple[int, int, float]]:
+    """Constant-velocity windows of a run: (start row, end row, signed reference speed)."""
+    ref = run.rows.ref_m[: run.rows.n]
+    vref = np.gradient(ref[:, axes[0]], dt_s)
+    flat = np.abs(np.abs(vref) - plan_speed) < 1e-3 * max(plan_speed, 1e-3)
+    out = []
+    k, n = 0, len(flat)
+    settle = round(_SETTLE_S / dt_s)
+    while k < n:
+        if flat[k]:
+            e = k
+            while e < n and flat[e]:
+                e += 1
+            if e - k > settle + 20:
+                out.append((k + settle, e, float(np.sign(vref[k]) * plan_speed)))
+            k = e
+        else:
+            k += 1
+    return out
+
+
+class Friction(Step):
+    """Constant-velocity runs both ways at several speeds per axis: Coulomb and viscous per
+    direction, and which law fits best (the cogging regressed out with its sine and cosine)."""
+
+    name = "friction"
+    what = "Coulomb and viscous friction per axis and direction, and the best law"
+    stop = (
+        "the loop's planned stop; a fault: the drives' quick stop (from at most 0.25 m/s: "
+        "3 mm), zero current and DISABLE"
+    )
+
+    def _len(self, v: float, pitch: float) -> float:
+        return max(pitch * 1.1, v * 0.6) + v * _SETTLE_S
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Per speed a stroke up and back, gantry then X."""
+        pitch = params.motor_y1.pole_pitch_m
+        strokes = ", ".join(
+            f"{v * 1e3:g} mm/s over {self._len(v, pitch) * 1e3:.0f} mm" for v in FRICTION_SPEEDS_MPS
+        )
+        return [
+            f"gantry from y {travel.y_m[0] + 0.02:+.3f} m up and back per speed ({strokes}), "
+            "X at 0",
+            f"X from {travel.x_m[0] + 0.02:+.3f} m the same, gantry at y {_mid_y(travel):+.3f} m",
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """Section means per motor, cogging regressed out, the laws fitted."""
+        res = StepResult()
+        p = ctx.params
+        pitch = p.motor_y1.pole_pitch_m
+        per_axis: dict[str, list[tuple[float, Any, Any]]] = {a: [] for a in AXES3}
+        y0 = ctx.travel.y_m[0] + 0.02
+        x0 = ctx.travel.x_m[0] + 0.02
+        ym = _mid_y(ctx.travel)
+        for group, axes in (("gantry", (0, 1)), ("X", (2,))):
+            for v in FRICTION_SPEEDS_MPS:
+                length = self._len(v, pitch)
+                start = (y0, y0, 0.0) if axes == (0, 1) else (ym, ym, x0)
+                end = (y0 + length, y0 + length, 0.0) if axes == (0, 1) else (ym, ym, x0 + length)
+                ctx.goto(start)
+                run = ctx.run(f"{group} at {v * 1e3:g} mm/s up and back",
+                              [(end, v), (start, v)], accel_mps2=0.5)  # fmt: skip
+                kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+                for s0, s1, sv in _sections(run, axes, v, ctx.dt_s):
+                    sl = slice(max(0, s0 - 1), max(0, s1 - 1))
+                    for a in axes:
+                        motor = p.motor(AXES3[a])
+                        f = fits.thrust_n(kin.current_a[sl, a], kin.pos_m[sl, a], motor)
+                        per_axis[AXES3[a]].append((sv, f, kin.pos_m[sl, a]))
+        laws = {}
+        for axis, secs in per_axis.items():
+            motor = p.motor(axis)
+            # one regression per axis: a level per section and the cogging's sine and cosine
+            n_sec = len(secs)
+            rows, target = [], []
+            for i, (_sv, f, pos) in enumerate(secs):
+                ang = 2.0 * math.pi * pos / motor.pole_pitch_m
+                cols = np.zeros((len(f), n_sec + 2))
+                cols[:, i] = 1.0
+                cols[:, n_sec] = np.sin(ang)
+                cols[:, n_sec + 1] = np.cos(ang)
+                rows.append(cols)
+                target.append(f)
+            fit = fits.linear_fit(np.vstack(rows), np.concatenate(target))
+            speeds = [sv for sv, _, _ in secs]
+            law, resid = fits.friction_fit(speeds, fit.theta[:n_sec],
+                                           p.friction(axis).atan_c_s_per_m,
+                                           STRIBECK_GRID_MPS)  # fmt: skip
+            laws[axis] = law
+            how = (
+                f"{n_sec} constant-velocity sections at {len(FRICTION_SPEEDS_MPS)} speeds both "
+                f"ways; + direction {law.coulomb_pos_n:.3f} N + {law.viscous_pos_ns_per_m:.2f} "
+                f"N s/m, - direction {law.coulomb_neg_n:.3f} N + "
+                f"{law.viscous_neg_ns_per_m:.2f} N s/m (the mean is written); law residuals "
+                f"coulomb_viscous {resid['coulomb_viscous']:.3g} N, stribeck "
+                f"{resid['stribeck']:.3g} N RMS"
+            )
+            lo, hi = law.coulomb_ci95_n
+            res.put(
+                f"friction.{axis}.coulomb_n",
+                law.coulomb_n,
+                _src("friction", ctx.date, f"{how}; 95 % CI [{lo:.3f}, {hi:.3f}] N"),
+            )
+            res.put(
+                f"friction.{axis}.viscous_ns_per_m",
+                law.viscous_ns_per_m,
+                _src("friction", ctx.date, how),
+            )
+            res.put(f"friction.{axis}.model", law.model, _src(
+                "friction", ctx.date, f"best steady-state law ({how}); LuGre has the "
+                "Stribeck steady state: telling them apart is not measured (it needs presliding "
+                "tests: the force at micrometre reversals)"))  # fmt: skip
+            if law.model == "stribeck":
+                res.put(f"friction.{axis}.static_n", law.static_n, _src("friction", ctx.date, how))
+                res.put(f"friction.{axis}.stribeck_v_mps", law.stribeck_v_mps,
+                        _src("friction", ctx.date, f"best of a grid, {how}"))  # fmt: skip
+            for key in ("lugre_sigma0_n_per_m", "lugre_sigma1_ns_per_m"):
+                res.not_measured[f"friction.{axis}.{key}"] = (
+                    "not measured by calibrate: the bristles act below micrometres of travel; "
+                    "it would take presliding tests (force against displacement at reversals)"
+                )
+            res.not_measured[f"friction.{axis}.atan_c_s_per_m"] = (
+                "not measured by calibrate: the smoothing of the Coulomb step below 1 mm/s; "
+                "it would take runs slower than the encoders' velocity resolution allows"
+            )
+            res.summary.append(
+                f"{axis}: {law.model}, Coulomb {law.coulomb_n:.3f} N (+ {law.coulomb_pos_n:.3f},"
+                f" - {law.coulomb_neg_n:.3f}), viscous {law.viscous_ns_per_m:.2f} N s/m"
+                + (
+                    f", static {law.static_n:.3f} N at {law.stribeck_v_mps * 1e3:g} mm/s"
+                    if law.model == "stribeck"
+                    else ""
+                )
+            )
+            res.data[axis] = dataclasses.asdict(law)
+        return res
+
+
+# -- joints -----------------------------------------------------------------------------------
+JOINT_X_M = (-0.2, 0.0, 0.2)
+
+
+class Joints(Step):
+    """The Y joints' stiffnesses from excitation dwells at several X positions
+    (:class:`~hdrive_hil.loop.joint_excitation.JointExcitation`, the learning's dwell)."""
+
+    name = "joints"
+    what = "Y joint stiffness per joint from the joint modes at several X positions"
+    stop = (
+        "at rest under the standard loops with 0.2 A of noise on Y1/Y2; the supervisor stops "
+        "an oscillation; a fault: the drives' quick stop, zero current and DISABLE"
+    )
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Three dwells."""
+        c = ExcitationConfig()
+        return [
+            f"dwells of {c.cycles * 1e-3:g} s with {c.rms_a:g} A RMS noise on Y1/Y2 "
+            f"({c.band_hz[0]:g}-{c.band_hz[1]:g} Hz) at gantry y {_mid_y(travel):+.3f} m, "
+            "X at " + ", ".join(f"{x:+.2f}" for x in JOINT_X_M) + " m (moves between at "
+            "0.2 m/s)"
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """One dwell and fit per X; the factors' geometric mean, their spread as interval."""
+        res = StepResult()
+        y = _mid_y(ctx.travel)
+        factors = []
+        per_x: list[dict[str, Any]] = []
+        for x in JOINT_X_M:
+            ctx.goto((y, y, x))
+            ctx.progress(f"  excitation dwell at X {x:+.2f} m")
+            here = read_positions(ctx.link, ctx.loop)
+            plan = machine_plan(ctx.travel, here, [(ctx.travel.to_machine(here), 0.1)],
+                                ctx.dt_s, f"dwell at X {x:+.2f}", dwell_s=0.0)  # fmt: skip
+            exc = JointExcitation(plan, ExcitationConfig(seed=len(per_x)))
+            run = exc.run(ctx.link, _strategy("independent"), ctx.params, ctx.loop)
+            if not run.completed:
+                raise CalibrationError(f"joints: the dwell at X {x:+.2f} m stopped: "
+                                       f"{run.record['reason']}")  # fmt: skip
+            fit = exc.fit(ctx.params, ctx.dt_s)
+            per_x.append({"x_m": x, "factors": list(fit.factors), "residual": fit.residual,
+                          "condition": fit.condition, "rejected": fit.rejected})  # fmt: skip
+            if fit.rejected is None:
+                factors.append(fit.factors)
+        res.data = {"dwells": per_x}
+        if not factors:
+            for j in ("y1", "y2"):
+                res.not_measured[f"joints.{j}.k_y_n_per_m"] = (
+                    "not measured by calibrate: every dwell's fit was rejected ("
+                    + "; ".join(str(d["rejected"]) for d in per_x)
+                    + "); it would take a longer dwell or more noise"
+                )
+            res.summary.append("joint stiffness: every fit rejected")
+            return res
+        logs = np.log(np.asarray(factors))
+        mean = np.exp(logs.mean(axis=0))
+        for k, j in enumerate(("y1", "y2")):
+            base = getattr(ctx.params, f"joint_{j}").k_y_n_per_m
+            value = float(base * mean[k])
+            lo, hi = (float(base * np.exp(v)) for v in (logs[:, k].min(), logs[:, k].max()))
+            res.put(f"joints.{j}.k_y_n_per_m", value, _src(
+                "joints", ctx.date, f"2x2 FRF fit of {len(factors)} excitation dwells at X "
+                + ", ".join(f"{d['x_m']:+.2f}" for d in per_x) + f" m (geometric mean; range "
+                f"[{lo:.4g}, {hi:.4g}] N/m; residuals "
+                + ", ".join(f"{d['residual']:.3g}" for d in per_x) + ")"))  # fmt: skip
+            res.summary.append(f"joint {j}: k_y {value:.4g} N/m (dwells {lo:.4g} .. {hi:.4g})")
+        damping = (
+            "not measured by calibrate: the dwell's FRF shows the joint mode damped mostly by "
+            "the carriages' friction at rest, which the fit takes as a nuisance damping; the "
+            "joint's own damping would take a fit with a presliding friction model, or the "
+            "mode measured with the carriages clamped"
+        )
+        for j in ("y1", "y2"):
+            res.not_measured[f"joints.{j}.c_y_ns_per_m"] = damping
+            res.not_measured[f"joints.{j}.k_x_n_per_m"] = (
+                "not measured by calibrate: acts along X (161 Hz mode of the beam on the "
+                "joints); it would take an X excitation dwell and its FRF fit"
+            )
+            res.not_measured[f"joints.{j}.c_x_ns_per_m"] = res.not_measured[
+                f"joints.{j}.k_x_n_per_m"
+            ]
+            res.not_measured[f"joints.{j}.k_r_nm_per_rad"] = (
+                "not measured by calibrate: the rotational stiffness sets a soft yaw mode "
+                "inside the loop's band, invisible in the dwell's FRF; it would take a slow "
+                "yaw excitation (differential Y current) against the skew it makes"
+            )
+            res.not_measured[f"joints.{j}.c_r_nms_per_rad"] = res.not_measured[
+                f"joints.{j}.k_r_nm_per_rad"
+            ]
+        return res
+
+
+def _strategy(name: str) -> Any:
+    from hdrive_hil.control.registry import make_strategy
+
+    return make_strategy(name)
+
+
+# -- com --------------------------------------------------------------------------------------
+COM_X_MPS, COM_X_ACCEL, COM_JERK_MPS3 = 0.8, 10.0, 50.0
+
+
+class Com(Step):
+    """The X carriage's CoM offset across the beam from the yaw moment that X accelerations
+    need, on the Y motors' currents while the gantry holds (:func:`calib_fits.com_offset_fit`)."""
+
+    name = "com"
+    what = (
+        "X carriage centre-of-mass offset across the beam, from the yaw that X acceleration needs"
+    )
+    stop = (
+        "the loop's planned stop (X from at most 0.8 m/s); a fault: the drives' quick stop "
+        "(12 m/s^2: 27 mm), zero current and DISABLE"
+    )
+
+    def _x(self, travel: Travel) -> tuple[float, float]:
+        return -0.15, 0.15
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Four X round trips."""
+        a, b = self._x(travel)
+        return [
+            f"X {a:+.2f} <-> {b:+.2f} m four times at {COM_X_MPS:g} m/s, {COM_X_ACCEL:g} m/s^2, "
+            f"gantry held at y {_mid_y(travel):+.3f} m"
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """The round trips and the fit."""
+        res = StepResult()
+        a, b = self._x(ctx.travel)
+        y = _mid_y(ctx.travel)
+        ctx.goto((y, y, a))
+        run = ctx.run("X round trips", [((y, y, b), COM_X_MPS), ((y, y, a), COM_X_MPS)] * 4,
+                      accel_mps2=COM_X_ACCEL, jerk_mps3=COM_JERK_MPS3)  # fmt: skip
+        p = ctx.params
+        kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+        e, fit = fits.com_offset_fit(p, kin)
+        sd = float(fit.std[0])
+        res.put("geometry.x_carriage_com_offset_m", e, _src(
+            "com", ctx.date, f"yaw moment of 4 X round trips at {COM_X_ACCEL:g} m/s^2 on the Y "
+            f"currents, 95 % CI [{e - 1.96 * sd:.5f}, {e + 1.96 * sd:.5f}] m, residual "
+            f"{fit.residual_rms:.3g} N m RMS"))  # fmt: skip
+        res.not_measured["geometry.x_thrust_offset_m"] = (
+            "not measured by calibrate: the thrust line's offset drops out of the planar model "
+            "(the guide takes the moment); it would take a model with the carriage's own yaw"
+        )
+        res.summary.append(f"CoM offset {e * 1e3:.2f} mm (95 % +-{1.96 * sd * 1e3:.2f} mm)")
+        res.data = {"com_offset_m": e, "sd_m": sd}
+        return res
+
+
+# -- cogging ----------------------------------------------------------------------------------
+COGGING_MPS = 0.01
+COGGING_PITCHES = 3.0
+
+
+class Cogging(Step):
+    """Slow constant-speed runs both ways per axis: each motor's current against its position
+    gives the cogging's amplitude and phase (:func:`calib_fits.cogging_fit`)."""
+
+    name = "cogging"
+    what = "cogging amplitude and phase per motor from slow runs"
+    stop = (
+        "the loop's planned stop (from 10 mm/s); a fault: the drives' quick stop, zero "
+        "current and DISABLE"
+    )
+
+    def _len(self, params: HDriveParams) -> float:
+        return COGGING_PITCHES * params.motor_y1.pole_pitch_m + COGGING_MPS * _SETTLE_S
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Gantry and X strokes."""
+        length = self._len(params)
+        return [
+            f"gantry from y {_mid_y(travel):+.3f} m up {length * 1e3:.0f} mm and back at "
+            f"{COGGING_MPS * 1e3:g} mm/s, X at 0",
+            f"X from 0 m up {length * 1e3:.0f} mm and back at {COGGING_MPS * 1e3:g} mm/s",
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """Two slow round trips, one fit per motor."""
+        res = StepResult()
+        p = ctx.params
+        length = self._len(p)
+        y = _mid_y(ctx.travel)
+        for group, axes, start, end in (
+            ("gantry", (0, 1), (y, y, 0.0), (y + length, y + length, 0.0)),
+            ("X", (2,), (y, y, 0.0), (y, y, length)),
+        ):
+            ctx.goto(start)
+            run = ctx.run(f"{group} at {COGGING_MPS * 1e3:g} mm/s up and back",
+                          [(end, COGGING_MPS), (start, COGGING_MPS)], accel_mps2=0.5)  # fmt: skip
+            kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+            secs = _sections(run, axes, COGGING_MPS, ctx.dt_s)
+            for a in axes:
+                axis = AXES3[a]
+                motor = p.motor(axis)
+                f: list[Any] = []
+                pos: list[Any] = []
+                dirs: list[Any] = []
+                for s0, s1, sv in secs:
+                    sl = slice(max(0, s0 - 1), max(0, s1 - 1))
+                    f.append(fits.thrust_n(kin.current_a[sl, a], kin.pos_m[sl, a], motor))
+                    pos.append(kin.pos_m[sl, a] + ctx.travel.offset_m[a])
+                    dirs.append(np.full(s1 - s0, sv))
+                amp, phase, fit = fits.cogging_fit(
+                    np.concatenate(f), np.concatenate(pos), np.concatenate(dirs), motor.pole_pitch_m
+                )
+                sd = float(math.hypot(fit.std[2], fit.std[3]))
+                how = (f"slow runs at {COGGING_MPS * 1e3:g} mm/s both ways over "
+                       f"{COGGING_PITCHES:g} pitches, amplitude 95 % +-{1.96 * sd:.3f} N, "
+                       f"residual {fit.residual_rms:.3g} N RMS")  # fmt: skip
+                res.put(f"motor.{axis}.cogging_n", amp, _src("cogging", ctx.date, how))
+                res.put(f"motor.{axis}.cogging_phase_rad", phase, _src("cogging", ctx.date, how))
+                res.summary.append(f"{axis}: cogging {amp:.3f} N at phase {phase:+.3f} rad")
+        for axis in AXES3:
+            res.not_measured[f"motor.{axis}.ripple_6th"] = (
+                "not measured by calibrate: the 6th-harmonic thrust ripple is 1 % of the "
+                "current's force, under the slow runs' noise; it would take runs at a few "
+                "amperes of constant force (against a load)"
+            )
+        return res
+
+
+#: Every step, in the order the calibration runs them.
+STEPS: tuple[Step, ...] = (
+    Home(),
+    Directions(),
+    Kemf(),
+    Masses(),
+    Friction(),
+    Joints(),
+    Com(),
+    Cogging(),
+)
+
+
+def step_names() -> tuple[str, ...]:
+    """The steps' names in order."""
+    return tuple(s.name for s in STEPS)

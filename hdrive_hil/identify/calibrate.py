@@ -1,0 +1,283 @@
+"""``hdrive-hil calibrate``: from a machine's parameter file to a calibrated one, over CAN.
+
+A calibration is the steps of :mod:`hdrive_hil.identify.calib_steps` in order (``home``,
+``directions``, ``kemf``, ``masses``, ``friction``, ``joints``, ``com``, ``cogging``), each
+measuring on the encoders, the currents and the Bemf frames only, each moving the machine only
+through the one loop (its supervisor, its planned stop, zero current and DISABLE on every way
+out).  Every step starts from the working model: the ``--params`` file with everything the
+steps before it calibrated, so ``masses`` uses the motor constants ``kemf`` measured.
+
+After every step the state file (``--resume STATE``) is written atomically: the base file and
+its digest, every finished step's values with their provenance, its not-measured notes and
+data (the home offsets).  A calibration killed in a step continues with that step; one whose
+base file changed is refused.  The written parameter file (:func:`write_calibrated`) is the
+base file complete (:func:`~hdrive_hil.model.params_writer.write_params`), each calibrated value
+with a source naming the step, the method, the date and its interval or residual, and each
+value a step could not identify with its base source followed by ``not measured by calibrate:
+why, what it would take``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import math
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from hdrive_hil.identify.calib_motion import CalibrationError, Travel
+from hdrive_hil.identify.calib_steps import STEPS, Context, Step, StepResult, step_names
+from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.runner import LoopOptions
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, HDriveParams, load_params
+from hdrive_hil.model.params_writer import Key, base_sources, entry_keys, value_of, write_params
+
+__all__ = [
+    "STATE_VERSION",
+    "CalibrationError",
+    "apply_values",
+    "calibrate",
+    "diff_lines",
+    "dry_run_lines",
+    "load_state",
+    "select_steps",
+    "write_calibrated",
+]
+
+#: Layout version of a state file.
+STATE_VERSION = 1
+
+
+def key_of(text: str) -> Key:
+    """``"motor.y1.k_phase_n_per_a"`` -> ``("motor", "y1", "k_phase_n_per_a")``."""
+    parts = text.split(".")
+    if len(parts) == 3:
+        return (parts[0], parts[1], parts[2])
+    return (parts[0], None, parts[1])
+
+
+def text_of(key: Key) -> str:
+    """The inverse of :func:`key_of`."""
+    section, axis, name = key
+    return f"{section}.{axis}.{name}" if axis else f"{section}.{name}"
+
+
+def _set(params: HDriveParams, key: Key, value: Any) -> HDriveParams:
+    section, axis, name = key
+    if section == "motor":
+        attr = f"motor_{axis}"
+    elif section == "friction":
+        attr = f"friction_{axis}"
+    elif section == "joints":
+        attr = f"joint_{axis}"
+    else:
+        return dataclasses.replace(params, **{name: value})
+    inner = dataclasses.replace(getattr(params, attr), **{name: value})
+    return dataclasses.replace(params, **{attr: inner})
+
+
+def apply_values(params: HDriveParams, steps: dict[str, Any]) -> HDriveParams:
+    """``params`` with every value of the finished ``steps`` (state-file entries)."""
+    out = params
+    for entry in steps.values():
+        for text, (value, _source) in entry.get("values", {}).items():
+            out = _set(out, key_of(text), value)
+    if steps:
+        out = dataclasses.replace(out, source=f"{params.source} calibrated")
+    return out
+
+
+def select_steps(only: str | None) -> tuple[Step, ...]:
+    """Every step, or the one named ``only``.
+
+    Raises
+    ------
+    CalibrationError
+        No step of that name.
+    """
+    if only is None:
+        return STEPS
+    for step in STEPS:
+        if step.name == only:
+            return (step,)
+    raise CalibrationError(f"--only: no step {only!r} (one of {', '.join(step_names())})")
+
+
+def dry_run_lines(params: HDriveParams, steps: Sequence[Step]) -> list[str]:
+    """Every step's motion envelope and stop reaction, machine coordinates."""
+    travel = Travel.of(params)
+    lim = params.limits
+    lines = [
+        f"travel: Y [{lim.y_min_m:+.3f}, {lim.y_max_m:+.3f}] m, X [{lim.x_min_m:+.3f}, "
+        f"{lim.x_max_m:+.3f}] m; every step stays inside Y [{travel.y_m[0]:+.3f}, "
+        f"{travel.y_m[1]:+.3f}], X [{travel.x_m[0]:+.3f}, {travel.x_m[1]:+.3f}] m (margin "
+        f"{(travel.y_m[0] - lim.y_min_m) * 1e3:g} mm); between measurements moves at 0.2 m/s",
+    ]
+    for i, step in enumerate(steps, start=1):
+        lines.append(f"[{i}/{len(steps)}] {step.name}: {step.what}")
+        lines += [f"    moves: {m}" for m in step.envelope(params, travel)]
+        lines.append(f"    stop:  {step.stop}")
+    return lines
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def load_state(path: Path, base_file: Path) -> dict[str, Any]:
+    """Read a state file (none yet: a fresh state for ``base_file``).
+
+    Raises
+    ------
+    CalibrationError
+        Not a state file, another version, or written for another base file.
+    """
+    fresh = {
+        "version": STATE_VERSION,
+        "params_file": str(base_file),
+        "params_digest": _digest(base_file),
+        "steps": {},
+    }
+    if not path.exists():
+        return fresh
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as err:
+        raise CalibrationError(f"--resume: {path} is not a calibration state: {err}") from err
+    if not isinstance(doc, dict) or doc.get("version") != STATE_VERSION:
+        raise CalibrationError(f"--resume: {path} is not a version {STATE_VERSION} state file")
+    if doc.get("params_digest") != fresh["params_digest"]:
+        raise CalibrationError(
+            f"--resume: {path} was written for {doc.get('params_file')}, whose content differs "
+            f"from {base_file}: start a new state file"
+        )
+    return doc
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        tmp.replace(path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise CalibrationError(f"cannot write {path}: {err.strerror or err}") from err
+
+
+def calibrate(
+    link: HostLink,
+    base_file: Path | None,
+    loop: LoopOptions,
+    *,
+    only: str | None = None,
+    state_path: Path | None = None,
+    progress: Callable[[str], None] = lambda _s: None,
+    date: datetime.date | None = None,
+) -> dict[str, Any]:
+    """Run the calibration's steps on ``link``; return the state (every finished step).
+
+    Parameters
+    ----------
+    link : HostLink
+        The open link to the three drives.
+    base_file : Path or None
+        The parameter file the calibration starts from (None: the shipped one).
+    loop : LoopOptions
+        The loop's options for every motion (lockstep, real time, the stop request).
+    only : str, optional
+        Run this step alone (on top of the base file and any state).
+    state_path : Path, optional
+        Read first (resume: finished steps are skipped) and written after every step.
+    progress : callable
+        Called with each progress line.
+    date : datetime.date, optional
+        The date in the provenance (default today).
+
+    Raises
+    ------
+    CalibrationError
+        A check failed (e.g. an inverted encoder) or a fit found no machine.
+    CalibrationStopError
+        A motion ended in a safety stop (the drives were safe-stopped).
+    RunInterruptedError
+        Ctrl-C / SIGTERM (the drives were stopped first).
+    """
+    base = DEFAULT_PARAMS_PATH if base_file is None else base_file
+    steps = select_steps(only)
+    state: dict[str, Any] = (
+        load_state(state_path, base)
+        if state_path is not None
+        else {"version": STATE_VERSION, "params_file": str(base), "steps": {}}
+    )
+    day = (date or datetime.date.today()).isoformat()
+    base_params = load_params(base)
+    done: dict[str, Any] = state["steps"]
+    for i, step in enumerate(steps, start=1):
+        if step.name in done and only is None:
+            progress(f"[{i}/{len(steps)}] {step.name}: done before (state file), skipped")
+            continue
+        params = apply_values(base_params, {k: v for k, v in done.items() if k != step.name})
+        offsets = done.get("home", {}).get("data", {}).get("offset_m", (0.0, 0.0, 0.0))
+        ctx = Context(link, params, loop, Travel.of(params, offsets), day, progress)
+        progress(f"[{i}/{len(steps)}] {step.name}: {step.what}")
+        cycles0 = link.stats.as_dict().get("cycles", 0)
+        t0 = time.monotonic()
+        result: StepResult = step.run(ctx)
+        entry = result.to_json()
+        entry["wall_s"] = round(time.monotonic() - t0, 3)
+        entry["cycles"] = link.stats.as_dict().get("cycles", 0) - cycles0
+        done[step.name] = entry
+        for line in result.summary:
+            progress(f"    {line}")
+        if state_path is not None:
+            _write_json(state_path, state)
+    return state
+
+
+def calibrated_params(base_file: Path | None, state: dict[str, Any]) -> HDriveParams:
+    """The base file's parameters with every value of ``state``."""
+    base = DEFAULT_PARAMS_PATH if base_file is None else base_file
+    return apply_values(load_params(base), state["steps"])
+
+
+def write_calibrated(path: Path, base_file: Path | None, state: dict[str, Any]) -> HDriveParams:
+    """Write the calibrated parameter file (complete, with provenance); return its params."""
+    base = DEFAULT_PARAMS_PATH if base_file is None else base_file
+    doc = tomllib.loads(base.read_text(encoding="utf-8"))
+    sources = base_sources(doc)
+    params = calibrated_params(base, state)
+    for entry in state["steps"].values():
+        for text, why in entry.get("not_measured", {}).items():
+            key = key_of(text)
+            sources[key] = f"{sources.get(key, 'unknown')} | {why}"
+        for text, (_value, source) in entry.get("values", {}).items():
+            sources[key_of(text)] = source
+    names = ", ".join(state["steps"])
+    header = (
+        f"Parameter file written by hdrive-hil calibrate: {base} with the values of the steps\n"
+        f"{names} (each source says the step, the method, the date and the interval or\n"
+        "residual; 'not measured by calibrate' says why and what it would take); read it\n"
+        "with --params."
+    )
+    write_params(path, params, sources, header)
+    return params
+
+
+def diff_lines(before: HDriveParams, after: HDriveParams) -> list[str]:
+    """One line per entry whose value differs: ``key: old -> new (change)``."""
+    lines = []
+    for key in entry_keys():
+        old, new = value_of(before, *key), value_of(after, *key)
+        if old == new:
+            continue
+        if isinstance(old, float) and isinstance(new, float) and old != 0 and math.isfinite(old):
+            change = f" ({100.0 * (new / old - 1.0):+.2f} %)"
+        else:
+            change = ""
+        lines.append(f"  {text_of(key)}: {old!r} -> {new!r}{change}")
+    return lines
