@@ -1,0 +1,84 @@
+"""Benchmark: ``calibrate`` over CAN in lockstep against plants that differ from the nominal file.
+
+The mock's machine in process (the virtual bus, lockstep) on a plant file perturbed by 10 %
+(default tests/data/plants/structural.toml: LuGre friction, a 6 cm CoM offset, damped joints);
+the calibration starts from the shipped nominal file.  Per parameter the plant's true value,
+the calibrated one and the error against the issue's target (motor constants 0.3 %, Y total 2 %,
+X carriage 3 %, joint stiffness 5 %, CoM offset 10 %, Coulomb friction 25 %), and the time
+taken (target: within 5 minutes).  The calibration reads encoders, currents and Bemf frames
+only; the truth here is the plant file, never a Truth frame.
+
+Run: ``python bench/bench_calibrate.py [--plant FILE] [--perturb F] [--seed N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+from hdrive_hil.identify.calibrate import calibrate, calibrated_params
+from hdrive_hil.link.hostlink import HostLink
+from hdrive_hil.loop.machines import open_machine
+from hdrive_hil.loop.runner import LoopOptions
+from hdrive_hil.model.params import HDriveParams, load_params
+
+ROOT = Path(__file__).resolve().parents[1]
+TIME_TARGET_S = 300.0
+
+
+def rows(true: HDriveParams, cal: HDriveParams) -> list[tuple[str, float, float, float]]:
+    """(name, true, calibrated, target %) per parameter."""
+    out = []
+    for a in ("y1", "y2", "x"):
+        out.append((f"K_phase {a} N/A", true.motor(a).k_phase_n_per_a,
+                    cal.motor(a).k_phase_n_per_a, 0.3))  # fmt: skip
+    out.append(("Y total kg", true.y_total_kg, cal.y_total_kg, 2.0))
+    out.append(("X carriage kg", true.x_carriage_kg, cal.x_carriage_kg, 3.0))
+    for j in ("y1", "y2"):
+        out.append((f"joint k_y {j} N/m", getattr(true, f"joint_{j}").k_y_n_per_m,
+                    getattr(cal, f"joint_{j}").k_y_n_per_m, 5.0))  # fmt: skip
+    out.append(("CoM offset m", true.x_carriage_com_offset_m, cal.x_carriage_com_offset_m, 10.0))
+    for a in ("y1", "y2", "x"):
+        out.append((f"Coulomb {a} N", true.friction(a).coulomb_n, cal.friction(a).coulomb_n,
+                    25.0))  # fmt: skip
+    for a in ("y1", "y2", "x"):
+        out.append((f"viscous {a} N s/m", true.friction(a).viscous_ns_per_m,
+                    cal.friction(a).viscous_ns_per_m, math.nan))  # fmt: skip
+        out.append((f"cogging {a} N", true.motor(a).cogging_n, cal.motor(a).cogging_n, math.nan))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plant", type=Path, default=ROOT / "tests/data/plants/structural.toml")
+    ap.add_argument("--perturb", type=float, default=0.1)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args()
+    true = load_params(args.plant).perturbed(args.perturb, args.seed)
+    t0 = time.monotonic()
+    with (
+        open_machine("mock", params_path=args.plant, perturb=args.perturb, seed=args.seed) as m,
+        HostLink.open("virtual", m.channel) as link,
+    ):
+        state = calibrate(link, None, LoopOptions(lockstep=True))
+    wall = time.monotonic() - t0
+    cal = calibrated_params(None, state)
+    plant_s = sum(e.get("cycles", 0) for e in state["steps"].values()) * 1e-3
+    print(f"plant {args.plant.name} perturbed {args.perturb:g} seed {args.seed}; start: nominal")
+    for name, t, c, target in rows(true, cal):
+        err = 100.0 * (c / t - 1.0)
+        verdict = "" if math.isnan(target) else (" ok" if abs(err) <= target else " MISSED")
+        tgt = "" if math.isnan(target) else f" (target {target:g} %)"
+        print(f"{name:22s} true {t:12.6g} calibrated {c:12.6g} error {err:+8.3f} %{tgt}{verdict}")
+    for a in ("y1", "y2", "x"):
+        print(f"friction law {a:3s}      true {true.friction(a).model:>12s} "
+              f"calibrated {cal.friction(a).model:>12s}")  # fmt: skip
+    ok = " ok" if wall <= TIME_TARGET_S else " MISSED"
+    print(f"time: {wall:.1f} s wall for {plant_s:.1f} s of plant time (target "
+          f"{TIME_TARGET_S:g} s){ok}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
