@@ -143,6 +143,12 @@ class LoopOptions:
         planned stop (the strategy on a stop ramp spliced into its plan), and the run counts
         as completed with ``record["until_met"]`` True (a homing search that saw its switch:
         :mod:`hdrive_hil.loop.homing`).  A plan that ends first gives ``until_met`` False.
+    mode : callable, optional
+        ``mode(k)`` is the ``Setpoint.Mode`` of move cycle ``k`` (negative in the hold;
+        default CURRENT throughout): a back-EMF measurement while the other drives move the
+        machine (:mod:`hdrive_hil.identify.calibrate`).  A planned stop keeps the mode of the
+        cycle it starts in (the measured drive has no power stage: its partners brake); the
+        drives' quick stop and the safe stop go back to CURRENT.
     """
 
     lockstep: bool = False
@@ -158,6 +164,7 @@ class LoopOptions:
     check_round_trip: bool = False
     inject: tuple[Injected, ...] = ()
     until: Callable[[], bool] | None = None
+    mode: Callable[[int], int] | None = None
 
 
 @dataclass
@@ -274,12 +281,14 @@ class _Progress:
     computed for it and, in real time, the cycles' pacer, so that a stop can go on from there
     on the same deadlines."""
 
-    __slots__ = ("currents", "j", "pacer")
+    __slots__ = ("currents", "j", "mode", "pacer")
 
     def __init__(self) -> None:
         self.j = 0
         self.currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.pacer: Pacer | None = None
+        #: The Setpoint.Mode of the last cycle sent (:attr:`LoopOptions.mode`).
+        self.mode = 0
 
 
 class _InjectedStopError(Exception):
@@ -381,6 +390,8 @@ def _cycles(
     currents: tuple[float, float, float] = (0.0, 0.0, 0.0)
     events = {e.cycle(dt): e for e in reversed(options.inject)}
     until = options.until
+    mode_at = options.mode
+    mode = 0
     if not lockstep:
         pacer.start(clock() + dt)
         progress.pacer = pacer
@@ -397,12 +408,17 @@ def _cycles(
                 raise _HostSilentError(event)
             if k == 0:
                 lost_at_move[0] = link.stats.missing
+            if mode_at is not None:
+                mode = mode_at(k)
+                progress.mode = mode
             if lockstep:
                 lateness = math.nan
-                answers = link.cycle(link.make_setpoint(currents), timeout_s=timeout)
+                answers = link.cycle(link.make_setpoint(currents, mode=mode), timeout_s=timeout)
             else:
                 _, deadline, lateness = pacer.wait()
-                answers = link.cycle(link.make_setpoint(currents), deadline_s=deadline + window)
+                answers = link.cycle(
+                    link.make_setpoint(currents, mode=mode), deadline_s=deadline + window
+                )
             t_rx = clock()
             sent = currents
             currents = step.step(
@@ -692,10 +708,11 @@ def _planned_stop(
         planned.append(retarget_to_stop(strategy, lead, j, params))
 
     currents = progress.currents
+    mode = progress.mode
     pacer = progress.pacer
     truth = link.truth
     answers = _stop_cycle(
-        link, link.make_setpoint(currents), options, pacer=pacer, after_send=plan_stop
+        link, link.make_setpoint(currents, mode=mode), options, pacer=pacer, after_send=plan_stop
     )
     spliced, a_y, a_x = planned[0]  # a failed send raised before: nothing to stop with
     n_stop = spliced.n - min(j, lead.n - 1)
@@ -716,7 +733,9 @@ def _planned_stop(
     )
     for jj in range(stop_step.hold, spliced.n):
         if jj > stop_step.hold:
-            answers = _stop_cycle(link, link.make_setpoint(currents), options, pacer=pacer)
+            answers = _stop_cycle(
+                link, link.make_setpoint(currents, mode=mode), options, pacer=pacer
+            )
         sent = currents
         currents = stop_step.step(
             jj, sent, answers, (truth.y1_m, truth.y2_m, truth.x_m, truth.yaw_rad), link.tracker
