@@ -56,6 +56,14 @@ from hdrive_hil.protocol.enums import AXES
     "--no-rt", "no_rt", is_flag=True,
     help="Do not ask for SCHED_FIFO, CPU affinity, mlockall and gc freezing.",
 )  # fmt: skip
+@click.option(
+    "--home",
+    "home_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Home record of `hdrive-hil home --out`: encoder positions become machine "
+    "coordinates (encoder + the record's offset per axis), as the move and the travel are.",
+)
 def run(
     interface: str,
     channel: str | None,
@@ -74,6 +82,7 @@ def run(
     lockstep: bool,
     no_rt: bool,
     inject: str,
+    home_path: Path | None,
 ) -> None:
     """Run a move with a strategy on the drives of a bus.
 
@@ -106,6 +115,7 @@ def run(
             learn,
             learned_out=learned_out,
             inject=inject,
+            home=home_path,
         )
         try:
             with stop_on_signals() as stop, repetition_progress(repeat) as progress:

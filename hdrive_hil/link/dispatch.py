@@ -98,6 +98,9 @@ class FrameDispatcher:
         self._prepare_handlers()
         self._open = -1  # counter of the cycle being collected, -1 between cycles
         self._last_rx_s = math.nan
+        #: Added to each axis's encoder position (m): the offsets of a home record
+        #: (``run --home``), so that answers are machine coordinates, ``encoder + offset``.
+        self.position_offset_m = [0.0, 0.0, 0.0]
         self._missed = [bytearray(16) for _ in AXES]  # [axis][counter]: closed without answer
 
     @property
@@ -248,7 +251,7 @@ class FrameDispatcher:
         fields = result[1]
         if counter == self._open and not a.arrived[axis]:
             i_pos, i_vel, i_en, i_fault, i_limit, i_warn = self._enc_index
-            a.pos_m[axis] = fields[i_pos]
+            a.pos_m[axis] = fields[i_pos] + self.position_offset_m[axis]
             a.vel_mps[axis] = fields[i_vel]
             a.enabled[axis] = fields[i_en]
             a.fault[axis] = fields[i_fault]

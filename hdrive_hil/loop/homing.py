@@ -461,3 +461,11 @@ def load_home_record(path: Path) -> dict[str, Any]:
         if not isinstance(off, int | float) or not math.isfinite(off):
             raise HomingError(f"home record: {path}: axes.{a}.offset_m is missing or not finite")
     return doc
+
+
+def home_offsets(path: Path) -> tuple[float, float, float]:
+    """The per-axis offsets (m, bus order) of the home record at ``path``: machine position is
+    ``encoder + offset`` (:func:`load_home_record` checks the record)."""
+    doc = load_home_record(path)
+    y1, y2, x = (float(doc["axes"][a]["offset_m"]) for a in AXES)
+    return y1, y2, x

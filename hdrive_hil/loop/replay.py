@@ -304,12 +304,6 @@ def replay(
     if not path.is_file():
         raise ReplayError(f"frame log {path} does not exist")
     proto = load_protocol()
-    dispatcher = _LogDispatcher(proto)
-    frames = 0
-    for msg in _frames(path):
-        frames += 1
-        dispatcher.feed(msg)
-    dispatcher.close()
     sidecar = _sidecar(path)
     settings = sidecar.get("settings")
     if not isinstance(settings, dict):
@@ -322,6 +316,15 @@ def replay(
             f"{sidecar_path(path)}: settings schema {settings.get('schema')!r}, this hdrive-hil "
             f"reads {SCHEMA_VERSION}"
         )
+    dispatcher = _LogDispatcher(proto)
+    home = settings.get("home")
+    if isinstance(home, dict):  # the run took encoder + offset as its positions (run --home)
+        dispatcher.position_offset_m[:] = [float(v) for v in home["offset_m"]]
+    frames = 0
+    for msg in _frames(path):
+        frames += 1
+        dispatcher.feed(msg)
+    dispatcher.close()
     settle = int(settings["settle_cycles"] if settle_cycles is None else max(1, settle_cycles))
     hold = int(settings["hold_cycles"] if hold_cycles is None else max(0, hold_cycles))
     first, end = _move_segment(dispatcher.cycles, settle)

@@ -34,6 +34,7 @@ from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.acceptance import Acceptance, Candidate, candidate_from_fits
+from hdrive_hil.loop.homing import home_offsets
 from hdrive_hil.loop.inject import parse_inject
 from hdrive_hil.loop.interrupt import StopRequest
 from hdrive_hil.loop.joint_excitation import JointExcitation
@@ -87,7 +88,12 @@ class RunSettings:
     a return move, a joint-excitation dwell).
     """
 
-    def __init__(self, spec: RunSpec, plant: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        spec: RunSpec,
+        plant: dict[str, Any],
+        home_offsets: tuple[float, float, float] | None = None,
+    ) -> None:
         params_file = DEFAULT_PARAMS_PATH if spec.params is None else spec.params
         self.log = spec.log
         self.base: dict[str, Any] = {
@@ -104,6 +110,12 @@ class RunSettings:
             "repeat": spec.repeat,
             "learn": spec.learn,
         }
+        if home_offsets is not None and spec.home is not None:
+            self.base["home"] = {
+                "file": str(spec.home),
+                "digest": file_digest(spec.home),
+                "offset_m": list(home_offsets),
+            }
         self.current: dict[str, Any] | None = None
 
     def hook(self, **run: Any) -> Callable[[dict[str, Any]], None]:
@@ -147,6 +159,11 @@ class RunSpec:
         parameter file (:func:`~hdrive_hil.loop.learned_file.write_learned`).
     inject : str
         Host-side events at move time (``--inject``, :mod:`hdrive_hil.loop.inject`).
+    home : Path or None
+        A home record (``hdrive-hil home --out``): on a bus, every encoder position is taken
+        as ``encoder + offset_m`` of its axis (machine coordinates, the move's and the
+        parameter file's), also in the record and in ``replay``.  ``simulate`` refuses it:
+        its in-process machine starts at home.
 
     Raises
     ------
@@ -164,6 +181,7 @@ class RunSpec:
     plant_params: Path | None = None
     learned_out: Path | None = None
     inject: str = ""
+    home: Path | None = None
 
     def __post_init__(self) -> None:
         parse_inject(self.inject)  # a bad spec fails before anything runs
@@ -205,6 +223,8 @@ def simulate(
     """
     proto = load_protocol()
     params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
+    if spec.home is not None:
+        raise HdriveError("a home record is for a run on a bus: simulate's machine starts at home")
     plant_file = spec.params if spec.plant_params is None else spec.plant_params
     if spec.plant_params is not None:
         load_params(spec.plant_params)  # a bad plant file fails before the machine starts
@@ -333,7 +353,10 @@ def run_on_bus(
         ``data_bitrate``, ``serial_baudrate``, ``options``).
     """
     adapter = dict(bus_settings or {})
+    offsets = home_offsets(spec.home) if spec.home is not None else None
     with HostLink.open(interface, channel, fd=fd, log_path=spec.log, **adapter) as link:
+        if offsets is not None:
+            link.position_offset_m[:] = offsets
         if rate_hz is not None and not lockstep:
             if not (math.isfinite(rate_hz) and 10.0 <= rate_hz <= 5000.0):
                 raise HdriveError(f"--rate {rate_hz} Hz is outside 10..5000 Hz")
@@ -347,7 +370,7 @@ def run_on_bus(
             check_round_trip=not is_emulated_bus(interface, channel)[0],
             inject=parse_inject(spec.inject),
         )
-        settings = RunSettings(spec, {"interface": interface, "channel": channel})
+        settings = RunSettings(spec, {"interface": interface, "channel": channel}, offsets)
         result = _logged(
             spec,
             settings,
