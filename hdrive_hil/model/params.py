@@ -178,15 +178,19 @@ class HDriveParams:
         )  # fmt: skip
 
     def perturbed(self, fraction: float, seed: int) -> HDriveParams:
-        """Copy with every mass, inertia, motor constant, friction coefficient and stiffness
-        scaled by an independent factor drawn uniformly from ``[1 - fraction, 1 + fraction]``.
+        """Copy with every mass, inertia, motor constant, friction coefficient, stiffness and
+        joint damping, the X carriage's CoM offset, each motor's cogging amplitude and thrust
+        ripple, and the drives' current-loop bandwidth scaled by an independent factor drawn
+        uniformly from ``[1 - fraction, 1 + fraction]``.
 
         Used to emulate a real machine that differs from the nominal model (mock drives,
-        observer robustness).  Geometry, limits, damping and the motor ripple/cogging amplitudes
-        are kept.  With ``fraction > 0`` each motor's cogging phase is drawn independently and
-        uniformly in ``[0, 2 pi)`` (separately mounted magnet tracks: the Y1 and Y2 cogging no
-        longer cancel in the yaw, a differential disturbance at constant speed).  The draw order
-        is fixed (phases last), so the same ``seed`` always gives the same parameters.
+        observer robustness).  The travel, limits, joint spacing and the friction law are kept
+        (a different law: a structurally different plant file, docs/mock.md).  With
+        ``fraction > 0`` each motor's cogging phase is drawn independently and uniformly in
+        ``[0, 2 pi)`` (separately mounted magnet tracks: the Y1 and Y2 cogging no longer cancel
+        in the yaw, a differential disturbance at constant speed).  The draw order is fixed
+        (masses to friction, the phases, then damping, cogging, ripple, CoM offset and
+        bandwidth), so the same ``seed`` always gives the same parameters.
         """
         if not (0.0 <= fraction < 1.0) or not math.isfinite(fraction):
             raise ParamsError(f"params: perturbation fraction must be in [0, 1), got {fraction}")
@@ -237,7 +241,36 @@ class HDriveParams:
             )
             for a in AXES
         }
-        return dataclasses.replace(out, **phases)  # type: ignore[arg-type]
+        out = dataclasses.replace(out, **phases)  # type: ignore[arg-type]
+        # Drawn after the phases, so every value above keeps the draw it had before these
+        # were varied too: the model's structure-near parameters (CoM offset, joint damping,
+        # cogging amplitude, ripple) and the drives' current-loop bandwidth.
+        damped = {
+            f"joint_{a}": dataclasses.replace(
+                j,
+                c_y_ns_per_m=s(j.c_y_ns_per_m),
+                c_x_ns_per_m=s(j.c_x_ns_per_m),
+                c_r_nms_per_rad=s(j.c_r_nms_per_rad),
+            )
+            for a, j in (("y1", out.joint_y1), ("y2", out.joint_y2))
+        }
+        motors = {
+            f"motor_{a}": dataclasses.replace(
+                out.motor(a),
+                cogging_n=s(out.motor(a).cogging_n),
+                ripple_6th=s(out.motor(a).ripple_6th),
+            )
+            for a in AXES
+        }
+        return dataclasses.replace(
+            out,
+            x_carriage_com_offset_m=s(out.x_carriage_com_offset_m),
+            drive=dataclasses.replace(
+                out.drive, current_bandwidth_hz=s(out.drive.current_bandwidth_hz)
+            ),
+            **damped,  # type: ignore[arg-type]
+            **motors,  # type: ignore[arg-type]
+        )
 
 
 def _nominal_sensing() -> SensingParams:

@@ -139,6 +139,33 @@ def test_perturbed_is_deterministic_and_bounded() -> None:
         p.perturbed(1.5, 0)
 
 
+def test_perturbed_varies_damping_ripple_com_and_bandwidth() -> None:
+    p = load_params()
+    a = p.perturbed(0.1, 7)
+    pairs = [
+        (p.joint_y1.c_y_ns_per_m, a.joint_y1.c_y_ns_per_m),
+        (p.joint_y2.c_x_ns_per_m, a.joint_y2.c_x_ns_per_m),
+        (p.joint_y1.c_r_nms_per_rad, a.joint_y1.c_r_nms_per_rad),
+        (p.motor_y2.cogging_n, a.motor_y2.cogging_n),
+        (p.motor_x.ripple_6th, a.motor_x.ripple_6th),
+        (p.x_carriage_com_offset_m, a.x_carriage_com_offset_m),
+        (p.drive.current_bandwidth_hz, a.drive.current_bandwidth_hz),
+    ]
+    for nominal, pert in pairs:
+        assert 0.9 * nominal <= pert <= 1.1 * nominal
+        assert pert != nominal
+    assert a.joint_y1.c_y_ns_per_m != a.joint_y2.c_y_ns_per_m  # independent factors
+    # drawn after the phases: every value drawn before keeps its draw for a seed (the figures
+    # of main before these were varied, seed 7)
+    assert a.y1_carriage_kg == pytest.approx(8.200152746567468, rel=1e-12)
+    assert a.friction_x.coulomb_n == pytest.approx(4.715308698235599, rel=1e-12)
+    assert a.motor_x.cogging_phase_rad == pytest.approx(0.2760957787909324, rel=1e-12)
+    # what the drives do on the bus and the machine's layout stay the file's
+    assert a.drive.encoder_resolution_m == p.drive.encoder_resolution_m
+    assert a.x_thrust_offset_m == p.x_thrust_offset_m
+    assert a.motor_x.pole_pitch_m == p.motor_x.pole_pitch_m
+
+
 def test_schema_version_is_checked() -> None:
     doc = _doc()
     assert doc["schema"] == 1  # the shipped file says which layout it is
