@@ -177,23 +177,46 @@ class HDriveParams:
             self.x_carriage_com_offset_m,
         )  # fmt: skip
 
-    def perturbed(self, fraction: float, seed: int) -> HDriveParams:
+    def perturbed(self, fraction: float, seed: int, *, friction_law: bool = False) -> HDriveParams:
         """Copy with every mass, inertia, motor constant, friction coefficient, stiffness and
         joint damping, the X carriage's CoM offset, each motor's cogging amplitude and thrust
         ripple, and the drives' current-loop bandwidth scaled by an independent factor drawn
         uniformly from ``[1 - fraction, 1 + fraction]``.
 
         Used to emulate a real machine that differs from the nominal model (mock drives,
-        observer robustness).  The travel, limits, joint spacing and the friction law are kept
-        (a different law: a structurally different plant file, docs/mock.md).  With
+        observer robustness).  The travel, limits and joint spacing are kept.  With
         ``fraction > 0`` each motor's cogging phase is drawn independently and uniformly in
         ``[0, 2 pi)`` (separately mounted magnet tracks: the Y1 and Y2 cogging no longer cancel
-        in the yaw, a differential disturbance at constant speed).  The draw order is fixed
-        (masses to friction, the phases, then damping, cogging, ripple, CoM offset and
-        bandwidth), so the same ``seed`` always gives the same parameters.
+        in the yaw, a differential disturbance at constant speed).
+
+        The friction law is the file's unless ``friction_law`` (and ``fraction > 0``): then each
+        axis's law is drawn uniformly from :data:`FRICTION_MODELS`, a structural difference no
+        factor on a coefficient gives (a Stribeck dip, LuGre's pre-sliding spring).  Its
+        Coulomb and viscous levels stay the scaled ones above; the law's own parameters are
+        scaled too: the static level's excess over the Coulomb level, the Stribeck velocity and
+        the LuGre bristle stiffness and damping (all four drawn whatever law is drawn, so the
+        draws do not depend on the law).
+
+        The draw order is fixed (masses to friction, the phases, then damping, cogging, ripple,
+        CoM offset and bandwidth, then the friction laws), so the same ``seed`` always gives the
+        same parameters, and a draw added later leaves the earlier ones where they were.
+
+        Parameters
+        ----------
+        fraction : float
+            Relative half-width of the factors, in ``[0, 1)``; 0 returns the parameters unchanged
+            (nothing is drawn, whatever ``friction_law``).
+        seed : int
+            Seed of the draws.
+        friction_law : bool
+            Also draw each axis's friction law (``--perturb-friction-law``).
+
+        Raises
+        ------
+        ParamsError
+            As :func:`check_perturbation`.
         """
-        if not (0.0 <= fraction < 1.0) or not math.isfinite(fraction):
-            raise ParamsError(f"params: perturbation fraction must be in [0, 1), got {fraction}")
+        check_perturbation(fraction, friction_law)
         rng = np.random.default_rng(seed)
 
         def s(v: float) -> float:
@@ -231,7 +254,8 @@ class HDriveParams:
             friction_y1=fric(self.friction_y1),
             friction_y2=fric(self.friction_y2),
             friction_x=fric(self.friction_x),
-            source=f"{self.source} perturbed({fraction}, seed={seed})",
+            source=f"{self.source} perturbed({fraction}, seed={seed}"
+            f"{', friction_law=True' if friction_law else ''})",
         )
         if fraction == 0.0:
             return out
@@ -262,7 +286,7 @@ class HDriveParams:
             )
             for a in AXES
         }
-        return dataclasses.replace(
+        out = dataclasses.replace(
             out,
             x_carriage_com_offset_m=s(out.x_carriage_com_offset_m),
             drive=dataclasses.replace(
@@ -271,6 +295,38 @@ class HDriveParams:
             **damped,  # type: ignore[arg-type]
             **motors,  # type: ignore[arg-type]
         )
+        if not friction_law:
+            return out
+        # Last of all, so that every draw above stays put with the option on or off.
+        laws: dict[str, FrictionParams] = {}
+        for a in AXES:
+            f, nominal = out.friction(a), self.friction(a)
+            model = FRICTION_MODELS[int(rng.integers(len(FRICTION_MODELS)))]
+            excess_n = s(nominal.static_n - nominal.coulomb_n)
+            laws[f"friction_{a}"] = dataclasses.replace(
+                f,
+                model=model,
+                static_n=max(0.0, f.coulomb_n + excess_n),
+                stribeck_v_mps=s(f.stribeck_v_mps),
+                lugre_sigma0_n_per_m=s(f.lugre_sigma0_n_per_m),
+                lugre_sigma1_ns_per_m=s(f.lugre_sigma1_ns_per_m),
+            )
+        return dataclasses.replace(out, **laws)  # type: ignore[arg-type]
+
+
+def check_perturbation(fraction: float, friction_law: bool = False) -> None:
+    """Refuse a perturbation :meth:`HDriveParams.perturbed` cannot draw, before a run starts.
+
+    Raises
+    ------
+    ParamsError
+        ``fraction`` outside ``[0, 1)``, or ``friction_law`` with ``fraction`` 0 (the nominal
+        plant draws nothing, so the option would be silently ignored).
+    """
+    if not (0.0 <= fraction < 1.0) or not math.isfinite(fraction):
+        raise ParamsError(f"params: perturbation fraction must be in [0, 1), got {fraction}")
+    if friction_law and fraction == 0.0:
+        raise ParamsError("params: --perturb-friction-law needs --perturb above 0")
 
 
 def _nominal_sensing() -> SensingParams:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -9,7 +10,13 @@ from pathlib import Path
 import pytest
 
 from hdrive_hil.errors import ParamsError
-from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params, params_from_dict
+from hdrive_hil.model.params import (
+    AXES,
+    DEFAULT_PARAMS_PATH,
+    FRICTION_MODELS,
+    load_params,
+    params_from_dict,
+)
 
 
 def _doc() -> dict:
@@ -164,6 +171,34 @@ def test_perturbed_varies_damping_ripple_com_and_bandwidth() -> None:
     assert a.drive.encoder_resolution_m == p.drive.encoder_resolution_m
     assert a.x_thrust_offset_m == p.x_thrust_offset_m
     assert a.motor_x.pole_pitch_m == p.motor_x.pole_pitch_m
+
+
+def test_perturbed_friction_law_draws_a_law_per_axis_after_everything_else() -> None:
+    p = load_params()
+    drawn = [p.perturbed(0.1, seed, friction_law=True) for seed in range(12)]
+    laws = {d.friction(a).model for d in drawn for a in AXES}
+    assert laws == set(FRICTION_MODELS)  # every law the plant supports comes up
+    for seed, d in enumerate(drawn):
+        plain = p.perturbed(0.1, seed)
+        # drawn last: with the option off every other value is the same draw
+        assert dataclasses.replace(
+            d, friction_y1=plain.friction_y1, friction_y2=plain.friction_y2,
+            friction_x=plain.friction_x, source=plain.source,
+        ) == plain  # fmt: skip
+        for a in AXES:
+            f, ref, nominal = d.friction(a), plain.friction(a), p.friction(a)
+            # the Coulomb and viscous levels are the perturbed ones, whatever the law
+            assert (f.coulomb_n, f.viscous_ns_per_m) == (ref.coulomb_n, ref.viscous_ns_per_m)
+            assert f.atan_c_s_per_m == nominal.atan_c_s_per_m
+            # a static level above the Coulomb one (a Stribeck dip, not a rise), its excess
+            # scaled by a factor in [0.9, 1.1]
+            excess = nominal.static_n - nominal.coulomb_n
+            assert 0.9 * excess <= f.static_n - f.coulomb_n <= 1.1 * excess
+            for key in ("stribeck_v_mps", "lugre_sigma0_n_per_m", "lugre_sigma1_ns_per_m"):
+                assert 0.9 <= getattr(f, key) / getattr(nominal, key) <= 1.1
+    assert p.perturbed(0.1, 3, friction_law=True) == p.perturbed(0.1, 3, friction_law=True)
+    with pytest.raises(ParamsError, match="--perturb-friction-law needs --perturb above 0"):
+        p.perturbed(0.0, 3, friction_law=True)
 
 
 def test_schema_version_is_checked() -> None:
