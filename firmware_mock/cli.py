@@ -21,6 +21,7 @@ from hdrive_hil.options import (
     config_option,
     emulated_bus_options,
     example,
+    perturb_friction_law_option,
     require_log_format,
     user_errors,
 )
@@ -87,6 +88,7 @@ def _plant_file(plant_params: Path | None, params_path: Path | None) -> Path | N
     show_default=True,
     help="Scale plant parameters by factors in [1-F, 1+F].",
 )
+@perturb_friction_law_option
 @click.option(
     "--seed",
     type=int,
@@ -181,6 +183,7 @@ def mock(
     fd: bool,
     lockstep: bool,
     perturb: float,
+    perturb_friction_law: bool,
     seed: int,
     params_path: Path | None,
     plant_params: Path | None,
@@ -211,6 +214,7 @@ def mock(
             fd=fd,
             lockstep=lockstep,
             perturb=perturb,
+            perturb_friction_law=perturb_friction_law,
             seed=seed,
             plant_params=plant_params,
             faults=faults,

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 from firmware_mock.watchdog import LOCKSTEP_WATCHDOG_S, realtime_watchdog_s
 from hdrive_hil.errors import HdriveError
+from hdrive_hil.model.params import check_perturbation
 from hdrive_hil.protocol.dbc import DRIVES
 from hdrive_hil.protocol.timing import cycle_time_s
 
@@ -43,6 +44,9 @@ class MockConfig:
         Advance the plant one cycle per valid setpoint instead of with the wall clock.
     perturb : float
         Relative perturbation of the plant parameters (0: nominal).
+    perturb_friction_law : bool
+        Also draw each axis's friction law (``HDriveParams.perturbed``'s ``friction_law``);
+        needs ``perturb > 0``.
     seed : int
         Seed of the perturbation, of the measurement noise and of fault injection.
     plant_params : Path or None
@@ -74,6 +78,7 @@ class MockConfig:
     fd: bool = False
     lockstep: bool = False
     perturb: float = 0.0
+    perturb_friction_law: bool = False
     seed: int = 0
     plant_params: Path | None = None
     faults: str = ""
@@ -89,6 +94,7 @@ class MockConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.perturb < 1.0:
             raise MockConfigError(f"--perturb must be in [0, 1), got {self.perturb}")
+        check_perturbation(self.perturb, self.perturb_friction_law)
         if self.watchdog_s < 0:
             raise MockConfigError(f"--watchdog-ms must be >= 0, got {self.watchdog_s * 1e3:g}")
         if self.lockstep_watchdog_s < 0:

@@ -61,7 +61,7 @@ if TYPE_CHECKING:
     from hdrive_hil.protocol import Protocol
     from hdrive_hil.transport import Transport
 
-__all__ = ["Emulator", "EmulatorStats", "StopFlag", "emulated_bus", "run_mock"]
+__all__ = ["Emulator", "EmulatorStats", "StopFlag", "config_machine", "emulated_bus", "run_mock"]
 
 #: Most frames read in one pass (the rest wait for the next pass).
 _DRAIN_LIMIT = 512
@@ -83,6 +83,17 @@ class StopFlag:
         """Ask the loop to stop."""
         self.reason = reason
         self.stopped = True
+
+
+def config_machine(config: MockConfig) -> Machine:
+    """The plant ``config`` asks for: its file, perturbed by its options, at rest at home."""
+    return build_machine(
+        config.plant_params,
+        config.perturb,
+        config.seed,
+        config.plant_dt_s,
+        friction_law=config.perturb_friction_law,
+    )
 
 
 def _fault_codes() -> dict[str, int]:
@@ -122,9 +133,7 @@ class Emulator:
         self.transport = transport
         self.clock = clock
         self.timing: BusTiming = bus_timing(proto)
-        machine = machine or build_machine(
-            config.plant_params, config.perturb, config.seed, config.plant_dt_s
-        )
+        machine = machine or config_machine(config)
         self.stats = EmulatorStats()
         self.lag = LagMonitor(self.stats)
         self.faults = FaultInjector(parse_faults(config.faults, _fault_codes()), config.seed)
@@ -457,7 +466,7 @@ def run_mock(
     proto = load_protocol()  # also checks the enums against the DBC
     bus_timing(proto)
     parse_faults(config.faults, _fault_codes())
-    machine = build_machine(config.plant_params, config.perturb, config.seed, config.plant_dt_s)
+    machine = config_machine(config)
     stop = stop or StopFlag()
     previous: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():

@@ -19,8 +19,7 @@ from types import TracebackType
 from typing import Any
 
 from firmware_mock.config import MockConfig
-from firmware_mock.emulator import Emulator, EmulatorStats, StopFlag
-from firmware_mock.plant import build_machine
+from firmware_mock.emulator import Emulator, EmulatorStats, StopFlag, config_machine
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.model.dynamics import rest_state
 from hdrive_hil.protocol import load_protocol
@@ -36,6 +35,8 @@ class InProcessMock:
     ----------
     perturb, seed : float, int
         Plant perturbation (``HDriveParams.perturbed``) and its seed.
+    perturb_friction_law : bool
+        Also draw each axis's friction law (needs ``perturb > 0``).
     params_path : Path, optional
         Nominal parameter file of the plant.
     start_m : (float, float)
@@ -66,6 +67,7 @@ class InProcessMock:
         self,
         *,
         perturb: float = 0.0,
+        perturb_friction_law: bool = False,
         seed: int = 0,
         params_path: Path | None = None,
         start_m: tuple[float, float] = (0.0, 0.0),
@@ -79,6 +81,7 @@ class InProcessMock:
             channel=self.channel,
             lockstep=True,
             perturb=perturb,
+            perturb_friction_law=perturb_friction_law,
             seed=seed,
             plant_params=params_path,
             faults=faults,
@@ -96,7 +99,7 @@ class InProcessMock:
         """Build the machine, open the bus and start serving it (returns once it listens)."""
         config = self.config
         proto = load_protocol()
-        machine = build_machine(config.plant_params, config.perturb, config.seed, config.plant_dt_s)
+        machine = config_machine(config)
         y0, x0 = self.start_m
         machine.plant.reset(rest_state(machine.params, y0, x0))
         self._transport = open_transport("virtual", self.channel)

@@ -69,7 +69,12 @@ HOME_X_M = 0.0
 
 
 def build_machine(
-    params_path: Path | None, perturb: float, seed: int, dt_s: float = 1e-4
+    params_path: Path | None,
+    perturb: float,
+    seed: int,
+    dt_s: float = 1e-4,
+    *,
+    friction_law: bool = False,
 ) -> Machine:
     """Load the parameters, perturb them, and build the plant at rest at home.
 
@@ -86,6 +91,8 @@ def build_machine(
         Seed of the perturbation.
     dt_s : float
         Plant step.
+    friction_law : bool
+        With ``perturb > 0``, also draw each axis's friction law.
 
     Raises
     ------
@@ -94,7 +101,7 @@ def build_machine(
     """
     params = load_params(params_path)
     if perturb > 0:
-        params = params.perturbed(perturb, seed)
+        params = params.perturbed(perturb, seed, friction_law=friction_law)
     lim = params.limits
     plant = FixedStepPlant(params, dt_s=dt_s, x0=rest_state(params, HOME_Y_M, HOME_X_M))
     motors = (params.motor("y1"), params.motor("y2"), params.motor("x"))

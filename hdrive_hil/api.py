@@ -221,6 +221,7 @@ def simulate(
     repeat: int = 1,
     learn: bool = False,
     log: PathLike | None = None,
+    perturb_friction_law: bool = False,
 ) -> RunResult:
     """Run a move against the emulated machine in this process, in lockstep.
 
@@ -256,6 +257,9 @@ def simulate(
     log : str or Path, optional
         Raw frame log (format from the suffix: .asc .blf .csv .log .mf4 .trc); the decoded
         signals (``<stem>.signals.csv``) and the result record (``<stem>.json``) go beside it.
+    perturb_friction_law : bool
+        The perturbation also draws each axis's friction law (coulomb_viscous, stribeck or
+        lugre, ``HDriveParams.perturbed``); needs ``perturb`` above 0.
 
     Returns
     -------
@@ -273,7 +277,8 @@ def simulate(
     ControlError
         Unknown strategy.
     HdriveError
-        Another invalid argument (``repeat``, ``learn``, ``faults``, ``perturb``, the log).
+        Another invalid argument (``repeat``, ``learn``, ``faults``, ``perturb``,
+        ``perturb_friction_law`` without ``perturb``, the log).
 
     Examples
     --------
@@ -285,7 +290,9 @@ def simulate(
     True
     """
     spec = _spec(move, strategy, params, log, repeat, learn, plant_params)
-    return _session.simulate(spec, perturb=perturb, seed=seed, faults=faults)
+    return _session.simulate(
+        spec, perturb=perturb, seed=seed, faults=faults, perturb_friction_law=perturb_friction_law
+    )
 
 
 def run(
@@ -505,6 +512,7 @@ def sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Callable[[Progress], None] | None = None,
+    perturb_friction_law: bool = False,
 ) -> CampaignOutcome:
     """A Monte-Carlo campaign: every move x strategy x seed through :func:`simulate`, on Dask.
 
@@ -535,6 +543,8 @@ def sweep(
     progress : callable, optional
         Called with a :class:`~hdrive_hil.campaign.engine.Progress` (``done``, ``failed``,
         ``total``, ``elapsed_s``) as results come in.
+    perturb_friction_law : bool
+        Each plant's perturbation also draws its friction laws (:func:`simulate`).
 
     Returns
     -------
@@ -581,5 +591,6 @@ def sweep(
         seeds=seeds,
         params=_path(params),
         plant_params=_path(plant_params),
+        perturb_friction_law=perturb_friction_law,
     )
     return run_campaign(tasks, workers=workers, scheduler=scheduler, progress=progress)

@@ -406,3 +406,14 @@ def require_log_format(path: str | Path | None, what: str = "--log") -> None:
     module = LOG_PACKAGES.get(Path(path).suffix.lower())
     if module is not None:
         require_package(module, f"{what} {Path(path).name}")
+
+
+#: ``--perturb-friction-law`` of every command that has ``--perturb`` (the mock's and the
+#: host's): the plant's friction law per axis is drawn too (``HDriveParams.perturbed``).
+perturb_friction_law_option = click.option(
+    "--perturb-friction-law",
+    "perturb_friction_law",
+    is_flag=True,
+    help="With --perturb, also draw each axis's friction law (coulomb_viscous, stribeck or "
+    "lugre) with the perturbed levels (docs/mock.md).",
+)

@@ -114,16 +114,19 @@ def document(
     cancelled: int = 0,
     interrupted: bool = False,
     wall_s: float | None = None,
+    perturb_friction_law: bool = False,
 ) -> dict[str, Any]:
     """The JSON document of a campaign: ``runs`` (every row, with ``move``, ``strategy``,
     ``seed``), ``summary``, ``workers``, ``scheduler`` (``"local"`` or the address), and
-    ``perturb``, ``seeds``, ``failures``, ``cancelled``, ``interrupted``, ``wall_s``."""
+    ``perturb``, ``perturb_friction_law``, ``seeds``, ``failures``, ``cancelled``,
+    ``interrupted``, ``wall_s`` (with ``perturb`` and the seeds, every plant can be rebuilt)."""
     return {
         "runs": list(rows),
         "summary": summarize(rows),
         "workers": workers,
         "scheduler": scheduler,
         "perturb": perturb,
+        "perturb_friction_law": perturb_friction_law,
         "seeds": seeds,
         "failures": list(failures),
         "cancelled": cancelled,

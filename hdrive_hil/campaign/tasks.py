@@ -21,7 +21,7 @@ from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.session import RunSpec, simulate
 from hdrive_hil.loop.settings import file_digest
-from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, check_perturbation, load_params
 
 __all__ = ["BASELINE", "MAX_SEEDS", "RunTask", "make_tasks", "run_task", "strategy_names"]
 
@@ -50,6 +50,9 @@ class RunTask:
         The controller's parameter file (default: the shipped one).
     plant_params : str or None
         The emulated plant's parameter file (default: ``params``).
+    perturb_friction_law : bool
+        The perturbation draws each axis's friction law too (``simulate
+        --perturb-friction-law``).
     """
 
     move: str
@@ -58,6 +61,7 @@ class RunTask:
     perturb: float
     params: str | None = None
     plant_params: str | None = None
+    perturb_friction_law: bool = False
 
     @property
     def move_name(self) -> str:
@@ -82,7 +86,9 @@ def run_task(task: RunTask) -> dict[str, Any]:
     params = Path(task.params) if task.params else None
     plant = Path(task.plant_params) if task.plant_params else None
     spec = RunSpec(Path(task.move), task.strategy, params, plant_params=plant)
-    result = simulate(spec, perturb=task.perturb, seed=task.seed)
+    result = simulate(
+        spec, perturb=task.perturb, seed=task.seed, perturb_friction_law=task.perturb_friction_law
+    )
     record = dict(result.record)
     record.pop("strategy", None)
     controller_file = params or DEFAULT_PARAMS_PATH
@@ -113,11 +119,13 @@ def make_tasks(
     seeds: int,
     params: Path | None = None,
     plant_params: Path | None = None,
+    perturb_friction_law: bool = False,
 ) -> list[RunTask]:
     """Every (move, strategy, seed) combination, after checking every input once.
 
     ``params`` is the controller's parameter file, ``plant_params`` the emulated plant's
-    (default: ``params``).  Every strategy name, both parameter files and every move file
+    (default: ``params``), ``perturb_friction_law`` draws each plant's friction laws too.
+    Every strategy name, both parameter files and every move file
     (against the stroke and limits) are checked here, before anything is submitted, so bad
     input fails as one line and not as thousands of failed tasks.
 
@@ -125,10 +133,11 @@ def make_tasks(
     ------
     HdriveError
         An unknown strategy, an unreadable or invalid move or parameter file, ``seeds``
-        outside 1..:data:`MAX_SEEDS`, or no move.
+        outside 1..:data:`MAX_SEEDS`, no move, or a friction-law draw without a perturbation.
     """
     if not moves:
         raise HdriveError("a sweep needs at least one --move")
+    check_perturbation(perturb, perturb_friction_law)
     if not 1 <= seeds <= MAX_SEEDS:
         raise HdriveError(f"--seeds {seeds} is outside 1..{MAX_SEEDS}")
     names = strategy_names(strategies)
@@ -147,7 +156,9 @@ def make_tasks(
     param_str = str(Path(params).resolve()) if params is not None else None
     plant_str = str(Path(plant_params).resolve()) if plant_params is not None else None
     return [
-        RunTask(str(move.resolve()), name, seed, perturb, param_str, plant_str)
+        RunTask(
+            str(move.resolve()), name, seed, perturb, param_str, plant_str, perturb_friction_law
+        )
         for move in unique_moves
         for name in names
         for seed in range(seeds)

@@ -53,6 +53,7 @@ from hdrive_hil.options import (  # noqa: F401  (the CLI's names for them)
     current_config,
     dbc_option,
     example,
+    perturb_friction_law_option,
     require_log_format,
     require_package,
     require_plotting,

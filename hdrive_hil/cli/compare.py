@@ -12,6 +12,7 @@ from hdrive_hil.cli._common import (
     check_moves,
     config_option,
     example,
+    perturb_friction_law_option,
     progress_bar,
     require_plotting,
     user_errors,
@@ -50,6 +51,7 @@ def _fmt(v: float | None, scale: float = 1.0, spec: str = ".1f") -> str:
 )
 @click.option("--perturb", type=FiniteFloat(min=0, max=0.5), default=0.0, show_default=True,
               help="Perturb the plant by factors in [1-F, 1+F].")  # fmt: skip
+@perturb_friction_law_option
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="The strategies' parameter file (their model).")  # fmt: skip
@@ -61,6 +63,7 @@ def compare(
     moves: tuple[Path, ...],
     strategies: tuple[str, ...],
     perturb: float,
+    perturb_friction_law: bool,
     seed: int,
     params_path: Path | None,
     plant_params_path: Path | None,
@@ -88,6 +91,7 @@ def compare(
             result = run_compare(
                 list(moves), list(strategies) or None, perturb=perturb, seed=seed,
                 params=params_path, plant_params=plant_params_path, progress=progress,
+                perturb_friction_law=perturb_friction_law,
             )  # fmt: skip
             bar.update(1)
         rows = result.table()
@@ -96,10 +100,17 @@ def compare(
 
             plot_comparison(result, plot_path)
         if as_json:
-            doc = {"perturb": perturb, "seed": seed, "rows": rows}
+            doc = {
+                "perturb": perturb,
+                "perturb_friction_law": perturb_friction_law,
+                "seed": seed,
+                "rows": rows,
+            }
             click.echo(json.dumps(doc, indent=2))
             return
         plant = "nominal plant" if perturb == 0 else f"plant perturbed by {perturb:g}, seed {seed}"
+        if perturb_friction_law:
+            plant += ", friction laws drawn"
         click.echo(f"{plant}; ratios are independent / strategy (higher is better)")
         click.echo(f"{'move':<12} {'strategy':<14} {'yaw urad':>9} {'x lower':>8} {'skew um':>8} "
                    f"{'rms um':>7} {'i_max A':>7}  end")  # fmt: skip

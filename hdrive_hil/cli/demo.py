@@ -13,6 +13,7 @@ from hdrive_hil.cli._common import (
     FiniteFloat,
     config_option,
     example,
+    perturb_friction_law_option,
     require_package,
     user_errors,
 )
@@ -50,6 +51,7 @@ def _default_out() -> Path:
 @click.option("--perturb", type=FiniteFloat(min=0, max=0.5), default=0.0, show_default=True,
               help="Perturb the mock's plant by factors in [1-F, 1+F] (the host keeps the "
               "nominal parameters).")  # fmt: skip
+@perturb_friction_law_option
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--params", "params_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="The host's parameter file: the strategies' model (default: "
@@ -61,6 +63,7 @@ def _default_out() -> Path:
 def demo(
     out_dir: Path | None,
     perturb: float,
+    perturb_friction_law: bool,
     seed: int,
     params_path: Path | None,
     plant_params_path: Path | None,
@@ -75,8 +78,9 @@ def demo(
     require_package("matplotlib", "demo")  # its plots come last, after a minute of runs
     with user_errors():
         from hdrive_hil.demo.run import run_demo
-        from hdrive_hil.model.params import load_params
+        from hdrive_hil.model.params import check_perturbation, load_params
 
+        check_perturbation(perturb, perturb_friction_law)
         for path in (params_path, plant_params_path):
             if path is not None:
                 load_params(path)  # a bad file fails before the first mock starts
@@ -91,6 +95,7 @@ def demo(
             out, perturb=perturb, seed=seed, params=params_path,
             plant_params=plant_params_path, realtime=not no_realtime,
             kemf_axis=None if no_kemf else "y1", progress=progress,
+            perturb_friction_law=perturb_friction_law,
         )  # fmt: skip
         summary = result.to_dict()
         if as_json:
@@ -102,6 +107,8 @@ def demo(
 def _print_summary(s: dict[str, Any]) -> None:
     plant = "nominal plant" if not s["perturb"] else f"plant perturbed {s['perturb']:g}, " \
         f"seed {s['seed']}"  # fmt: skip
+    if s.get("perturb_friction_law"):
+        plant += ", friction laws drawn"
     bus = s["bus"]
     click.echo(f"\nhdrive-hil demo on {bus['interface']}:{bus['channel']}, {plant}")
     click.echo(f"{'move':<12} {'yaw urad':>9} {'':>9} {'lower':>7} {'skew um':>9} {'':>9} "

@@ -6,7 +6,13 @@ from pathlib import Path
 
 import click
 
-from hdrive_hil.cli._common import FiniteFloat, example, require_log_format, user_errors
+from hdrive_hil.cli._common import (
+    FiniteFloat,
+    example,
+    perturb_friction_law_option,
+    require_log_format,
+    user_errors,
+)
 from hdrive_hil.cli._runs import (
     EXIT_INTERRUPTED,
     announce,
@@ -36,6 +42,7 @@ from hdrive_hil.cli._runs import (
     help="Perturb the plant's parameters by factors in [1-F, 1+F] (the controller keeps "
     "the nominal ones).",
 )
+@perturb_friction_law_option
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
               help="Seed of the perturbation.")  # fmt: skip
 @plant_params_option
@@ -56,6 +63,7 @@ def simulate(
     learn: bool,
     learned_out: Path | None,
     perturb: float,
+    perturb_friction_law: bool,
     seed: int,
     plant_params_path: Path | None,
     faults: str,
@@ -72,8 +80,10 @@ def simulate(
         from hdrive_hil.loop.runner import RunInterruptedError
         from hdrive_hil.loop.session import RunSpec
         from hdrive_hil.loop.session import simulate as simulate_run
+        from hdrive_hil.model.params import check_perturbation
 
         check_repeat(repeat, learn, learned_out)
+        check_perturbation(perturb, perturb_friction_law)
         if plant_params_path is not None:
             from hdrive_hil.model.params import load_params
 
@@ -93,7 +103,12 @@ def simulate(
         try:
             with repetition_progress(repeat) as progress:
                 result = simulate_run(
-                    spec, perturb=perturb, seed=seed, faults=faults, progress=progress
+                    spec,
+                    perturb=perturb,
+                    seed=seed,
+                    faults=faults,
+                    progress=progress,
+                    perturb_friction_law=perturb_friction_law,
                 )
         except RunInterruptedError as err:
             click.echo(f"hdrive-hil: {err}", err=True)

@@ -18,6 +18,7 @@ from hdrive_hil.cli._common import (
     UserError,
     config_option,
     example,
+    perturb_friction_law_option,
     require_package,
     require_plotting,
     user_errors,
@@ -80,7 +81,8 @@ def _num(v: float | None, scale: float, spec: str) -> str:
 
 def _print_summary(doc: dict[str, Any]) -> None:
     click.echo(
-        f"{len(doc['runs'])} runs, plants perturbed by {doc['perturb']:g}, seeds 0-"
+        f"{len(doc['runs'])} runs, plants perturbed by {doc['perturb']:g}"
+        f"{' with drawn friction laws' if doc.get('perturb_friction_law') else ''}, seeds 0-"
         f"{doc['seeds'] - 1}, {doc['workers']} workers ({doc['scheduler']}), "
         f"{doc['wall_s']:.1f} s; x lower = independent / strategy on the same seeds"
     )
@@ -135,6 +137,7 @@ def _print_summary(doc: dict[str, Any]) -> None:
     required=True,
     help="Perturb each plant by factors in [1-F, 1+F] (simulate --perturb).",
 )
+@perturb_friction_law_option
 @click.option(
     "--seeds",
     type=click.IntRange(min=1, max=100_000),
@@ -181,6 +184,7 @@ def sweep(
     moves: tuple[Path, ...],
     strategies: tuple[str, ...],
     perturb: float,
+    perturb_friction_law: bool,
     seeds: int,
     params_path: Path | None,
     plant_params_path: Path | None,
@@ -214,6 +218,7 @@ def sweep(
             tasks = make_tasks(
                 list(moves), list(strategies), perturb=perturb, seeds=seeds,
                 params=params_path, plant_params=plant_params_path,
+                perturb_friction_law=perturb_friction_law,
             )  # fmt: skip
             progress = _ProgressLine()
             try:
@@ -227,7 +232,7 @@ def sweep(
                 outcome.rows, workers=outcome.workers, scheduler=outcome.scheduler,
                 perturb=perturb, seeds=seeds, failures=outcome.failures,
                 cancelled=len(outcome.cancelled), interrupted=outcome.interrupted,
-                wall_s=round(outcome.wall_s, 3),
+                wall_s=round(outcome.wall_s, 3), perturb_friction_law=perturb_friction_law,
             )  # fmt: skip
             table = write_table(outcome.rows, out_dir)
             (out_dir / "sweep.json").write_text(json.dumps(doc, indent=1) + "\n", "utf-8")

@@ -58,6 +58,7 @@ class DemoResult:
     channel: str
     perturb: float
     seed: int
+    perturb_friction_law: bool = False
     runs: list[DemoRun] = field(default_factory=list)
     kemf: dict[str, Any] | None = None
     realtime: dict[str, Any] | None = None
@@ -101,6 +102,7 @@ class DemoResult:
         return {
             "bus": {"interface": self.interface, "channel": self.channel},
             "perturb": self.perturb,
+            "perturb_friction_law": self.perturb_friction_law,
             "seed": self.seed,
             "moves": self.table(),
             "runs": [
@@ -153,6 +155,7 @@ def run_demo(
     realtime: bool = True,
     bus: tuple[str, str] | None = None,
     progress: Progress | None = None,
+    perturb_friction_law: bool = False,
 ) -> DemoResult:
     """Run the demo and write everything into ``out_dir`` (created; must not hold a summary).
 
@@ -174,6 +177,8 @@ def run_demo(
         a safety stop there is reported, not raised: this kind of VM stalls now and then).
     bus : (str, str), optional
         Interface and channel (default: :func:`pick_bus`).
+    perturb_friction_law : bool
+        The mock's perturbation draws each axis's friction law too (``--perturb-friction-law``).
     """
     from hdrive_hil.control.moves import STANDARD_MOVES_DIR
     from hdrive_hil.loop.session import RunSpec, run_on_bus
@@ -191,14 +196,20 @@ def run_demo(
     move_paths = sorted(STANDARD_MOVES_DIR.glob("*.toml")) if moves is None else list(moves)
     plant = plant_params if plant_params is not None else params
     interface, channel = bus or pick_bus()
-    result = DemoResult(out_dir, interface, channel, perturb, seed)
+    result = DemoResult(out_dir, interface, channel, perturb, seed, perturb_friction_law)
+    mock_plant: dict[str, Any] = {
+        "perturb": perturb,
+        "perturb_friction_law": perturb_friction_law,
+        "seed": seed,
+        "plant_params": plant,
+    }
     total = len(move_paths) * len(DEMO_STRATEGIES)
     say(f"bus {interface}:{channel}; {total} runs over CAN against the mock drives (lockstep)")
     for move in move_paths:
         for strategy in DEMO_STRATEGIES:
             t = time.monotonic()
             log = logs / f"{move.stem}_{strategy}.blf"
-            with MockProcess(interface, channel, perturb=perturb, seed=seed, plant_params=plant):
+            with MockProcess(interface, channel, **mock_plant):
                 run = run_on_bus(
                     RunSpec(move, strategy, params, log=log), interface, channel, lockstep=True
                 )
@@ -215,7 +226,7 @@ def run_demo(
         result.realtime = _realtime_run(move_paths, interface, channel, logs, say, params, plant)
     if kemf_axis is not None:
         result.kemf, result.kemf_fit = _kemf(kemf_axis, kemf_duration_s, interface, channel,
-                                             perturb, seed, plant, out_dir, say)  # fmt: skip
+                                             mock_plant, out_dir, say)  # fmt: skip
     summary = out_dir / "summary.json"
     # written before plotting too: a failed plot (no matplotlib) loses nothing measured
     result.wall_s = time.monotonic() - t0
@@ -274,14 +285,12 @@ def _kemf(
     duration_s: float,
     interface: str,
     channel: str,
-    perturb: float,
-    seed: int,
-    plant: Path | None,
+    mock_plant: dict[str, Any],
     out_dir: Path,
     say: Progress,
 ) -> tuple[dict[str, Any], Any]:
     """A back-EMF measurement on ``axis`` (the mock's hand moves the translator), analysed,
-    against the mock plant's true K_phase."""
+    against the mock plant's true K_phase (``mock_plant``: the mock's plant options)."""
     from hdrive_hil.identify.kemf_record import analyze_recording, record_bemf, write_csv
     from hdrive_hil.link.hostlink import HostLink
     from hdrive_hil.model.params import load_params
@@ -290,18 +299,20 @@ def _kemf(
     # Lockstep: the hand moves in plant time, one cycle per setpoint, so a stalled machine
     # cannot trip a watchdog halfway; the recording is the one a real-time mock would give.
     with (
-        MockProcess(
-            interface, channel, lockstep=True, perturb=perturb, seed=seed, plant_params=plant
-        ),
+        MockProcess(interface, channel, lockstep=True, **mock_plant),
         HostLink.open(interface, channel) as link,
     ):
         recording = record_bemf(link, axis, duration_s, paced=False)
     csv = out_dir / f"kemf_{axis}.csv"
     write_csv(csv, recording)
     fit = analyze_recording(recording)
-    params = load_params(plant)
-    if perturb:
-        params = params.perturbed(perturb, seed)
+    params = load_params(mock_plant["plant_params"])
+    if mock_plant["perturb"]:
+        params = params.perturbed(
+            mock_plant["perturb"],
+            mock_plant["seed"],
+            friction_law=mock_plant["perturb_friction_law"],
+        )
     true_k = params.motor(axis).k_phase_n_per_a
     out = {"axis": axis, "csv": str(csv), **fit.to_dict(), "true_k_phase_n_per_a": true_k}
     out["k_phase_error"] = fit.k_phase_n_per_a / true_k - 1.0

@@ -17,7 +17,7 @@ from hdrive_hil.control.moves import load_move
 from hdrive_hil.control.registry import STRATEGIES, make_strategy
 from hdrive_hil.loop.runner import RunResult
 from hdrive_hil.loop.session import RunSpec, simulate
-from hdrive_hil.model.params import load_params
+from hdrive_hil.model.params import check_perturbation, load_params
 
 __all__ = ["BASELINE", "Comparison", "compare", "default_strategies"]
 
@@ -76,14 +76,17 @@ def compare(
     params: Path | None = None,
     plant_params: Path | None = None,
     progress: Callable[[str], None] | None = None,
+    perturb_friction_law: bool = False,
 ) -> Comparison:
     """Run every strategy on every move (in-process, lockstep) and collect the records.
 
     The strategies are prepared with ``params``; the plant is built from ``plant_params``
-    (default: ``params``), so every strategy meets the same plant the model may not describe.
-    Every name, move file and parameter file is checked before the first run (one-line
-    errors).
+    (default: ``params``), perturbed by ``perturb`` with ``seed`` (and its friction laws drawn
+    with ``perturb_friction_law``), so every strategy meets the same plant the model may not
+    describe.  Every name, move file, parameter file and the perturbation are checked before
+    the first run (one-line errors).
     """
+    check_perturbation(perturb, perturb_friction_law)
     names = list(dict.fromkeys(strategies)) if strategies else default_strategies()
     if BASELINE not in names:
         names.insert(0, BASELINE)
@@ -100,7 +103,9 @@ def compare(
             if progress is not None:
                 progress(f"{move.stem} / {name}")
             spec = RunSpec(move, name, params, plant_params=plant_params)
-            result = simulate(spec, perturb=perturb, seed=seed)
+            result = simulate(
+                spec, perturb=perturb, seed=seed, perturb_friction_law=perturb_friction_law
+            )
             out.results[(move.stem, name)] = result
             out.records.append({"move": move.stem, **result.record})
     return out

@@ -48,6 +48,8 @@ class MockProcess:
         real time, a generous wall-clock limit in lockstep, where a slow host is no lost one).
     perturb, seed : float, int
         Plant perturbation.
+    perturb_friction_law : bool
+        ``--perturb-friction-law``: the perturbation draws each axis's friction law too.
     plant_params : Path, optional
         The plant's parameter file (``--plant-params``; default: the mock's, the shipped one).
     extra_args : sequence of str
@@ -64,6 +66,7 @@ class MockProcess:
         lockstep: bool = True,
         watchdog_ms: float | None = None,
         perturb: float = 0.0,
+        perturb_friction_law: bool = False,
         seed: int = 0,
         plant_params: Path | None = None,
         extra_args: Sequence[str] = (),
@@ -75,6 +78,7 @@ class MockProcess:
             sys.executable, "-m", "firmware_mock", "-i", interface, "-c", channel,
             *([] if watchdog_ms is None else ["--watchdog-ms", f"{watchdog_ms:g}"]),
             "--perturb", f"{perturb:g}", "--seed", str(seed),
+            *(["--perturb-friction-law"] if perturb_friction_law else []),
             *([] if plant_params is None else ["--plant-params", str(plant_params)]),
             *(["--lockstep"] if lockstep else []), *extra_args,
         ]  # fmt: skip

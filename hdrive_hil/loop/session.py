@@ -40,7 +40,12 @@ from hdrive_hil.loop.record import SIGNALS, RunRecord
 from hdrive_hil.loop.runner import LoopOptions, RunInterruptedError, RunResult, run_move
 from hdrive_hil.loop.settings import file_digest, write_sidecar
 from hdrive_hil.model.numerics import single_threaded_blas
-from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, HDriveParams, load_params
+from hdrive_hil.model.params import (
+    DEFAULT_PARAMS_PATH,
+    HDriveParams,
+    check_perturbation,
+    load_params,
+)
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.timing import cycle_time_s
 from hdrive_hil.transport.emulated import is_emulated_bus
@@ -190,16 +195,19 @@ def simulate(
     seed: int = 0,
     faults: str = "",
     progress: Progress | None = None,
+    perturb_friction_law: bool = False,
 ) -> RunResult:
     """Run ``spec`` against the emulated machine in this process, in lockstep.
 
     The machine is the mock's (drive firmware, drive emulation, plant; perturbed by
-    ``perturb`` with ``seed``) serving an in-process virtual bus, so the record equals that of
+    ``perturb`` with ``seed``, its friction laws drawn too with ``perturb_friction_law``)
+    serving an in-process virtual bus, so the record equals that of
     ``run --lockstep`` against the mock process with the same options, timing fields aside.
     The plant is built from ``spec.plant_params`` (default: ``spec.params``), the strategy is
     prepared with ``spec.params``; both files are checked before the machine starts.
     ``progress(done, total)`` is called after each repetition (for a progress bar).
     """
+    check_perturbation(perturb, perturb_friction_law)
     proto = load_protocol()
     params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
     plant_file = spec.params if spec.plant_params is None else spec.plant_params
@@ -208,6 +216,7 @@ def simulate(
     inject = parse_inject(spec.inject)
     machine = {
         "perturb": perturb,
+        "perturb_friction_law": perturb_friction_law,
         "seed": seed,
         "params_path": plant_file,
         "faults": faults,
@@ -223,6 +232,7 @@ def simulate(
             {
                 "machine": "mock",
                 "perturb": perturb,
+                "perturb_friction_law": perturb_friction_law,
                 "seed": seed,
                 "faults": faults,
                 "params_file": None if plant_file is None else str(plant_file),
@@ -250,6 +260,7 @@ def simulate_plan(
     faults: str = "",
     options: LoopOptions | None = None,
     watchdog_s: float = 0.0,
+    perturb_friction_law: bool = False,
 ) -> RunResult:
     """One ``plan`` of ``strategy`` (prepared with ``params``) against the in-process machine.
 
@@ -276,9 +287,12 @@ def simulate_plan(
     watchdog_s : float
         The emulated drives' setpoint watchdog, wall clock (0: off, the in-process default;
         a host-silent injection needs one).
+    perturb_friction_law : bool
+        The perturbation draws each axis's friction law too (needs ``perturb > 0``).
     """
     machine = {
         "perturb": perturb,
+        "perturb_friction_law": perturb_friction_law,
         "seed": seed,
         "params_path": plant_params,
         "faults": faults,

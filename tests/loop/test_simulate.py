@@ -58,6 +58,27 @@ def test_perturbed_plant_differs_and_is_reproducible() -> None:
     assert a["peak_yaw_rad"] != c["peak_yaw_rad"]
 
 
+def test_friction_law_draw_runs_and_is_recorded(tmp_path: Path) -> None:
+    # seed 0 draws LuGre on Y2 and X (15 plant states), Coulomb-viscous on Y1
+    drawn = load_params(None).perturbed(0.1, 0, friction_law=True)
+    assert [drawn.friction(a).model for a in ("y1", "y2", "x")] == [
+        "coulomb_viscous", "lugre", "lugre"
+    ]  # fmt: skip
+    log = tmp_path / "law.log"
+    spec = RunSpec(Y_X90, "independent", log=log)
+    rec = simulate(spec, perturb=0.1, seed=0, perturb_friction_law=True).record
+    plain = simulate(RunSpec(Y_X90, "independent"), perturb=0.1, seed=0).record
+    assert rec["completed"] and rec["frames_lost"] == 0
+    assert rec["peak_yaw_rad"] != plain["peak_yaw_rad"]  # another plant
+    # other friction laws at the same levels: the independent loops still track within the
+    # bound the nominal plant's test holds
+    assert rec["rms_tracking_error_m"] < 100e-6  # type: ignore[operator]
+    # the sidecar names the draw, so the plant can be rebuilt
+    plant = json.loads(log.with_name("law.json").read_text())["settings"]["plant"]
+    assert plant["perturb"] == 0.1 and plant["seed"] == 0
+    assert plant["perturb_friction_law"] is True
+
+
 def _last_setpoints(log: Path, n: int) -> list[dict[str, float]]:
     proto = load_protocol()
     sp = proto.codec("Setpoint")
