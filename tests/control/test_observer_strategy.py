@@ -91,10 +91,11 @@ def test_nominal_skew_and_current_limits(nominal, move: str) -> None:  # type: i
 #: the Y motor constants' mismatch; before them decoupled won y_x0 on seed 0 and y_x0, y_x50,
 #: diagonal on seeds 4 and 5).  The test is strict: a loss not listed fails, and so does a
 #: listed one that is gone.
-#: With the drives' M-method velocity (docs/sensing.md) decoupled wins y_x50 on seeds 4 and 5.
-KNOWN_LOSSES: frozenset[tuple[int, str, str]] = frozenset(
-    {(4, "y_x50", "decoupled"), (5, "y_x50", "decoupled")}
-)
+#: With the drives' M-method velocity (docs/sensing.md) decoupled won y_x50 on seeds 4 and 5;
+#: since the perturbation also draws the joint damping, cogging amplitude, ripple, CoM offset
+#: and current-loop bandwidth, those plants differ and the observer wins them again, narrowly
+#: (measured peak yaw y_x50 observer / decoupled: seed 4 28.7 / 29.3 urad, seed 5 31.0 / 31.8).
+KNOWN_LOSSES: frozenset[tuple[int, str, str]] = frozenset()
 
 
 @pytest.mark.parametrize("seed", PERTURB_SEEDS)

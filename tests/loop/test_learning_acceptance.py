@@ -40,6 +40,12 @@ FILE_SEED = 1
 #: scatter (the carriages come to rest at different points within their counts).
 NOMINAL = load_params(None)
 COUNT_RAD = 1e-6 / (2.0 * NOMINAL.joint_offset_m)
+#: How far x_only's runs on this plant scatter above the first without any learning: the same
+#: model five times yaws 8.0, 9.2, 8.3, 8.1, 6.8 urad (measured, since the perturbation also
+#: draws the joint damping, the CoM offset, cogging, ripple and the current-loop bandwidth;
+#: before, within one count), 1.2 urad above the first, a little more than one count: 1.5 urad
+#: leaves 25 % over that.
+X_ONLY_SCATTER_RAD = 1.5e-6
 SERIES_TIMEOUT_S = 600
 
 
@@ -130,9 +136,10 @@ def test_the_identified_mode_is_taken_back() -> None:
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
 def test_learning_on_x_only_never_makes_a_run_worse(series: Any) -> None:
     """x_only on the structural plant, with the drives' M-method velocity: the first
-    candidate's run scores above the base run and is rejected (measured 6.8, 8.0 rejected,
-    7.3, 6.9, 7.0 urad); every later run is the kept model's and none of them, nor the last,
-    is above the first by more than the runs' scatter (one count over the joint spacing).
+    candidate's run scores above the base run and is rejected (measured 8.0, 7.3 rejected,
+    8.1, 9.2, 8.2 urad; its estimated yaw scored 8.2 against the base's 8.0); every later run
+    is the kept model's and none of them, nor the last, is above the first by more than the
+    same model's runs scatter without learning (:data:`X_ONLY_SCATTER_RAD`).
     The trial run itself is not protected: a candidate is judged by the run it prepares
     (docs/control.md).  Before the rule: 4.3, 7.0, 6.9, 7.1, 7.1 with the true velocity."""
     learned = series("x_only:learn")
@@ -145,8 +152,8 @@ def test_learning_on_x_only_never_makes_a_run_worse(series: Any) -> None:
             # the next run is the kept model's again
             assert all(x["prepared_with"] == "kept" for x in entries[k + 1 :])
     kept_runs = [y for y, e in zip(yaws, entries, strict=True) if e["prepared_with"] == "kept"]
-    assert kept_runs and max(kept_runs) <= yaws[0] + COUNT_RAD
-    assert yaws[-1] <= yaws[0] + COUNT_RAD
+    assert kept_runs and max(kept_runs) <= yaws[0] + X_ONLY_SCATTER_RAD
+    assert yaws[-1] <= yaws[0] + X_ONLY_SCATTER_RAD
 
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
