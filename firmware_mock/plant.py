@@ -69,7 +69,12 @@ HOME_X_M = 0.0
 
 
 def build_machine(
-    params_path: Path | None, perturb: float, seed: int, dt_s: float = 1e-4
+    params_path: Path | None,
+    perturb: float,
+    seed: int,
+    dt_s: float = 1e-4,
+    *,
+    friction_law: bool = False,
 ) -> Machine:
     """Load the parameters, perturb them, and build the plant at rest at home.
 
@@ -87,6 +92,8 @@ def build_machine(
         Seed of the perturbation.
     dt_s : float
         Plant step.
+    friction_law : bool
+        With ``perturb > 0``, also draw each axis's friction law.
 
     Raises
     ------
@@ -95,7 +102,7 @@ def build_machine(
     """
     params = load_params(params_path)
     if perturb > 0:
-        params = params.perturbed(perturb, seed)
+        params = params.perturbed(perturb, seed, friction_law=friction_law)
     lim = params.limits
     x0 = rest_state(params, HOME_Y_M, HOME_X_M, params.homing.start_skew_m)
     plant = FixedStepPlant(params, dt_s=dt_s, x0=x0)
