@@ -136,12 +136,13 @@ def test_the_identified_mode_is_taken_back() -> None:
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
 def test_learning_on_x_only_never_makes_a_run_worse(series: Any) -> None:
     """x_only on the structural plant, with the drives' M-method velocity: the first
-    candidate's run scores above the base run and is rejected (measured 8.0, 7.3 rejected,
-    8.1, 9.2, 8.2 urad; its estimated yaw scored 8.2 against the base's 8.0); every later run
-    is the kept model's and none of them, nor the last, is above the first by more than the
-    same model's runs scatter without learning (:data:`X_ONLY_SCATTER_RAD`).
-    The trial run itself is not protected: a candidate is judged by the run it prepares
-    (docs/control.md).  Before the rule: 4.3, 7.0, 6.9, 7.1, 7.1 with the true velocity."""
+    candidate's run scores above the base run and is rejected (measured 6.8, 8.0 rejected,
+    7.3, 6.9, 7.0 urad; its estimated yaw, 7.86 urad against the base's 7.78, stayed inside
+    the guard's envelope, so it ran the whole move: the true yaw the estimate does not show
+    is beyond a guard on measured signals); every later run is the kept model's and none of
+    them, nor the last, is above the first by more than the same model's runs scatter
+    without learning (:data:`X_ONLY_SCATTER_RAD`).  Before the rule: 4.3, 7.0, 6.9, 7.1, 7.1
+    with the true velocity."""
     learned = series("x_only:learn")
     yaws = _yaws(learned)
     entries = learned.record["learned"]
@@ -158,19 +159,23 @@ def test_learning_on_x_only_never_makes_a_run_worse(series: Any) -> None:
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
 def test_learning_on_y_x90_keeps_what_helps(series: Any) -> None:
-    """y_x90 on the same plant (measured 10.2, 13.5 rejected, 10.4, 10.1, 9.8 urad): a
-    candidate whose run scored above the kept one's is rejected and the kept model runs on;
-    no run prepared with a kept model yaws more than the first plus the runs' scatter, and
-    the last is lower than the first."""
+    """y_x90 on the same plant: the candidate's run is guarded (the kept model took over at
+    cycle 24) and rejected; no run, the candidate's included, yaws more than the first plus
+    the runs' scatter, and the last is lower than the first (measured 10.2, 10.0 handed
+    over, 10.2, 9.9, 9.9 urad; unguarded the candidate's run was 13.5)."""
     res = series("y_x90:learn")
     yaws = _yaws(res)
     entries = res.record["learned"]
     assert res.completed and len(yaws) == REPEAT
     for e in entries[1:]:
         if e["prepared_with"] == "candidate":
-            assert e["kept"] is (e["score_rad"] < e["best_kept_score_rad"])
-    kept_runs = [y for y, e in zip(yaws, entries, strict=True) if e["prepared_with"] != "candidate"]
-    assert all(y <= yaws[0] + COUNT_RAD for y in kept_runs)
+            handed_over = e["guard"]["switched_at_cycle"] is not None
+            assert e["kept"] is (e["score_rad"] < e["best_kept_score_rad"] and not handed_over)
+    assert any(
+        e["prepared_with"] == "candidate" and e["guard"]["switched_at_cycle"] is not None
+        for e in entries
+    )
+    assert all(y <= yaws[0] + COUNT_RAD for y in yaws)
     assert yaws[-1] < yaws[0]
 
 
