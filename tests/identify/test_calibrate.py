@@ -134,6 +134,7 @@ def test_a_fault_mid_step_stops_safely_and_keeps_no_partial_step(tmp_path: Path)
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # a whole calibration in lockstep: about 2 min on a loaded 2-core VM
 def test_calibrate_a_structurally_different_plant_resumed_after_a_stop(tmp_path: Path) -> None:
     state = tmp_path / "state.json"
     out = tmp_path / "cal.toml"
