@@ -26,6 +26,8 @@ from hdrive_hil.model.params import HDriveParams, load_params
 
 ROOT = Path(__file__).resolve().parents[1]
 TIME_TARGET_S = 300.0
+#: Moves of the first-run comparison (the off-centre Y move and the coupled one).
+FIRST_RUN_MOVES = ("y_x90", "x_during_y", "diagonal")
 
 
 def rows(true: HDriveParams, cal: HDriveParams) -> list[tuple[str, float, float, float]]:
@@ -78,6 +80,37 @@ def main() -> None:
     ok = " ok" if wall <= TIME_TARGET_S else " MISSED"
     print(f"time: {wall:.1f} s wall for {plant_s:.1f} s of plant time (target "
           f"{TIME_TARGET_S:g} s){ok}")  # fmt: skip
+    first_runs(args, state)
+
+
+def first_runs(args: argparse.Namespace, state: dict) -> None:
+    """The first run (no learning) of the observer on the calibrated file beside the first run
+    on the nominal file, both on the bench's plant, and the nominal plant's own figure: the
+    target is the calibrated run within 2x of the nominal plant's (or <= 3 urad)."""
+    import tempfile
+
+    from hdrive_hil.control.moves import STANDARD_MOVES_DIR
+    from hdrive_hil.identify.calibrate import write_calibrated
+    from hdrive_hil.loop.session import RunSpec, simulate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cal_file = Path(tmp) / "calibrated.toml"
+        write_calibrated(cal_file, None, state)
+        for move in FIRST_RUN_MOVES:
+            path = STANDARD_MOVES_DIR / f"{move}.toml"
+            nominal_plant = simulate(RunSpec(path, "observer")).record["peak_yaw_rad"]
+            runs = {}
+            for label, params in (("nominal file", None), ("calibrated file", cal_file)):
+                spec = RunSpec(path, "observer", params=params, plant_params=args.plant)
+                rec = simulate(spec, perturb=args.perturb, seed=args.seed).record
+                runs[label] = rec["peak_yaw_rad"] if rec["completed"] else math.inf
+            cal = runs["calibrated file"]
+            target = max(2.0 * nominal_plant, 3e-6)
+            verdict = "ok" if cal <= target else "MISSED"
+            nom = runs["nominal file"] * 1e6
+            print(f"first run {move:<11} on the plant: nominal file {nom:6.2f} urad, calibrated "
+                  f"file {cal * 1e6:6.2f} urad; nominal plant {nominal_plant * 1e6:5.2f} urad "
+                  f"(target <= {target * 1e6:.2f}) {verdict}")  # fmt: skip
 
 
 if __name__ == "__main__":
