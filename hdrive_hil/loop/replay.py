@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import itertools
 import struct
 import zlib
 from collections.abc import Iterator
@@ -304,6 +305,8 @@ def replay(
     if not path.is_file():
         raise ReplayError(f"frame log {path} does not exist")
     proto = load_protocol()
+    frames_in = _frames(path)
+    head = next(frames_in, None)  # a log that is not one fails here, before its settings
     sidecar = _sidecar(path)
     settings = sidecar.get("settings")
     if not isinstance(settings, dict):
@@ -321,7 +324,7 @@ def replay(
     if isinstance(home, dict):  # the run took encoder + offset as its positions (run --home)
         dispatcher.position_offset_m[:] = [float(v) for v in home["offset_m"]]
     frames = 0
-    for msg in _frames(path):
+    for msg in itertools.chain(() if head is None else (head,), frames_in):
         frames += 1
         dispatcher.feed(msg)
     dispatcher.close()
