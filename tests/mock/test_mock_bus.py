@@ -111,7 +111,8 @@ def test_watchdog_expires_in_time_and_latches(mock_host, interface: str, timing:
     for _attempt in range(3):  # the host itself may stall > 5 ms on a loaded machine: retry
         host.step(control=RESET)
         answer = host.enable()
-        counter, t_last = host.send()  # the last valid setpoint
+        t_before = time.monotonic()  # the setpoint leaves after this: the watchdog's lower bound
+        counter, t_last = host.send()  # the last valid setpoint (t_last: just after it left)
         answer = host.collect(counter)
         if all(answer.values[d]["Enabled"] for d in DRIVES):
             break
@@ -123,12 +124,16 @@ def test_watchdog_expires_in_time_and_latches(mock_host, interface: str, timing:
     )
     assert frame is not None, "watchdog never tripped"
     elapsed_ms = (frame[0] - t_last) * 1e3
+    since_before_ms = (frame[0] - t_before) * 1e3
     cycle_ms = 1.0
     print(
         f"\nwatchdog {watchdog_ms} ms ({interface}, {timing}): FAULT seen {elapsed_ms:.2f} ms "
         "after the last valid setpoint"
     )
-    assert watchdog_ms <= elapsed_ms <= watchdog_ms + cycle_ms + slack_ms, elapsed_ms
+    # not before the watchdog time after the setpoint left (a host preempted between the send
+    # and its timestamp reads less after it: CI measured 4.84 ms from the stamp after it)
+    assert since_before_ms >= watchdog_ms, since_before_ms
+    assert elapsed_ms <= watchdog_ms + cycle_ms + slack_ms, elapsed_ms
     wait_states(host, {d: (FAULT, int(FaultCode.COMM_TIMEOUT)) for d in DRIVES})
     # latched: ENABLE does nothing, the answers keep the Fault bit
     for _ in range(5):

@@ -141,6 +141,9 @@ def test_report_of_a_run_lockstep_counts_the_hosts_setpoints(
         time.sleep(1.0)  # run_move then waits up to 10 s for a first complete answer
         spec = RunSpec(STANDARD_MOVES_DIR / "y_x50.toml", "cross-coupled", log=log)
         bus = run_on_bus(spec, "loopback", unique_channel, lockstep=True)
+        # the host's last setpoints may still be in the mock's queue when run_on_bus returns:
+        # let it take them before SIGTERM (CI saw the report one setpoint short without it)
+        time.sleep(0.5)
     finally:
         mock.terminate()
         _, err = mock.communicate(timeout=10)
