@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import hashlib
 import json
 import math
 import time
@@ -34,6 +33,7 @@ from hdrive_hil.identify.calib_motion import CalibrationError, Travel
 from hdrive_hil.identify.calib_steps import STEPS, Context, Step, StepResult, step_names
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.runner import LoopOptions
+from hdrive_hil.loop.settings import file_digest, write_json
 from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, HDriveParams, load_params
 from hdrive_hil.model.params_writer import Key, base_sources, entry_keys, value_of, write_params
 
@@ -125,10 +125,6 @@ def dry_run_lines(params: HDriveParams, steps: Sequence[Step]) -> list[str]:
     return lines
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def load_state(path: Path, base_file: Path) -> dict[str, Any]:
     """Read a state file (none yet: a fresh state for ``base_file``).
 
@@ -140,7 +136,7 @@ def load_state(path: Path, base_file: Path) -> dict[str, Any]:
     fresh = {
         "version": STATE_VERSION,
         "params_file": str(base_file),
-        "params_digest": _digest(base_file),
+        "params_digest": file_digest(base_file),
         "steps": {},
     }
     if not path.exists():
@@ -160,12 +156,9 @@ def load_state(path: Path, base_file: Path) -> dict[str, Any]:
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
     try:
-        tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-        tmp.replace(path)
+        write_json(path, doc)
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise CalibrationError(f"cannot write {path}: {err.strerror or err}") from err
 
 

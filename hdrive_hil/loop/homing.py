@@ -46,6 +46,7 @@ from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.builders import ZERO_CURRENTS
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.runner import LoopOptions, RunResult, run_move
+from hdrive_hil.loop.settings import write_json
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.protocol.enums import AXES
 
@@ -430,14 +431,10 @@ def write_home_record(path: Path, record: dict[str, Any]) -> Path:
     HomingError
         The file cannot be written.
     """
-    tmp = path.with_name(f".{path.name}.tmp")
     try:
-        tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-        tmp.replace(path)
+        return write_json(path, record)
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise HomingError(f"--out: cannot write {path}: {err.strerror or err}") from err
-    return path
 
 
 def load_home_record(path: Path) -> dict[str, Any]:

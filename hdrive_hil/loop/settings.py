@@ -139,14 +139,29 @@ def sidecar_path(log: Path) -> Path:
     return log.with_name(log.stem + ".json")
 
 
-def write_sidecar(log: Path, record: dict[str, Any]) -> Path:
-    """Write ``record`` as the sidecar of ``log`` (atomically: a killed writer leaves the old
-    file or the new one, never half of one); return its path."""
-    path = sidecar_path(log)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
+def write_json(path: Path, doc: dict[str, Any]) -> Path:
+    """Write ``doc`` as indented JSON to ``path`` atomically (a killed writer leaves the old
+    file or the new one, never half of one); return ``path``.
+
+    Raises
+    ------
+    OSError
+        The file cannot be written (the temporary file is removed); callers name the file in
+        their own error.
+    """
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
+
+
+def write_sidecar(log: Path, record: dict[str, Any]) -> Path:
+    """Write ``record`` as the sidecar of ``log`` (:func:`write_json`); return its path."""
+    return write_json(sidecar_path(log), record)
 
 
 def read_sidecar(log: Path) -> dict[str, Any] | None:
