@@ -142,6 +142,22 @@ def verbosity_options(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
+def loop_mode_options(func: F) -> F:
+    """``--lockstep`` and ``--no-rt`` of every command that runs the loop on a bus (run,
+    identify, home, calibrate): one definition, one help text."""
+    func = click.option(
+        "--no-rt",
+        "no_rt",
+        is_flag=True,
+        help="Do not ask for SCHED_FIFO, CPU affinity, mlockall and gc freezing.",
+    )(func)
+    return click.option(
+        "--lockstep",
+        is_flag=True,
+        help="No pacing: each cycle waits for its answers (against `hdrive-hil mock --lockstep`).",
+    )(func)
+
+
 def progress_enabled() -> bool:
     """Whether to show progress: on a terminal (stderr), and not under ``--quiet``.
 

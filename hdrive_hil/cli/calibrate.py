@@ -16,6 +16,7 @@ from hdrive_hil.cli._common import (
     bus_options,
     config_option,
     example,
+    loop_mode_options,
     require_arm,
     require_log_format,
     user_errors,
@@ -79,12 +80,7 @@ STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com
     default=None,
     help="Raw frame log of the whole calibration (.asc .blf .csv .log ...).",
 )
-@click.option(
-    "--lockstep",
-    is_flag=True,
-    help="No pacing: each cycle waits for its answers (against a lockstep mock).",
-)
-@click.option("--no-rt", "no_rt", is_flag=True, help="Do not ask for SCHED_FIFO and friends.")
+@loop_mode_options
 @click.option("--json", "as_json", is_flag=True, help="Print the state (every step) as JSON.")
 def calibrate(
     interface: str,

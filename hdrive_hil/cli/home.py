@@ -15,6 +15,7 @@ from hdrive_hil.cli._common import (
     bus_options,
     config_option,
     example,
+    loop_mode_options,
     require_arm,
     require_log_format,
     user_errors,
@@ -77,17 +78,7 @@ from hdrive_hil.cli._runs import EXIT_INTERRUPTED
     default=None,
     help="Raw frame log of the whole homing (.asc .blf .csv .log ...).",
 )
-@click.option(
-    "--lockstep",
-    is_flag=True,
-    help="No pacing: each cycle waits for its answers (against a lockstep mock).",
-)
-@click.option(
-    "--no-rt",
-    "no_rt",
-    is_flag=True,
-    help="Do not ask for SCHED_FIFO, CPU affinity, mlockall and gc freezing.",
-)
+@loop_mode_options
 @click.option("--json", "as_json", is_flag=True, help="Print the home record as JSON.")
 def home(
     interface: str,

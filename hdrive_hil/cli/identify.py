@@ -15,6 +15,7 @@ from hdrive_hil.cli._common import (
     bus_options,
     config_option,
     example,
+    loop_mode_options,
     require_arm,
     require_log_format,
     require_plotting,
@@ -55,14 +56,7 @@ from hdrive_hil.cli._runs import EXIT_INTERRUPTED, EXIT_SAFETY_STOP
     "--log", "log_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
     help="Raw frame log (.asc .blf .csv .log .mf4 .trc).",
 )  # fmt: skip
-@click.option(
-    "--lockstep", is_flag=True,
-    help="No pacing: each cycle waits for its answers (against `hdrive-hil mock --lockstep`).",
-)  # fmt: skip
-@click.option(
-    "--no-rt", "no_rt", is_flag=True,
-    help="Do not ask for SCHED_FIFO, CPU affinity, mlockall and gc freezing.",
-)  # fmt: skip
+@loop_mode_options
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.option(
     "--plot", "plot_path", type=click.Path(dir_okay=False, path_type=Path), default=None,

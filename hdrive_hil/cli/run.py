@@ -12,6 +12,7 @@ from hdrive_hil.cli._common import (
     arm_option,
     bus_options,
     example,
+    loop_mode_options,
     require_arm,
     require_log_format,
     user_errors,
@@ -47,15 +48,7 @@ from hdrive_hil.protocol.enums import AXES
     default=None,
     help="Loop rate in Hz (default: the DBC's Setpoint cycle, 1 kHz). Not with --lockstep.",
 )
-@click.option(
-    "--lockstep",
-    is_flag=True,
-    help="No pacing: each cycle waits for its answers (against `hdrive-hil mock --lockstep`).",
-)
-@click.option(
-    "--no-rt", "no_rt", is_flag=True,
-    help="Do not ask for SCHED_FIFO, CPU affinity, mlockall and gc freezing.",
-)  # fmt: skip
+@loop_mode_options
 @click.option(
     "--home",
     "home_path",
