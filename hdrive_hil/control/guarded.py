@@ -1,20 +1,22 @@
 """A learning trial that cannot make its run worse than the kept model's best.
 
 A learned update is tried on the machine before it is kept (:mod:`hdrive_hil.loop.acceptance`):
-the trial run is prepared with the candidate model.  Without a guard that run can be worse than
+the trial run is prepared with the candidate model. Without a guard that run can be worse than
 every run before it (a candidate the data could not tell from a wrong one), which a learning
-session on a real machine must not allow.  :class:`GuardedStrategy` runs the candidate and the
+session on a real machine must not allow. :class:`GuardedStrategy` runs the candidate and the
 kept model side by side on the same measurements; the candidate's currents leave, and both
 strategies are told which currents did (:meth:`Strategy.sent`), so the kept model's observer
-follows the machine.  The candidate's measured score (its estimated beam yaw, or the encoder
+follows the machine. The candidate's measured score (its estimated beam yaw, or the encoder
 skew over the joint spacing for a strategy without an estimate: the score the acceptance uses)
 is followed as a running peak, cycle by cycle, against the *envelope* of the kept model's best
-run: that run's running peak at the same cycle of the same move, plus a margin (one encoder
-count over the joint spacing: what identical runs scatter by).  The moment the candidate is
-worse so far than the kept best was by then, the kept model takes over for the rest of the run,
-its currents blended in over ``blend_cycles``, and the candidate is rejected.  The run's peak
-then exceeds the kept best by at most the margin and the hand-over's transient, instead of by
-whatever the candidate would have done; a candidate that is never worse runs the whole move.
+run: that run's running peak at the same cycle of the same move, plus a margin (the session's,
+:func:`hdrive_hil.loop.session._guarded`: two encoder counts over the joint spacing, never
+below half the kept best score). The moment the candidate is worse so far than the kept best
+was by then, the kept model's currents leave from that cycle on (at once: a blend over 5 or 30
+cycles let the candidate's error act longer than the yaw mode's rise), and the candidate is
+rejected. The run's peak then exceeds the kept best by at most the margin and the hand-over's
+transient, instead of by whatever the candidate would have done; a candidate that is never
+worse runs the whole move.
 
 The two strategies are two instances of the same class with the same options; the kept one is
 prepared with the kept parameters and mode (``use_identified_model``).
@@ -71,7 +73,6 @@ class GuardedStrategy(Strategy):
         limit_rad: float | Sequence[float],
         half_span_per_m: float,
         from_cycle: int = 0,
-        blend_cycles: int = 1,
     ) -> None:
         if type(trial) is not type(kept):
             raise ControlError("guarded trial: the kept model must be the same strategy")
@@ -89,7 +90,6 @@ class GuardedStrategy(Strategy):
         self.peak_rad = 0.0
         self.half_span_per_m = float(half_span_per_m)
         self.from_cycle = int(from_cycle)
-        self.blend_cycles = max(1, int(blend_cycles))
         self.switched_at: int | None = None
         self._active: Strategy = trial
 
@@ -144,16 +144,7 @@ class GuardedStrategy(Strategy):
             if self.peak_rad > limits[j if j < len(limits) else -1]:
                 self._active = self.kept
                 self.switched_at = j
-        if self._active is self.trial:
-            out = out_trial
-        else:
-            assert self.switched_at is not None
-            w = min(1.0, (k - self.from_cycle - self.switched_at + 1) / self.blend_cycles)
-            out = (
-                out_trial[0] + w * (out_kept[0] - out_trial[0]),
-                out_trial[1] + w * (out_kept[1] - out_trial[1]),
-                out_trial[2] + w * (out_kept[2] - out_trial[2]),
-            )
+        out = out_trial if self._active is self.trial else out_kept
         self.trial.sent(out)
         self.kept.sent(out)
         self.yaw_est_rad = self._active.yaw_est_rad
