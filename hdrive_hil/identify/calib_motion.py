@@ -88,6 +88,14 @@ class Travel:
     x_m: tuple[float, float]
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    def y_inset(self, margin_m: float) -> tuple[float, float]:
+        """The gantry's range less ``margin_m`` more at each end."""
+        return self.y_m[0] + margin_m, self.y_m[1] - margin_m
+
+    def x_inset(self, margin_m: float) -> tuple[float, float]:
+        """X's range less ``margin_m`` more at each end."""
+        return self.x_m[0] + margin_m, self.x_m[1] - margin_m
+
     @classmethod
     def of(cls, params: HDriveParams, offset_m: Sequence[float] = (0.0, 0.0, 0.0)) -> Travel:
         """The travel of ``params`` less the margin."""

@@ -336,16 +336,10 @@ class Kemf(Step):
         "stop (all in current mode again), zero current and DISABLE"
     )
 
-    def _y_range(self, travel: Travel) -> tuple[float, float]:
-        return travel.y_m[0] + 0.02, travel.y_m[1] - 0.02
-
-    def _x_plan(self, travel: Travel) -> tuple[float, float]:
-        return travel.x_m[0] + 0.02, travel.x_m[1] - 0.02
-
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """The two one-sided runs and the coast."""
-        lo, hi = self._y_range(travel)
-        x0, x1 = self._x_plan(travel)
+        lo, hi = travel.y_inset(0.02)
+        x0, x1 = travel.x_inset(0.02)
         return [
             f"gantry y {lo:+.3f} -> {hi:+.3f} m at {KEMF_Y_MPS:g} m/s, Y1 in back-EMF mode "
             "(Y2 drives alone, X held at 0); then back with Y2 in back-EMF mode",
@@ -357,7 +351,7 @@ class Kemf(Step):
     def run(self, ctx: Context) -> StepResult:
         """The three recordings and their fits."""
         res = StepResult()
-        lo, hi = self._y_range(ctx.travel)
+        lo, hi = ctx.travel.y_inset(0.02)
         p = ctx.params
         masses = {}
         for axis, driver, (a, b) in (("Y1", 1, (lo, hi)), ("Y2", 0, (hi, lo))):
@@ -406,7 +400,7 @@ class Kemf(Step):
             "accelerations are short, so this checks the constants to about 1 %)"
         )
         # X by coasting
-        x0, x1 = self._x_plan(ctx.travel)
+        x0, x1 = ctx.travel.x_inset(0.02)
         y = _mid_y(ctx.travel)
         ctx.goto((y, y, x0))
         hold = max(0, ctx.loop.hold_cycles)
@@ -470,16 +464,10 @@ class Masses(Step):
         f"(12 m/s^2 from at most {MASS_Y_MPS:g} m/s: 10 mm), zero current and DISABLE"
     )
 
-    def _y(self, travel: Travel) -> tuple[float, float]:
-        return travel.y_m[0] + 0.05, travel.y_m[1] - 0.05
-
-    def _x(self, travel: Travel) -> tuple[float, float]:
-        return travel.x_m[0] + 0.05, travel.x_m[1] - 0.05
-
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """Two gantry round trips, two X round trips."""
-        a, b = self._y(travel)
-        c, d = self._x(travel)
+        a, b = travel.y_inset(0.05)
+        c, d = travel.x_inset(0.05)
         return [
             f"gantry y {a:+.3f} <-> {b:+.3f} m twice at {MASS_Y_MPS:g} m/s, "
             f"{MASS_Y_ACCEL:g} m/s^2, X at 0",
@@ -491,7 +479,7 @@ class Masses(Step):
         """The two force balances."""
         res = StepResult()
         p = ctx.params
-        a, b = self._y(ctx.travel)
+        a, b = ctx.travel.y_inset(0.05)
         ctx.goto((a, a, 0.0))
         run = ctx.run("gantry round trips", [((b, b, 0.0), MASS_Y_MPS), ((a, a, 0.0), MASS_Y_MPS)]
                       * 2, accel_mps2=MASS_Y_ACCEL)  # fmt: skip
@@ -503,7 +491,7 @@ class Masses(Step):
                            kin.vel_mps[:, :2].mean(axis=1), kin.pos_m[:, :2],
                            p.motor_y1.pole_pitch_m, p.friction_y1.atan_c_s_per_m,
                            ctx.dt_s)  # fmt: skip
-        c, d = self._x(ctx.travel)
+        c, d = ctx.travel.x_inset(0.05)
         y = _mid_y(ctx.travel)
         ctx.goto((y, y, c))
         run = ctx.run("X round trips", [((y, y, d), MASS_X_MPS), ((y, y, c), MASS_X_MPS)] * 2,
@@ -600,10 +588,10 @@ class Friction(Step):
         strokes = ", ".join(
             f"{v * 1e3:g} mm/s over {self._len(v, pitch) * 1e3:.0f} mm" for v in FRICTION_SPEEDS_MPS
         )
+        y0, x0 = travel.y_inset(0.02)[0], travel.x_inset(0.02)[0]
         return [
-            f"gantry from y {travel.y_m[0] + 0.02:+.3f} m up and back per speed ({strokes}), "
-            "X at 0",
-            f"X from {travel.x_m[0] + 0.02:+.3f} m the same, gantry at y {_mid_y(travel):+.3f} m",
+            f"gantry from y {y0:+.3f} m up and back per speed ({strokes}), X at 0",
+            f"X from {x0:+.3f} m the same, gantry at y {_mid_y(travel):+.3f} m",
         ]
 
     def run(self, ctx: Context) -> StepResult:
@@ -612,8 +600,8 @@ class Friction(Step):
         p = ctx.params
         pitch = p.motor_y1.pole_pitch_m
         per_axis: dict[str, list[tuple[float, Any, Any]]] = {a: [] for a in AXES3}
-        y0 = ctx.travel.y_m[0] + 0.02
-        x0 = ctx.travel.x_m[0] + 0.02
+        y0 = ctx.travel.y_inset(0.02)[0]
+        x0 = ctx.travel.x_inset(0.02)[0]
         ym = _mid_y(ctx.travel)
         for group, axes in (("gantry", (0, 1)), ("X", (2,))):
             for v in FRICTION_SPEEDS_MPS:
