@@ -26,6 +26,49 @@ MOVE_A = 0.5
 MOVE_CYCLES = 100
 
 
+class _Node:
+    """A third node on a loopback channel: counts the frames of some ids from a thread."""
+
+    def __init__(self, channel: str, frame_ids: list[int]) -> None:
+        import threading
+
+        from hdrive_hil.transport.loopback import LoopbackMulticastBus
+
+        self._bus = LoopbackMulticastBus(
+            channel, can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in frame_ids]
+        )
+        self.counts = dict.fromkeys(frame_ids, 0)
+        self._stop = threading.Event()
+        self._changed = threading.Condition()
+        self._thread = threading.Thread(target=self._listen, daemon=True)
+        self._thread.start()
+
+    def _listen(self) -> None:
+        while not self._stop.is_set():
+            msg = self._bus.recv(timeout=0.05)
+            if msg is not None and msg.arbitration_id in self.counts:
+                with self._changed:
+                    self.counts[msg.arbitration_id] += 1
+                    self._changed.notify_all()
+
+    def wait_for(self, frame_id: int, count: int, timeout_s: float) -> int:
+        """Wait until ``count`` frames of ``frame_id`` were seen (or ``timeout_s``); return
+        how many were."""
+        with self._changed:
+            self._changed.wait_for(lambda: self.counts[frame_id] >= count, timeout=timeout_s)
+            return self.counts[frame_id]
+
+    @property
+    def lost(self) -> int:
+        """Frames missing from the other nodes' sequence numbers, as the bus counted them."""
+        return self._bus.lost
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self._bus.shutdown()
+
+
 def _run_then_go_silent(mock_host, report: Path, signum: int) -> tuple[int, dict]:
     """Enable, move, go silent until the watchdog faulted the drives, stop the mock with
     ``signum``; return the setpoints sent and the report."""
@@ -121,7 +164,6 @@ def test_report_of_a_run_lockstep_counts_the_hosts_setpoints(
 ) -> None:
     """A ``run --lockstep`` move against the mock process: the report counts exactly the
     setpoints in the host's frame log, for every drive."""
-    import time
 
     import can
 
@@ -132,27 +174,39 @@ def test_report_of_a_run_lockstep_counts_the_hosts_setpoints(
     report_path = tmp_path / "report.json"
     log = tmp_path / "host.blf"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    protocol = load_protocol()
+    setpoint_id = protocol.codec("Setpoint").frame_id
+    answer_id = protocol.codec("Encoder_X").frame_id
+    boot_id = protocol.codec("Heartbeat_X").frame_id
+    node = _Node(unique_channel, [answer_id, boot_id])
     mock = subprocess.Popen(
         [sys.executable, "-m", "firmware_mock", "-i", "loopback", "-c", unique_channel,
          "--lockstep", "--quiet", "--report", str(report_path)],
         env=env, stderr=subprocess.PIPE, cwd=REPO,
     )  # fmt: skip
     try:
-        time.sleep(1.0)  # run_move then waits up to 10 s for a first complete answer
+        # a setpoint sent before the mock listens is in the host's log but never reached it
+        # (CI: the report one short when the loaded host took over a second to start the
+        # mock): the run starts when the mock has announced itself
+        assert node.wait_for(boot_id, 1, timeout_s=60.0) == 1, "the mock never booted"
         spec = RunSpec(STANDARD_MOVES_DIR / "y_x50.toml", "cross-coupled", log=log)
         bus = run_on_bus(spec, "loopback", unique_channel, lockstep=True)
-        # the host's last setpoints may still be in the mock's queue when run_on_bus returns:
-        # let it take them before SIGTERM (CI saw the report one setpoint short without it)
-        time.sleep(0.5)
+        with can.LogReader(str(log)) as reader:
+            sent = sum(1 for msg in reader if msg.arbitration_id == setpoint_id)
+        # the host's last setpoints may still be in the mock's queue when run_on_bus
+        # returns: the mock answers every setpoint with one Encoder_X, SIGTERM waits for them
+        answered = node.wait_for(answer_id, sent, timeout_s=20.0)
     finally:
+        node.close()
         mock.terminate()
         _, err = mock.communicate(timeout=10)
     assert mock.returncode == 0, err
     assert bus.record["completed"] is True
-    setpoint_id = load_protocol().codec("Setpoint").frame_id
-    with can.LogReader(str(log)) as reader:
-        sent = sum(1 for msg in reader if msg.arbitration_id == setpoint_id)
     assert sent > 0
+    assert answered == sent, (
+        f"the mock answered {answered} of {sent} setpoints ({node.lost} frames lost to the "
+        "counting node)"
+    )
     report = json.loads(report_path.read_text())
     assert report["exit_reason"] == "SIGTERM"
     assert report["setpoints_accepted"] == dict.fromkeys(DRIVES, sent)
