@@ -18,7 +18,7 @@ import contextlib
 import csv
 import math
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -169,6 +169,10 @@ class RunSpec:
         as ``encoder + offset_m`` of its axis (machine coordinates, the move's and the
         parameter file's), also in the record and in ``replay``.  ``simulate`` refuses it:
         its in-process machine starts at home.
+    strategy_options : dict
+        Keyword options of the strategy's constructor (e.g. ``bandwidth_hz``), for code that
+        runs a strategy away from its defaults (benches, campaigns); the run's settings
+        record them, as for every strategy.
 
     Raises
     ------
@@ -187,6 +191,7 @@ class RunSpec:
     learned_out: Path | None = None
     inject: str = ""
     home: Path | None = None
+    strategy_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         parse_inject(self.inject)  # a bad spec fails before anything runs
@@ -205,7 +210,7 @@ def _prepare(spec: RunSpec, dt_s: float) -> tuple[HDriveParams, Any, Any]:
     move = load_move(spec.move, params)
     plan = move.plan(dt_s, settle_s=SETTLE_S)
     check_stops_in_travel(plan, params, str(spec.move))
-    strategy = make_strategy(spec.strategy)
+    strategy = make_strategy(spec.strategy, **spec.strategy_options)
     return params, plan, strategy
 
 

@@ -147,3 +147,17 @@ def test_cli_simulate_bad_fault_spec_is_one_line_and_leaks_nothing() -> None:
         "drop, delay, corrupt-crc, repeat-counter, stale-counter, wrong-dlc, crash, "
         "encoder-jump, drive-fault, bus-down)"
     ]
+
+
+def test_strategy_options_change_the_run_and_are_recorded(tmp_path: Path) -> None:
+    """``RunSpec.strategy_options`` reach the strategy's constructor: another bandwidth is
+    another run, and the sidecar records it, so ``replay`` makes the same strategy again."""
+    log = tmp_path / "bw.log"
+    spec = RunSpec(Y_X90, "independent", log=log, strategy_options={"bandwidth_hz": 15.0})
+    slow = simulate(spec).record
+    default = simulate(RunSpec(Y_X90, "independent")).record
+    assert slow["completed"] and default["completed"]
+    # a lower position-loop bandwidth tracks the same move worse
+    assert slow["rms_tracking_error_m"] > 1.2 * default["rms_tracking_error_m"]  # type: ignore[operator]
+    settings = json.loads(log.with_name("bw.json").read_text())["settings"]
+    assert settings["strategy_options"] == {"bandwidth_hz": 15.0}
