@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from hdrive_hil.control.moves import (
+    DEFAULT_J_MAX_MPS3,
     STANDARD_MOVES_DIR,
     feasible_accel_mps2,
     load_move,
@@ -68,6 +69,25 @@ def test_standard_moves_respect_every_limit(params) -> None:  # type: ignore[no-
         assert np.all(plan.pos_m[:, 0] == 0.0)
         assert np.all(plan.vel_mps[:, 0] == 0.0)
         assert not plan.pos_m.flags.writeable
+
+
+def test_move_classes_respect_every_limit_and_are_what_they_say(params) -> None:  # type: ignore[no-untyped-def]
+    """``moves/classes``: the benches' harder moves load, keep every limit, and are what
+    their names claim: Y near the acceleration limit, high jerk, short, X negative."""
+    folder = STANDARD_MOVES_DIR / "classes"
+    moves = {p.stem: load_move(p, params) for p in sorted(folder.glob("*.toml"))}
+    assert set(moves) == {"accel_limit", "high_jerk", "short", "y_xneg90"}
+    for move in moves.values():
+        plan = move.plan(DT, settle_s=0.1)
+        _check_plan_limits(move, plan)
+        assert move.duration_s <= params.limits.move_time_s
+    y_seg = moves["accel_limit"].waypoints[-1]
+    a_y, _ = feasible_accel_mps2(params, abs(y_seg.x_m), y_seg.v_max_mps)
+    assert 0.97 * a_y <= y_seg.a_max_mps2 <= a_y
+    assert moves["high_jerk"].waypoints[-1].j_max_mps3 >= 5 * DEFAULT_J_MAX_MPS3
+    short = moves["short"].plan(DT, settle_s=0.1)
+    assert np.max(np.abs(short.vel_mps[0])) < 0.5 * params.limits.max_velocity_mps
+    assert all(w.x_m < 0 for w in moves["y_xneg90"].waypoints)
 
 
 def test_position_is_the_integral_of_velocity_and_acceleration(params) -> None:  # type: ignore[no-untyped-def]
