@@ -44,6 +44,20 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 PLANTS = REPO / "tests" / "data" / "plants"
 STANDARD = ("y_x0", "y_x50", "y_x90", "x_only", "x_during_y", "diagonal")
+#: The move classes of ``moves/classes`` (near the acceleration limit, high jerk, short, Y at
+#: negative X): never in the tuning, nominal and perturbed in the table.
+CLASSES = tuple(sorted(p.stem for p in (REPO / "moves" / "classes").glob("*.toml")))
+#: The learning row: the shipped ``observer`` (as ``+kalman``) run ``LEARN_REPEATS`` times with
+#: ``--learn`` (guarded trials, acceptance), scored on its last run.
+LEARN_ROW = "+learning"
+LEARN_REPEATS = 5
+
+
+def move_file(move: str) -> Path:
+    """The file of a standard move or of a move class."""
+    path = REPO / "moves" / f"{move}.toml"
+    return path if path.exists() else REPO / "moves" / "classes" / f"{move}.toml"
+
 
 #: Row name -> (strategy, options).
 ROWS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -62,16 +76,17 @@ def run_one(job: tuple[str, float, str, float, int, str]) -> dict[str, Any]:
     from hdrive_hil.control.moves import load_move
     from hdrive_hil.control.registry import make_strategy
     from hdrive_hil.errors import HdriveError
-    from hdrive_hil.loop.figures import RunFigures
     from hdrive_hil.loop.session import SETTLE_S, simulate_plan
     from hdrive_hil.model import load_params
 
     row, bw, move, perturb, seed, plant = job
-    name, options = ROWS[row]
-    params = load_params()
-    plan = load_move(REPO / "moves" / f"{move}.toml", params).plan(1e-3, SETTLE_S)
     out: dict[str, Any] = {"row": row, "bw": bw, "move": move, "perturb": perturb, "seed": seed}
     out["plant"] = Path(plant).stem if plant else ""
+    if row == LEARN_ROW:
+        return {**out, **_learned(bw, move, perturb, seed, plant)}
+    name, options = ROWS[row]
+    params = load_params()
+    plan = load_move(move_file(move), params).plan(1e-3, SETTLE_S)
     try:
         result = simulate_plan(
             make_strategy(name, bandwidth_hz=bw, **options),
@@ -85,16 +100,48 @@ def run_one(job: tuple[str, float, str, float, int, str]) -> dict[str, Any]:
         return {**out, "stable": False, "error": str(err)}
     if not result.record["completed"] and result.rows.n == 0:  # stopped in the hold
         return {**out, "stable": False, "error": result.record["reason"]}
-    f = RunFigures(result.rows)
+    return {**out, "stable": bool(result.record["completed"]), **_figures(result.rows)}
+
+
+def _figures(rows: Any) -> dict[str, float]:
+    """Peak true yaw, RMS tracking error, RMS Y current and current noise of one run."""
+    from hdrive_hil.loop.figures import RunFigures
+
+    f = RunFigures(rows)
     cur = f.current_a
     return {
-        **out,
-        "stable": bool(result.record["completed"]),
         "yaw_urad": f.peak_yaw_rad * 1e6,
         "track_um": f.rms_tracking_error_m * 1e6,
         "rms_a": float(np.sqrt(np.mean(cur[:2] ** 2))),
         "noise_ma": f.tail_current_ripple_a() * 1e3,
     }
+
+
+def _learned(bw: float, move: str, perturb: float, seed: int, plant: str) -> dict[str, Any]:
+    """The learning row's run: ``simulate --repeat LEARN_REPEATS --learn`` of the shipped
+    observer at ``bw``, figures of the last run, and every run's peak yaw (``yaws_urad``)."""
+    from hdrive_hil.errors import HdriveError
+    from hdrive_hil.loop.session import RunSpec, simulate
+
+    spec = RunSpec(
+        move_file(move),
+        "observer",
+        repeat=LEARN_REPEATS,
+        learn=True,
+        plant_params=Path(plant) if plant else None,
+        strategy_options={"bandwidth_hz": bw},
+    )
+    try:
+        result = simulate(spec, perturb=perturb, seed=seed)
+    except HdriveError as err:
+        return {"stable": False, "error": str(err)}
+    reps = result.record.get("repetitions", [result.record])
+    yaws = [r["peak_yaw_rad"] * 1e6 if r.get("peak_yaw_rad") is not None else np.nan
+            for r in reps]  # fmt: skip
+    completed = all(r["completed"] for r in reps) and len(reps) == LEARN_REPEATS
+    if result.rows.n == 0:
+        return {"stable": False, "error": result.record["reason"], "yaws_urad": yaws}
+    return {"stable": completed, "yaws_urad": yaws, **_figures(result.rows)}
 
 
 def _run(jobs: list[tuple[str, float, str, float, int, str]], workers: int) -> list[dict[str, Any]]:
@@ -267,7 +314,7 @@ def _on_bus(job: tuple[str, float, str, float, int, str]) -> float:
     row, bw, move, perturb, seed, plant = job
     name, options = ROWS[row]
     params = load_params()
-    plan = load_move(REPO / "moves" / f"{move}.toml", params).plan(1e-3, SETTLE_S)
+    plan = load_move(move_file(move), params).plan(1e-3, SETTLE_S)
     channel = f"honest-bus-{uuid.uuid4().hex[:8]}"
     mock = MockProcess("loopback", channel, lockstep=True, perturb=perturb, seed=seed,
                        plant_params=Path(plant) if plant else None)  # fmt: skip
@@ -330,8 +377,21 @@ def _floor_line(res: list[dict[str, Any]], nominal: list[tuple[str, float, int, 
           f"{ok}")  # fmt: skip
 
 
-def table(best: dict[str, float], seeds: int, moves: list[str], workers: int) -> None:
-    """The ablation table at each row's best bandwidth."""
+def table(
+    best: dict[str, float],
+    seeds: int,
+    moves: list[str],
+    workers: int,
+    class_seeds: int = 0,
+    learn_seeds: int = 0,
+) -> None:
+    """The ablation table at each row's best bandwidth.
+
+    ``class_seeds``: also every move class (:data:`CLASSES`), nominal and on that many
+    ``--perturb 0.1`` plants.  ``learn_seeds``: also the learning row (:data:`LEARN_ROW`, at
+    ``+kalman``'s bandwidth) on the nominal case, the first ``learn_seeds`` plants of each
+    perturbed case and the structural files (it costs ``LEARN_REPEATS`` runs each).
+    """
     cases: list[tuple[str, list[tuple[str, float, int, str]]]] = [
         ("nominal", [(m, 0.0, 0, "") for m in STANDARD]),
     ]
@@ -341,47 +401,82 @@ def table(best: dict[str, float], seeds: int, moves: list[str], workers: int) ->
         if plant.stem == "ideal_sensing":
             continue
         cases.append((plant.stem, [(m, 0.0, 0, str(plant)) for m in moves]))
+    if class_seeds:
+        for cls in CLASSES:
+            cases.append((f"{cls}", [(cls, 0.0, 0, "")]))
+            cases.append((f"{cls} p0.1", [(cls, 0.1, s, "") for s in range(1, class_seeds + 1)]))
+    rows = list(ROWS)
     jobs = [
         (row, best[row], m, p, s, plant)
-        for row in ROWS
+        for row in rows
         for _, runs in cases
         for m, p, s, plant in runs
     ]
+    if learn_seeds:
+        rows.append(LEARN_ROW)
+        best = {**best, LEARN_ROW: best["+kalman"]}
+        for case, runs in cases:
+            if case in CLASSES or case.endswith(" p0.1"):  # the classes: not learned
+                continue
+            keep = [r for r in runs if r[1] == 0.0 or r[2] <= learn_seeds]
+            jobs += [(LEARN_ROW, best[LEARN_ROW], m, p, s, plant) for m, p, s, plant in keep]
     res = _run(jobs, workers)
     print()
     print("ablation at each row's best bandwidth (peak true yaw in urad; ratio = computed-torque's "
-          "median over the row's)")  # fmt: skip
+          "median over the row's, on the row's runs)")  # fmt: skip
     print(f"  {'case':<16} {'row':<16} {'bw':>5} {'median':>8} {'worst':>8} {'ratio':>6} "
           f"{'track um':>9} {'rms A':>6} {'noise mA':>9} {'stable':>7}")  # fmt: skip
+
+    def runs_of(row: str, keys: set[tuple[str, float, int, str]]) -> list[dict[str, Any]]:
+        return [r for r in res if r["row"] == row
+                and (r["move"], r["perturb"], r["seed"], r["plant"]) in keys]  # fmt: skip
+
+    def median(rr: list[dict[str, Any]], key: str = "yaw_urad") -> float:
+        return float(np.nanmedian([r.get(key, np.nan) for r in rr])) if rr else float("nan")
+
     for case, runs in cases:
         keys = {(m, p, s, Path(pl).stem if pl else "") for m, p, s, pl in runs}
-        ref = None
-        for row in ROWS:
-            rr = [r for r in res if r["row"] == row
-                  and (r["move"], r["perturb"], r["seed"], r["plant"]) in keys]  # fmt: skip
+        ct = runs_of("computed-torque", keys)
+        for row in rows:
+            rr = runs_of(row, keys)
+            if not rr:
+                continue
             yaw = np.array([r.get("yaw_urad", np.nan) for r in rr])
-            med, worst = float(np.nanmedian(yaw)), float(np.nanmax(yaw))
-            if ref is None:
-                ref = med
+            med, worst = median(rr), float(np.nanmax(yaw))
+            mine = {(r["move"], r["perturb"], r["seed"], r["plant"]) for r in rr}
+            ref = median(
+                [r for r in ct if (r["move"], r["perturb"], r["seed"], r["plant"]) in mine]
+            )
             stable = sum(r["stable"] for r in rr)
-            track = np.nanmedian([r.get("track_um", np.nan) for r in rr])
-            rms = np.nanmedian([r.get("rms_a", np.nan) for r in rr])
-            noise = np.nanmedian([r.get("noise_ma", np.nan) for r in rr])
             print(f"  {case:<16} {row:<16} {best[row]:5g} {med:8.1f} {worst:8.1f} "
-                  f"{ref / med:5.1f}x {track:9.1f} {rms:6.2f} {noise:9.1f} "
-                  f"{stable:>3}/{len(rr)}")  # fmt: skip
+                  f"{ref / med:5.1f}x {median(rr, 'track_um'):9.1f} {median(rr, 'rms_a'):6.2f} "
+                  f"{median(rr, 'noise_ma'):9.1f} {stable:>3}/{len(rr)}")  # fmt: skip
     print()
     _floor_line(res, [k for _, runs in cases[:1] for k in runs])
     for case, runs in cases:
         keys = {(m, p, s, Path(pl).stem if pl else "") for m, p, s, pl in runs}
-        med = {}
-        for row in ("computed-torque", "+kalman"):
-            rr = [r for r in res if r["row"] == row
-                  and (r["move"], r["perturb"], r["seed"], r["plant"]) in keys]  # fmt: skip
-            med[row] = float(np.nanmedian([r.get("yaw_urad", np.nan) for r in rr]))
-        print(
-            f"observer vs computed-torque, {case}: {med['computed-torque'] / med['+kalman']:.1f}x"
-        )
+        ratio = median(runs_of("computed-torque", keys)) / median(runs_of("+kalman", keys))
+        print(f"observer vs computed-torque, {case}: {ratio:.1f}x")
+    if learn_seeds:
+        _learning_lines([r for r in res if r["row"] == LEARN_ROW])
+
+
+def _learning_lines(rr: list[dict[str, Any]]) -> None:
+    """Learning never makes a run worse: per learned series, no run above the first (the
+    acceptance's margin of two counts over the joint spacing aside) and the last not above
+    the first."""
+    from hdrive_hil.model import load_params
+
+    p = load_params()
+    margin = 2.0 * p.drive.encoder_resolution_m / (2.0 * p.joint_offset_m) * 1e6
+    series = [r["yaws_urad"] for r in rr if r.get("yaws_urad")]
+    worse = sum(1 for y in series if max(y[1:], default=y[0]) > y[0] + margin)
+    last_worse = sum(1 for y in series if y[-1] > y[0] + margin)
+    lower = sum(1 for y in series if y[-1] < y[0])
+    print(f"learning ({LEARN_REPEATS} runs, --learn): {len(series)} series; a run above the "
+          f"first by more than {margin:.2f} urad (two counts) in {worse}; the last above the "
+          f"first in {last_worse}; the last lower than the first in {lower} "
+          f"{'OK' if worse == 0 else 'MISS'}")  # fmt: skip
 
 
 def main() -> None:
@@ -394,16 +489,37 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="5 seeds, 1 tuning seed")
     ap.add_argument("--no-margins", action="store_true", help="skip the stability margins")
     ap.add_argument("--no-bus", action="store_true", help="skip the runs over CAN")
+    ap.add_argument("--class-seeds", type=int, default=10,
+                    help="perturbed plants per move class (0: no move classes)")  # fmt: skip
+    ap.add_argument(
+        "--learn-seeds",
+        type=int,
+        default=10,
+        help="perturbed plants per level of the learning row (0: no learning row)",
+    )
+    ap.add_argument("--tuned", default="",
+                    help="skip the sweep: each row's bandwidth from an earlier one, e.g. "
+                    "'computed-torque=15,ff-only=20,+encoder fb=15,+kalman=15'")  # fmt: skip
     args = ap.parse_args()
     if args.quick:
         args.seeds, args.tune_seeds = 5, 1
+        args.class_seeds, args.learn_seeds = min(args.class_seeds, 2), min(args.learn_seeds, 2)
     t0 = time.perf_counter()
-    best = tune([float(b) for b in args.bandwidths.split(",")], args.tune_seeds, args.workers)
+    if args.tuned:
+        best = {k.strip(): float(v) for k, v in (kv.split("=") for kv in args.tuned.split(","))}
+        if set(best) != set(ROWS):
+            ap.error(f"--tuned needs a bandwidth for each of {', '.join(ROWS)}")
+        print("tuning: from --tuned (an earlier sweep of the rule): "
+              + ", ".join(f"{k} {v:g} Hz" for k, v in best.items()))  # fmt: skip
+    else:
+        bands = [float(b) for b in args.bandwidths.split(",")]
+        best = tune(bands, args.tune_seeds, args.workers)
     if not args.no_margins:
         margins(best, args.workers)
     if not args.no_bus:
         bus_path(best, args.workers)
-    table(best, args.seeds, args.moves.split(","), args.workers)
+    table(best, args.seeds, args.moves.split(","), args.workers, args.class_seeds,
+          args.learn_seeds)  # fmt: skip
     print(f"bench_honest: {time.perf_counter() - t0:.0f} s")
 
 
