@@ -141,8 +141,25 @@ class Step:
     name = ""
     #: One line: what the step measures.
     what = ""
-    #: The step's stop reaction (what happens on a fault or Ctrl-C in it).
+    #: The step's stop reaction (what happens on a fault or Ctrl-C in it); ``{quick_stop}``
+    #: stands for the drives' quick stop from :attr:`fastest_mps` (:meth:`stop_text`).
     stop = ""
+    #: The step's fastest speed, m/s (None: a step that does not move under its loops).
+    fastest_mps: float | None = None
+
+    def stop_text(self, params: HDriveParams) -> str:
+        """:attr:`stop` with the drives' quick stop stated from ``params``: their ramp
+        (``drive.quick_stop_decel_mps2``, CiA 402 object 0x6085) and, for a step that moves,
+        the distance ``v^2 / 2a`` from its fastest speed."""
+        a = params.drive.quick_stop_decel_mps2
+        v = self.fastest_mps
+        if v is None:
+            phrase = f"the drives' quick stop ({a:g} m/s^2)"
+        else:
+            d_m = v * v / (2.0 * a)
+            dist = f"{d_m * 1e3:.0f} mm" if d_m >= 1e-3 else f"{d_m * 1e6:.0f} um"
+            phrase = f"the drives' quick stop ({a:g} m/s^2 from at most {v:g} m/s: {dist})"
+        return self.stop.format(quick_stop=phrase)
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """The positions and speeds the step will use (machine coordinates)."""
@@ -168,9 +185,10 @@ class Home(Step):
     name = "home"
     what = "reference every axis (home switch and index mark), square the gantry"
     stop = (
-        "the loop's planned stop when the switch or mark is seen; a fault: the drives' quick "
-        "stop, then zero current and DISABLE (the searches at 20 mm/s stop within 17 um)"
+        "the loop's planned stop when the switch or mark is seen; a fault: {quick_stop}, "
+        "then zero current and DISABLE"
     )
+    fastest_mps = max(HomingOptions().search_speed_mps, HomingOptions().return_speed_mps)
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """Homing's searches (they start from wherever the machine is)."""
@@ -218,8 +236,8 @@ class Directions(Step):
     name = "directions"
     what = "encoder directions and signs: a positive current pulse per motor moves it positive"
     stop = (
-        "open loop, the other drives enabled at zero current; a fault: the drives' quick "
-        "stop, zero current and DISABLE; a wrong sign stops the calibration"
+        "open loop, the other drives enabled at zero current; a fault: {quick_stop}, zero "
+        "current and DISABLE; a wrong sign stops the calibration"
     )
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
@@ -332,9 +350,10 @@ class Kemf(Step):
         "with a Y side in back-EMF mode only its partner can brake: the one-sided loop's "
         f"planned stop from {KEMF_Y_MPS:g} m/s (one motor decelerates the gantry at 1 m/s^2 "
         "within 5 mm); X coasting has no power stage: friction stops it within about 0.12 m "
-        "(0.25 m at half the friction), the gantry's loops hold Y; a fault: the drives' quick "
-        "stop (all in current mode again), zero current and DISABLE"
+        "(0.25 m at half the friction), the gantry's loops hold Y; a fault: {quick_stop} "
+        "(all in current mode again), zero current and DISABLE"
     )
+    fastest_mps = KEMF_X_MPS
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """The two one-sided runs and the coast."""
@@ -460,9 +479,10 @@ class Masses(Step):
     name = "masses"
     what = "Y total mass (gantry moves) and X carriage mass (X moves), force balance"
     stop = (
-        "the loop's planned stop on both Y motors (or X); a fault: the drives' quick stop "
-        f"(12 m/s^2 from at most {MASS_Y_MPS:g} m/s: 10 mm), zero current and DISABLE"
+        "the loop's planned stop on both Y motors (or X); a fault: {quick_stop}, zero "
+        "current and DISABLE"
     )
+    fastest_mps = max(MASS_Y_MPS, MASS_X_MPS)
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """Two gantry round trips, two X round trips."""
@@ -574,10 +594,8 @@ class Friction(Step):
 
     name = "friction"
     what = "Coulomb and viscous friction per axis and direction, and the best law"
-    stop = (
-        "the loop's planned stop; a fault: the drives' quick stop (from at most 0.25 m/s: "
-        "3 mm), zero current and DISABLE"
-    )
+    stop = "the loop's planned stop; a fault: {quick_stop}, zero current and DISABLE"
+    fastest_mps = max(FRICTION_SPEEDS_MPS)
 
     def _len(self, v: float, pitch: float) -> float:
         return max(pitch * 1.1, v * 0.6) + v * _SETTLE_S
@@ -699,7 +717,7 @@ class Joints(Step):
     what = "Y joint stiffness per joint from the joint modes at several X positions"
     stop = (
         "at rest under the standard loops with 0.2 A of noise on Y1/Y2; the supervisor stops "
-        "an oscillation; a fault: the drives' quick stop, zero current and DISABLE"
+        "an oscillation; a fault: {quick_stop}, zero current and DISABLE"
     )
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
@@ -801,9 +819,10 @@ class Com(Step):
         "X carriage centre-of-mass offset across the beam, from the yaw that X acceleration needs"
     )
     stop = (
-        "the loop's planned stop (X from at most 0.8 m/s); a fault: the drives' quick stop "
-        "(12 m/s^2: 27 mm), zero current and DISABLE"
+        f"the loop's planned stop (X from at most {COM_X_MPS:g} m/s); a fault: {{quick_stop}}, "
+        "zero current and DISABLE"
     )
+    fastest_mps = COM_X_MPS
 
     def _x(self, travel: Travel) -> tuple[float, float]:
         return -0.15, 0.15
@@ -853,9 +872,10 @@ class Cogging(Step):
     name = "cogging"
     what = "cogging amplitude and phase per motor from slow runs"
     stop = (
-        "the loop's planned stop (from 10 mm/s); a fault: the drives' quick stop, zero "
-        "current and DISABLE"
+        f"the loop's planned stop (from {COGGING_MPS * 1e3:g} mm/s); a fault: {{quick_stop}}, "
+        "zero current and DISABLE"
     )
+    fastest_mps = COGGING_MPS
 
     def _len(self, params: HDriveParams) -> float:
         return COGGING_PITCHES * params.motor_y1.pole_pitch_m + COGGING_MPS * _SETTLE_S

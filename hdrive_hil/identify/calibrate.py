@@ -121,7 +121,7 @@ def dry_run_lines(params: HDriveParams, steps: Sequence[Step]) -> list[str]:
     for i, step in enumerate(steps, start=1):
         lines.append(f"[{i}/{len(steps)}] {step.name}: {step.what}")
         lines += [f"    moves: {m}" for m in step.envelope(params, travel)]
-        lines.append(f"    stop:  {step.stop}")
+        lines.append(f"    stop:  {step.stop_text(params)}")
     return lines
 
 

@@ -73,6 +73,34 @@ def test_dry_run_prints_every_envelope_and_enables_nothing() -> None:
     assert not frames and not enables
 
 
+def test_stop_texts_follow_the_files_quick_stop_ramp() -> None:
+    """The stop reactions state the drives' quick stop from the parameter file's ramp: half
+    the deceleration, twice the distance from each step's fastest speed."""
+    import dataclasses
+
+    from hdrive_hil.identify.calib_steps import STEPS
+    from hdrive_hil.identify.calibrate import dry_run_lines
+
+    nominal = load_params()
+    soft = dataclasses.replace(
+        nominal,
+        drive=dataclasses.replace(
+            nominal.drive, quick_stop_decel_mps2=0.5 * nominal.drive.quick_stop_decel_mps2
+        ),
+    )
+    a = nominal.drive.quick_stop_decel_mps2
+    for params, decel in ((nominal, a), (soft, 0.5 * a)):
+        stops = [line for line in dry_run_lines(params, STEPS) if "    stop:  " in line]
+        assert len(stops) == len(STEPS)
+        assert all(f"quick stop ({decel:g} m/s^2" in line for line in stops), stops
+        masses = next(s for s in STEPS if s.name == "masses")
+        v = masses.fastest_mps
+        assert v is not None
+        assert f"from at most {v:g} m/s: {v * v / (2 * decel) * 1e3:.0f} mm" in (
+            masses.stop_text(params)
+        )
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
