@@ -58,8 +58,9 @@ STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com
 @click.option(
     "--only",
     type=click.Choice(STEP_NAMES),
-    default=None,
-    help="Run this step alone, on top of the --params file (and a --resume state).",
+    multiple=True,
+    help="Run this step alone, on top of the --params file (and a --resume state); "
+    "repeatable: these steps, in the calibration's order.",
 )
 @click.option(
     "--resume",
@@ -90,7 +91,7 @@ def calibrate(
     arm: bool,
     params_path: Path | None,
     out_path: Path | None,
-    only: str | None,
+    only: tuple[str, ...],
     state_path: Path | None,
     dry_run: bool,
     log_path: Path | None,
@@ -116,7 +117,7 @@ def calibrate(
         from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
 
         params = load_params(params_path)
-        steps = select_steps(only)
+        steps = select_steps(only or None)
         if state_path is not None:
             load_state(state_path, params_path or DEFAULT_PARAMS_PATH)  # refused before moving
         if dry_run:
@@ -124,7 +125,7 @@ def calibrate(
                 click.echo(line)
             return
         require_arm(interface, channel, arm, "enable the drives Y1, Y2, X and calibrate them")
-        state = _run(interface, channel, fd, bus_settings, params_path, only, state_path,
+        state = _run(interface, channel, fd, bus_settings, params_path, only or None, state_path,
                      log_path, lockstep, no_rt)  # fmt: skip
         _report(state, params_path, out_path, as_json)
 
@@ -135,7 +136,7 @@ def _run(
     fd: bool,
     bus_settings: dict[str, Any],
     params_path: Path | None,
-    only: str | None,
+    only: tuple[str, ...] | None,
     state_path: Path | None,
     log_path: Path | None,
     lockstep: bool,

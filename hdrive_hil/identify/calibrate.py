@@ -92,20 +92,21 @@ def apply_values(params: HDriveParams, steps: dict[str, Any]) -> HDriveParams:
     return out
 
 
-def select_steps(only: str | None) -> tuple[Step, ...]:
-    """Every step, or the one named ``only``.
+def select_steps(only: str | Sequence[str] | None) -> tuple[Step, ...]:
+    """Every step, or those named in ``only`` (one name or several), in the calibration's order.
 
     Raises
     ------
     CalibrationError
-        No step of that name.
+        No step of a name.
     """
     if only is None:
         return STEPS
-    for step in STEPS:
-        if step.name == only:
-            return (step,)
-    raise CalibrationError(f"--only: no step {only!r} (one of {', '.join(step_names())})")
+    names = {only} if isinstance(only, str) else set(only)
+    unknown = sorted(names - set(step_names()))
+    if unknown:
+        raise CalibrationError(f"--only: no step {unknown[0]!r} (one of {', '.join(step_names())})")
+    return tuple(step for step in STEPS if step.name in names)
 
 
 def dry_run_lines(params: HDriveParams, steps: Sequence[Step]) -> list[str]:
@@ -167,7 +168,7 @@ def calibrate(
     base_file: Path | None,
     loop: LoopOptions,
     *,
-    only: str | None = None,
+    only: str | Sequence[str] | None = None,
     state_path: Path | None = None,
     progress: Callable[[str], None] = lambda _s: None,
     date: datetime.date | None = None,
@@ -182,8 +183,9 @@ def calibrate(
         The parameter file the calibration starts from (None: the shipped one).
     loop : LoopOptions
         The loop's options for every motion (lockstep, real time, the stop request).
-    only : str, optional
-        Run this step alone (on top of the base file and any state).
+    only : str or sequence of str, optional
+        Run this step alone, or these steps in the calibration's order (on top of the base
+        file and any state; each later one starts from what the earlier ones calibrated).
     state_path : Path, optional
         Read first (resume: finished steps are skipped) and written after every step.
     progress : callable

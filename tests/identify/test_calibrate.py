@@ -73,6 +73,16 @@ def test_dry_run_prints_every_envelope_and_enables_nothing() -> None:
     assert not frames and not enables
 
 
+def test_only_given_twice_runs_those_steps_in_the_calibrations_order() -> None:
+    result = CliRunner().invoke(
+        cli, ["calibrate", "-i", "virtual", "-c", "calib-dry", "--dry-run", "--only", "com",
+              "--only", "kemf"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "[1/2] kemf: " in result.output and "[2/2] com: " in result.output
+    assert "] masses: " not in result.output
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
