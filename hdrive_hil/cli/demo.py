@@ -59,6 +59,8 @@ def _default_out() -> Path:
 @plant_params_option
 @click.option("--no-realtime", is_flag=True, help="Skip the real-time run.")
 @click.option("--no-kemf", is_flag=True, help="Skip the back-EMF measurement.")
+@click.option("--no-calibrate", is_flag=True, help="Skip the commissioning (calibrate a plant "
+              "that differs from the nominal file, the first run on each file).")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def demo(
     out_dir: Path | None,
@@ -69,12 +71,15 @@ def demo(
     plant_params_path: Path | None,
     no_realtime: bool,
     no_kemf: bool,
+    no_calibrate: bool,
     as_json: bool,
 ) -> None:
     """Run the whole system on the best emulated bus there is (vcan0 if up, else the loopback
     emulation): the mock drives in their own process, the standard moves with independent and
-    observer over CAN, a back-EMF measurement and a short real-time run; print a summary and
-    write plots and logs into one folder."""
+    observer over CAN, a back-EMF measurement, a short real-time run and a commissioning
+    (calibrate a plant that differs from the nominal file, --plant-params or the shipped
+    examples/plants/heavy_head.toml, then the first run of x_during_y on the nominal and on
+    the calibrated file); print a summary and write plots and logs into one folder."""
     require_package("matplotlib", "demo")  # its plots come last, after a minute of runs
     with user_errors():
         from hdrive_hil.demo.run import run_demo
@@ -95,7 +100,7 @@ def demo(
             out, perturb=perturb, seed=seed, params=params_path,
             plant_params=plant_params_path, realtime=not no_realtime,
             kemf_axis=None if no_kemf else "y1", progress=progress,
-            perturb_friction_law=perturb_friction_law,
+            perturb_friction_law=perturb_friction_law, calibrate=not no_calibrate,
         )  # fmt: skip
         summary = result.to_dict()
         if as_json:
@@ -144,6 +149,26 @@ def _print_summary(s: dict[str, Any]) -> None:
             f"(95 % CI {lo:.4f}-{hi:.4f}), true {k['true_k_phase_n_per_a']:.4f} "
             f"({k['k_phase_error'] * 100:+.3f} %), pole pitch {k['pole_pitch_m'] * 1e3:.3f} mm"
         )
+    c = s.get("commissioning")
+    if c is not None:
+        _print_commissioning(c)
     click.echo(f"plots: {', '.join(s['plots'])}")
     click.echo(f"logs and summary.json in {Path(s['plots'][0]).parents[1] if s['plots'] else ''}"
                f" ({s['wall_s']:.0f} s)")  # fmt: skip
+
+
+def _print_commissioning(c: dict[str, Any]) -> None:
+    click.echo(
+        f"commissioning on {Path(c['plant_params']).name}: calibrate ({', '.join(c['steps'])}) "
+        f"in {c['calibrate_wall_s']:.0f} s, {len(c['diff'])} values changed, written to "
+        f"{c['calibrated_params']}"
+    )
+    for line in c["diff"]:
+        click.echo(f"  {line}")
+    lower = "" if c["yaw_ratio"] is None else f", {_x(c['yaw_ratio'])} lower"
+    click.echo(
+        f"first run of {c['move']} ({c['strategy']}, no learning) on that plant: peak yaw "
+        f"{_um(c['yaw_nominal_file_rad'])} urad on the nominal file, "
+        f"{_um(c['yaw_calibrated_file_rad'])} urad on the calibrated file{lower}"
+        f"{'' if c['completed'] else '  (a run stopped)'}"
+    )

@@ -1,6 +1,7 @@
 """The demo: the standard moves with ``independent`` and ``observer`` over CAN against the mock
-drives in their own process, a back-EMF measurement, a short real-time run; a summary, plots
-and logs in one folder.
+drives in their own process, a back-EMF measurement, a short real-time run, and a commissioning
+(:mod:`hdrive_hil.demo.commission`: calibrate a plant that differs from the nominal file, then
+the first run on each file); a summary, plots and logs in one folder.
 
 Every run gets a freshly started mock (``python -m firmware_mock --lockstep``) on the bus, so it
 starts at home on the plant's initial state and its record is the one ``hdrive-hil simulate``
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hdrive_hil.demo.commission import Commissioning, commission
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.mockproc import MockProcess
 from hdrive_hil.loop.runner import RunResult
@@ -65,6 +67,7 @@ class DemoResult:
     plots: list[Path] = field(default_factory=list)
     wall_s: float = 0.0
     kemf_fit: Any = field(default=None, repr=False)
+    commissioning: Commissioning | None = None
 
     def run(self, move: str, strategy: str) -> DemoRun:
         """The run of ``move`` with ``strategy``."""
@@ -111,6 +114,7 @@ class DemoResult:
             ],
             "kemf": self.kemf,
             "realtime": self.realtime,
+            "commissioning": None if self.commissioning is None else self.commissioning.to_dict(),
             "plots": [str(p) for p in self.plots],
             "wall_s": round(self.wall_s, 2),
         }
@@ -156,6 +160,7 @@ def run_demo(
     bus: tuple[str, str] | None = None,
     progress: Progress | None = None,
     perturb_friction_law: bool = False,
+    calibrate: bool = True,
 ) -> DemoResult:
     """Run the demo and write everything into ``out_dir`` (created; must not hold a summary).
 
@@ -169,7 +174,8 @@ def run_demo(
         The host's parameter file: the strategies' model (default: the shipped one).
     plant_params : Path, optional
         The mock's plant file (default: ``params``), for every run and the back-EMF
-        measurement, whose true constant is read from it.
+        measurement, whose true constant is read from it; and the plant the commissioning
+        calibrates (default there: :data:`~hdrive_hil.demo.commission.DEMO_PLANT`).
     kemf_axis : str or None
         Motor whose back-EMF constant is measured (None: skip).
     realtime : bool
@@ -179,6 +185,10 @@ def run_demo(
         Interface and channel (default: :func:`pick_bus`).
     perturb_friction_law : bool
         The mock's perturbation draws each axis's friction law too (``--perturb-friction-law``).
+    calibrate : bool
+        Commission a plant that differs from ``params`` (:func:`~hdrive_hil.demo.commission.
+        commission`): calibrate it, then the first run on ``params`` beside the first run on
+        the calibrated file.
     """
     from hdrive_hil.control.moves import STANDARD_MOVES_DIR
     from hdrive_hil.loop.session import RunSpec, run_on_bus
@@ -203,6 +213,8 @@ def run_demo(
         "seed": seed,
         "plant_params": plant,
     }
+    # the commissioning's plant differs from the host's file: the shipped example unless given
+    commission_plant = {**mock_plant, "plant_params": plant_params}
     total = len(move_paths) * len(DEMO_STRATEGIES)
     say(f"bus {interface}:{channel}; {total} runs over CAN against the mock drives (lockstep)")
     for move in move_paths:
@@ -227,6 +239,9 @@ def run_demo(
     if kemf_axis is not None:
         result.kemf, result.kemf_fit = _kemf(kemf_axis, kemf_duration_s, interface, channel,
                                              mock_plant, out_dir, say)  # fmt: skip
+    if calibrate:
+        result.commissioning = commission(out_dir, interface, channel, commission_plant, say,
+                                          params)  # fmt: skip
     summary = out_dir / "summary.json"
     # written before plotting too: a failed plot (no matplotlib) loses nothing measured
     result.wall_s = time.monotonic() - t0
@@ -334,4 +349,9 @@ def _plots(result: DemoResult) -> list[Path]:
         paths.append(plot_move(move, runs, plots_dir / f"{move}.png"))
     if result.kemf is not None:
         paths.append(plot_kemf(result.kemf_fit, plots_dir / f"kemf_{result.kemf['axis']}.png"))
+    c = result.commissioning
+    if c is not None:
+        runs = [DemoRun(c.move, f"{c.strategy}, {label} file", run, c.logs[label], 0.0)
+                for label, run in c.runs.items()]  # fmt: skip
+        paths.append(plot_move(c.move, runs, plots_dir / f"commissioning_{c.move}.png"))
     return paths

@@ -25,7 +25,7 @@ def test_demo_runs_the_moves_over_can_and_writes_summary_plots_and_logs(
     moves = [STANDARD_MOVES_DIR / "y_x90.toml", STANDARD_MOVES_DIR / "y_x0.toml"]
     result = run_demo(
         tmp_path / "out", moves=moves, realtime=False, kemf_axis="x", kemf_duration_s=3.0,
-        bus=("loopback", unique_channel),
+        bus=("loopback", unique_channel), calibrate=False,
     )  # fmt: skip
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     rows = {r["move"]: r for r in summary["moves"]}
@@ -123,3 +123,57 @@ def test_demo_runs_against_the_plant_file_it_is_given(tmp_path: Path, unique_cha
     offline = simulate(RunSpec(move, "observer", plant_params=plant)).record
     assert bus["peak_yaw_rad"] == offline["peak_yaw_rad"]
     assert offline["peak_yaw_rad"] != simulate(RunSpec(move, "observer")).record["peak_yaw_rad"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)  # calibrate's three steps and two runs: about 40-60 s on 2 cores
+def test_commissioning_calibrates_the_example_plant_and_lowers_the_first_runs_yaw(
+    tmp_path: Path, unique_channel: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The demo's commissioning alone (no standard moves): calibrate against the mock process
+    emulating examples/plants/heavy_head.toml, then the first run on each file, both on it."""
+    from hdrive_hil.cli.demo import _print_summary
+    from hdrive_hil.demo.commission import COMMISSION_STEPS, DEMO_PLANT
+    from hdrive_hil.model.params import load_params
+
+    out = tmp_path / "out"
+    run_demo(out, moves=[], realtime=False, kemf_axis=None, bus=("loopback", unique_channel))
+    summary = json.loads((out / "summary.json").read_text())
+    c = summary["commissioning"]
+    assert c["plant_params"] == str(DEMO_PLANT) and c["steps"] == list(COMMISSION_STEPS)
+    assert c["completed"] and c["move"] == "x_during_y" and c["strategy"] == "observer"
+    # measured 56.0 against 4.4 urad (12.7x); the plant's own file gives 6.0 urad
+    assert c["yaw_calibrated_file_rad"] < c["yaw_nominal_file_rad"] / 4
+    assert c["yaw_ratio"] == round(c["yaw_nominal_file_rad"] / c["yaw_calibrated_file_rad"], 1)
+    # the calibrated file: what the plant differs in, within the issue's targets
+    true, cal = load_params(DEMO_PLANT), load_params(Path(c["calibrated_params"]))
+    assert abs(cal.x_carriage_kg / true.x_carriage_kg - 1) < 0.03
+    assert abs(cal.x_carriage_com_offset_m / true.x_carriage_com_offset_m - 1) < 0.10
+    assert any(line.startswith("masses.x_carriage_kg: 9.21 -> ") for line in c["diff"])
+    assert set(json.loads(Path(c["state"]).read_text())["steps"]) == set(COMMISSION_STEPS)
+    for run in c["runs"].values():  # a raw log per first run, its record beside it
+        assert Path(run["log"]).with_suffix(".json").exists()
+    assert Path(summary["plots"][-1]).name == "commissioning_x_during_y.png"
+    _print_summary(summary)
+    text = capsys.readouterr().out
+    assert "commissioning on heavy_head.toml: calibrate (kemf, masses, com)" in text
+    assert f"{c['yaw_ratio']:.1f}x lower" in text and "  masses.x_carriage_kg: 9.21 -> " in text
+
+
+@pytest.mark.parametrize(("flags", "calibrate"), [([], True), (["--no-calibrate"], False)])
+def test_demo_no_calibrate_skips_the_commissioning(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, flags: list[str], calibrate: bool
+) -> None:
+    import hdrive_hil.demo.run as demo_run
+    from hdrive_hil.errors import HdriveError
+
+    seen: dict[str, object] = {}
+
+    def fake_run_demo(out: Path, **kwargs: object) -> None:
+        seen.update(kwargs)
+        raise HdriveError("stopped by the test")
+
+    monkeypatch.setattr(demo_run, "run_demo", fake_run_demo)
+    res = CliRunner().invoke(cli, ["demo", "--out", str(tmp_path / "d"), *flags])
+    assert res.exit_code == 2 and "stopped by the test" in res.output, res.output
+    assert seen["calibrate"] is calibrate
