@@ -16,19 +16,33 @@ Two pieces emulate that:
   (K_phase of the plant parameters, convention of docs/model.md section 3), and adds what a real
   measurement has: a constant ADC offset per channel, white noise and a 5th harmonic.
 
+The hand takes an axis only while no drive is powered (``hdrive-hil kemf measure``: nobody
+pushes a machine that drives itself).  ``mock --hand-x PROFILE`` (:func:`hand_profile`) is a
+hand that pushes the X carriage whenever X is in back-EMF mode, also while the gantry's drives
+hold it (``hdrive-hil calibrate --x-by-hand``).
+
 Everything random is drawn from generators seeded by ``--seed``, so lockstep runs repeat.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from dataclasses import dataclass
 
 from firmware_mock.plant import line_voltages
+from hdrive_hil.errors import HdriveError
 from hdrive_hil.model.params import MotorParams
 
-__all__ = ["BemfConfig", "BemfSampler", "Hand", "HandMotion"]
+__all__ = [
+    "BemfConfig",
+    "BemfSampler",
+    "Hand",
+    "HandMotion",
+    "HandProfileError",
+    "hand_profile",
+]
 
 
 @dataclass(frozen=True)
@@ -226,3 +240,64 @@ class BemfSampler:
             u_ab + self.offset_v[0] + gauss(0.0, self._noise),
             u_bc + self.offset_v[1] + gauss(0.0, self._noise),
         )
+
+
+class HandProfileError(HdriveError):
+    """A ``--hand-x`` profile that cannot be read."""
+
+
+#: The one kind of ``--hand-x`` profile so far: the back-EMF mode's random strokes.
+HAND_PROFILE_KINDS = ("strokes",)
+
+
+def hand_profile(spec: str, base: BemfConfig | None = None) -> BemfConfig:
+    """The hand of ``mock --hand-x SPEC``: ``base`` (default :class:`BemfConfig`) changed by it.
+
+    ``SPEC`` is ``strokes`` (the back-EMF mode's hand: random strokes within +/- 3 pole
+    pitches at peak speeds of 0.04-0.25 m/s), optionally followed by ``:`` and comma-separated
+    ``key=value`` items: ``amplitude=P`` (half range of the strokes, pole pitches, 1-20),
+    ``speed=V`` or ``speed=VMIN-VMAX`` (a stroke's peak speed, m/s, in (0, 1]),
+    ``force=N`` (the strongest push, N, > 0).  E.g. ``strokes:amplitude=4,speed=0.05-0.3``.
+
+    Raises
+    ------
+    HandProfileError
+        Another kind, an unknown key, a value that is no number or out of range.
+    """
+    cfg = base or BemfConfig()
+    kind, _, items = spec.strip().partition(":")
+    if kind not in HAND_PROFILE_KINDS:
+        raise HandProfileError(
+            f"--hand-x {spec!r}: the profile is {' or '.join(HAND_PROFILE_KINDS)}[:key=value,...]"
+        )
+    changes: dict[str, float] = {}
+    for item in filter(None, (part.strip() for part in items.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise HandProfileError(f"--hand-x: {item!r} is not key=value")
+        try:
+            if key == "speed":
+                lo, _, hi = value.partition("-")
+                vmin, vmax = float(lo), float(hi or lo)
+                if not 0.0 < vmin <= vmax <= 1.0:
+                    raise ValueError
+                changes["speed_min_mps"], changes["speed_max_mps"] = vmin, vmax
+            elif key == "amplitude":
+                amp = float(value)
+                if not 1.0 <= amp <= 20.0:
+                    raise ValueError
+                changes["amplitude_pitches"] = amp
+                changes["min_stroke_pitches"] = min(cfg.min_stroke_pitches, amp)
+            elif key == "force":
+                force = float(value)
+                if not (math.isfinite(force) and force > 0.0):
+                    raise ValueError
+                changes["hand_max_force_n"] = force
+            else:
+                raise HandProfileError(f"--hand-x: unknown key {key!r} (amplitude, speed, force)")
+        except ValueError:
+            raise HandProfileError(
+                f"--hand-x: bad {key} {value!r} (amplitude: 1-20 pitches, speed: m/s in "
+                "(0, 1] or MIN-MAX, force: N > 0)"
+            ) from None
+    return dataclasses.replace(cfg, **changes)

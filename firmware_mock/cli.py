@@ -119,6 +119,15 @@ def _plant_file(plant_params: Path | None, params_path: Path | None) -> Path | N
     help="Fault injection, e.g. 'drop:p=0.01;delay:ms=3' (grammar: docs/mock.md).",
 )
 @click.option(
+    "--hand-x",
+    "hand_x",
+    default="",
+    metavar="PROFILE",
+    help="A hand pushes the X carriage whenever X is in back-EMF mode, also while the gantry's "
+    "drives hold it (calibrate --x-by-hand): 'strokes' or 'strokes:amplitude=P,speed=V[-V],"
+    "force=N' (docs/mock.md).",
+)
+@click.option(
     "--watchdog-ms",
     type=FiniteFloat(min=0),
     default=None,
@@ -191,6 +200,7 @@ def mock(
     params_path: Path | None,
     plant_params: Path | None,
     faults: str,
+    hand_x: str,
     watchdog_ms: float | None,
     lockstep_watchdog_ms: float | None,
     log_path: Path | None,
@@ -221,6 +231,7 @@ def mock(
             seed=seed,
             plant_params=plant_params,
             faults=faults,
+            hand_x=hand_x,
             watchdog_s=realtime_watchdog_s() if watchdog_ms is None else watchdog_ms * 1e-3,
             lockstep_watchdog_s=_lockstep_watchdog_s(watchdog_ms, lockstep_watchdog_ms),
             log_path=log_path,

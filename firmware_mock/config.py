@@ -53,6 +53,9 @@ class MockConfig:
         Parameter file of the plant (default: the model's shipped file).
     faults : str
         ``--faults`` spec (see :mod:`firmware_mock.faults`).
+    hand_x : str
+        ``--hand-x`` profile (:func:`firmware_mock.bemf.hand_profile`): a hand pushes the X
+        carriage whenever X is in back-EMF mode; empty: none.
     watchdog_s : float
         Watchdog time in real time; 0 disables the watchdog.
     lockstep_watchdog_s : float
@@ -82,6 +85,7 @@ class MockConfig:
     seed: int = 0
     plant_params: Path | None = None
     faults: str = ""
+    hand_x: str = ""
     watchdog_s: float = field(default_factory=realtime_watchdog_s)
     lockstep_watchdog_s: float = LOCKSTEP_WATCHDOG_S
     log_path: Path | None = None
@@ -95,6 +99,10 @@ class MockConfig:
         if not 0.0 <= self.perturb < 1.0:
             raise MockConfigError(f"--perturb must be in [0, 1), got {self.perturb}")
         check_perturbation(self.perturb, self.perturb_friction_law)
+        if self.hand_x:
+            from firmware_mock.bemf import hand_profile
+
+            hand_profile(self.hand_x)
         if self.watchdog_s < 0:
             raise MockConfigError(f"--watchdog-ms must be >= 0, got {self.watchdog_s * 1e3:g}")
         if self.lockstep_watchdog_s < 0:

@@ -17,7 +17,7 @@ import subprocess
 import sys
 from typing import TYPE_CHECKING
 
-from firmware_mock.bemf import BemfConfig, BemfSampler, Hand, HandMotion
+from firmware_mock.bemf import BemfConfig, BemfSampler, Hand, HandMotion, hand_profile
 from firmware_mock.drive import Drive, DriveConfig, skew_exceeded
 from firmware_mock.home_sensors import HomeSensor
 from firmware_mock.stops import StopMonitor
@@ -84,6 +84,8 @@ class Firmware:
         self.stats = stats
         self.transport = transport
         self.bemf_config = bemf_config
+        #: ``--hand-x``: the hand that takes X in back-EMF mode even with other drives powered.
+        self.hand_x = hand_profile(config.hand_x, bemf_config) if config.hand_x else None
         dt = self.plant.dt_s
         self.steps_per_cycle = round(timing.cycle_s / dt)
         if self.steps_per_cycle < 1 or abs(self.steps_per_cycle * dt - timing.cycle_s) > 1e-9:
@@ -162,6 +164,7 @@ class Firmware:
         self._mode = int(Mode.CURRENT)
         self._hand: Hand | None = None
         self._hand_axis = -1
+        self._hand_forced = False
         self._hand_current_a = [0.0, 0.0, 0.0]
         self._sampler: BemfSampler | None = None
         self._rng_hand = random.Random(f"hdrive-mock:{config.seed}:hand")
@@ -296,9 +299,10 @@ class Firmware:
         reports = self.reports
         if self._hand is not None:
             k = self._hand_axis
-            if any(d.powered for d in self.drives):
+            if not self._hand_forced and any(d.powered for d in self.drives):
                 # nobody's hand is on a machine that drives itself: with another drive
-                # powered (calibrate's back-EMF steps) the translator moves with the machine
+                # powered (calibrate's back-EMF steps) the translator moves with the machine;
+                # but --hand-x pushes X while the gantry's drives hold it
                 self._hand_current_a[k] = 0.0
             else:
                 pos = (plant.y1_m, plant.y2_m, plant.x_m)[k]
@@ -350,18 +354,21 @@ class Firmware:
             self._hand = None
             self._sampler = None
             self._hand_axis = -1
+            self._hand_forced = False
             return
+        hand_cfg = self.bemf_config
+        self._hand_forced = False
+        if axis == AXIS_INDEX["X"] and self.hand_x is not None:
+            hand_cfg, self._hand_forced = self.hand_x, True
         m = self.machine
         motor = m.motors[axis]
         plant = self.plant
         start = (plant.y1_m, plant.y2_m, plant.x_m)[axis]
         lo, hi = m.travel_m[axis]
-        reach = self.bemf_config.amplitude_pitches * motor.pole_pitch_m
+        reach = hand_cfg.amplitude_pitches * motor.pole_pitch_m
         center = _clamp(start, lo + reach, hi - reach) if hi - lo > 2 * reach else 0.5 * (lo + hi)
-        motion = HandMotion(
-            center, motor.pole_pitch_m, start, self.t_s(), self._rng_hand, self.bemf_config
-        )
-        self._hand = Hand(motion, m.axis_mass_kg(axis), motor.k_f_n_per_a, self.bemf_config)
+        motion = HandMotion(center, motor.pole_pitch_m, start, self.t_s(), self._rng_hand, hand_cfg)
+        self._hand = Hand(motion, m.axis_mass_kg(axis), motor.k_f_n_per_a, hand_cfg)
         self._hand_axis = axis
         self._sampler = BemfSampler(motor, self._rng_adc, self.bemf_config)
 

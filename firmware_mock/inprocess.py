@@ -43,6 +43,8 @@ class InProcessMock:
         Gantry (mean Y) and X position the plant starts at, at rest.
     faults : str
         Fault-injection spec (``docs/mock.md``).
+    hand_x : str
+        ``--hand-x`` profile: a hand pushes X whenever it is in back-EMF mode (empty: none).
     watchdog_s : float
         The drives' setpoint watchdog (wall clock; 0 disables it, the default).  In one
         process the host cannot vanish while the drives run, and a lockstep run's record must
@@ -72,6 +74,7 @@ class InProcessMock:
         params_path: Path | None = None,
         start_m: tuple[float, float] = (0.0, 0.0),
         faults: str = "",
+        hand_x: str = "",
         watchdog_s: float = 0.0,
         channel: str | None = None,
     ) -> None:
@@ -85,6 +88,7 @@ class InProcessMock:
             seed=seed,
             plant_params=params_path,
             faults=faults,
+            hand_x=hand_x,
             lockstep_watchdog_s=watchdog_s,
         )
         self.start_m = start_m
