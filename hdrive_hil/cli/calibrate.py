@@ -36,6 +36,8 @@ STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com
         "hdrive-hil calibrate -i loopback -c bench --lockstep --out cal.toml --resume cal.json",
         "hdrive-hil calibrate -i socketcan -c can0 --arm --only friction --params cal.toml "
         "--out cal2.toml",
+        "hdrive-hil mock -i loopback -c bench --lockstep --hand-x strokes &",
+        "hdrive-hil calibrate -i loopback -c bench --lockstep --only kemf --x-by-hand",
     ),
 )
 @config_option
@@ -70,6 +72,13 @@ STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com
     help="State file: read first (finished steps are skipped) and written after every step.",
 )
 @click.option(
+    "--x-by-hand",
+    is_flag=True,
+    help="kemf: measure X while you push its carriage by hand (back-EMF mode, zero current, "
+    "the gantry held) instead of coasting; asks first on a hardware bus (an emulated one "
+    "needs a mock with --hand-x).",
+)
+@click.option(
     "--dry-run",
     is_flag=True,
     help="Print every step's motion envelope and stop reaction; open no bus, enable nothing.",
@@ -93,6 +102,7 @@ def calibrate(
     out_path: Path | None,
     only: tuple[str, ...],
     state_path: Path | None,
+    x_by_hand: bool,
     dry_run: bool,
     log_path: Path | None,
     lockstep: bool,
@@ -117,7 +127,7 @@ def calibrate(
         from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
 
         params = load_params(params_path)
-        steps = select_steps(only or None)
+        steps = select_steps(only or None, x_by_hand)
         if state_path is not None:
             load_state(state_path, params_path or DEFAULT_PARAMS_PATH)  # refused before moving
         if dry_run:
@@ -126,7 +136,7 @@ def calibrate(
             return
         require_arm(interface, channel, arm, "enable the drives Y1, Y2, X and calibrate them")
         state = _run(interface, channel, fd, bus_settings, params_path, only or None, state_path,
-                     log_path, lockstep, no_rt)  # fmt: skip
+                     log_path, lockstep, no_rt, x_by_hand)  # fmt: skip
         _report(state, params_path, out_path, as_json)
 
 
@@ -141,6 +151,7 @@ def _run(
     log_path: Path | None,
     lockstep: bool,
     no_rt: bool,
+    x_by_hand: bool = False,
 ) -> dict[str, Any]:
     from hdrive_hil.identify.calib_motion import CalibrationError, CalibrationStopError
     from hdrive_hil.identify.calibrate import calibrate as run_calibration
@@ -153,6 +164,23 @@ def _run(
     def progress(line: str) -> None:
         click.echo(f"calibrate: {line}", err=True)
 
+    emulated = is_emulated_bus(interface, channel)[0]
+
+    def hand_prompt(instruction: str) -> None:
+        """Ask before the hand move; on an emulated bus nobody is there to ask."""
+        progress(instruction)
+        if emulated:
+            progress("X by hand: emulated bus, no prompt: the mock's hand (--hand-x) pushes X")
+            return
+        try:
+            ready = click.confirm("calibrate: your hand is on the X carriage: start recording?",
+                                  default=True, err=True)  # fmt: skip
+        except click.Abort:
+            ready = False
+        if not ready:
+            raise CalibrationError("kemf: X by hand: not started (not confirmed); the X "
+                                   "constant was not measured")  # fmt: skip
+
     try:
         with (
             stop_on_signals() as stop,
@@ -162,10 +190,11 @@ def _run(
                 lockstep=lockstep,
                 realtime_setup=not no_rt,
                 stop=stop,
-                check_round_trip=not is_emulated_bus(interface, channel)[0],
+                check_round_trip=not emulated,
             )
             return run_calibration(link, params_path, loop, only=only, state_path=state_path,
-                                   progress=progress)  # fmt: skip
+                                   progress=progress,
+                                   x_by_hand=hand_prompt if x_by_hand else None)  # fmt: skip
     except (CalibrationStopError, HomingStopError) as err:
         click.echo(f"hdrive-hil: safety stop: calibrate: {err}", err=True)
         raise SystemExit(EXIT_SAFETY_STOP) from err

@@ -59,6 +59,9 @@ class Context:
         ISO date of the calibration (in every provenance).
     progress : callable
         Called with a line of progress.
+    hand_prompt : callable, optional
+        The X step by hand (``--x-by-hand``): called with the instruction before the recording
+        and returns when the user is ready (raises :class:`CalibrationError` to give up).
     """
 
     link: HostLink
@@ -67,6 +70,7 @@ class Context:
     travel: Travel
     date: str
     progress: Callable[[str], None]
+    hand_prompt: Callable[[str], None] | None = None
 
     @property
     def dt_s(self) -> float:
@@ -272,6 +276,10 @@ KEMF_Y_MPS = 0.1
 #: X speed at the release of the coasting run, m/s, and the acceleration to it.
 KEMF_X_MPS = 0.6
 KEMF_X_ACCEL_MPS2 = 4.0
+#: Length of the recording while a hand pushes X (``--x-by-hand``), s, and the pole pitches
+#: it should cover (the flux fit wants several).
+KEMF_HAND_S = 5.0
+KEMF_HAND_PITCHES = 4
 
 
 class _BemfSamples:
@@ -321,9 +329,11 @@ class Kemf(Step):
 
     Y1 in back-EMF mode while Y2 alone drives the gantry up, then Y2 while Y1 drives it back;
     X by coasting: driven to speed, switched to back-EMF mode, measured while friction slows
-    it.  The force constants follow by the documented convention ``K_f = 1.5 K_phase``; the
-    check against the acceleration per ampere: the Y total mass each one-sided run implies
-    from its driving motor's constant must agree (a wrong constant shows as the ratio).
+    it; or (``x_by_hand``) in back-EMF mode at zero current while someone pushes it by hand
+    and the gantry holds.  The force constants follow by the documented convention
+    ``K_f = 1.5 K_phase``; the check against the acceleration per ampere: the Y total mass
+    each one-sided run implies from its driving motor's constant must agree (a wrong constant
+    shows as the ratio).
     """
 
     name = "kemf"
@@ -336,16 +346,38 @@ class Kemf(Step):
         "stop (all in current mode again), zero current and DISABLE"
     )
 
+    def __init__(self, x_by_hand: bool = False) -> None:
+        #: X by a hand move (``--x-by-hand``) instead of coasting.
+        self.x_by_hand = x_by_hand
+        if x_by_hand:
+            self.what = "K_phase of Y1, Y2 (back-EMF while the partner drives) and X (by hand)"
+            self.stop = self.stop.replace(
+                "X coasting has no power stage: friction stops it within about 0.12 m "
+                "(0.25 m at half the friction)",
+                "X pushed by hand has no power stage (zero current): only the hand moves it",
+            )
+
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
-        """The two one-sided runs and the coast."""
+        """The two one-sided runs and the coast (or the hand move)."""
         lo, hi = travel.y_inset(0.02)
         x0, x1 = travel.x_inset(0.02)
+        if self.x_by_hand:
+            span = KEMF_HAND_PITCHES * params.motor_x.pole_pitch_m
+            x = (
+                f"X from 0 m in back-EMF mode (zero current) for {KEMF_HAND_S:g} s while a hand "
+                f"pushes it back and forth over at least {span * 1e3:.0f} mm inside "
+                f"[{x0:+.3f}, {x1:+.3f}] m (the drive moves nothing), gantry held"
+            )
+        else:
+            x = (
+                f"X from {x0:+.3f} m accelerated at {KEMF_X_ACCEL_MPS2:g} m/s^2 to "
+                f"{KEMF_X_MPS:g} m/s, then coasting in back-EMF mode (about 0.12 m; the plan "
+                f"never passes {x1:+.3f} m), gantry held"
+            )
         return [
             f"gantry y {lo:+.3f} -> {hi:+.3f} m at {KEMF_Y_MPS:g} m/s, Y1 in back-EMF mode "
             "(Y2 drives alone, X held at 0); then back with Y2 in back-EMF mode",
-            f"X from {x0:+.3f} m accelerated at {KEMF_X_ACCEL_MPS2:g} m/s^2 to "
-            f"{KEMF_X_MPS:g} m/s, then coasting in back-EMF mode (about 0.12 m; the plan "
-            f"never passes {x1:+.3f} m), gantry held",
+            x,
         ]
 
     def run(self, ctx: Context) -> StepResult:
@@ -399,7 +431,14 @@ class Kemf(Step):
             f"Y1, {implied['y2']:.2f} kg by Y2 (ratio {ratio:.4f}; the one-sided runs' "
             "accelerations are short, so this checks the constants to about 1 %)"
         )
-        # X by coasting
+        if self.x_by_hand:
+            self._x_by_hand(ctx, res)
+        else:
+            self._x_coasting(ctx, res)
+        return res
+
+    def _x_coasting(self, ctx: Context, res: StepResult) -> None:
+        """X driven to speed, released in back-EMF mode, recorded while it coasts."""
         x0, x1 = ctx.travel.x_inset(0.02)
         y = _mid_y(ctx.travel)
         ctx.goto((y, y, x0))
@@ -433,7 +472,50 @@ class Kemf(Step):
             f"{coast * 1e3:.0f} mm"
         )
         del run
-        return res
+
+    def _x_by_hand(self, ctx: Context, res: StepResult) -> None:
+        """X in back-EMF mode at zero current, the gantry held, recorded while a hand pushes
+        it (after :attr:`Context.hand_prompt`); the fit as coasting's."""
+        x0, x1 = ctx.travel.x_inset(0.02)
+        y = _mid_y(ctx.travel)
+        ctx.goto((y, y, 0.0))
+        span = KEMF_HAND_PITCHES * ctx.params.motor_x.pole_pitch_m
+        if ctx.hand_prompt is not None:
+            ctx.hand_prompt(
+                f"X by hand: the gantry is held and X will be in back-EMF mode (zero current) "
+                f"for {KEMF_HAND_S:g} s: push the X carriage back and forth by hand over at "
+                f"least {span * 1e3:.0f} mm, at changing speed, inside X [{x0:+.3f}, "
+                f"{x1:+.3f}] m"
+            )
+        hold = max(0, ctx.loop.hold_cycles)
+        samples = _BemfSamples(ctx.link, "X")
+        try:
+            here = ctx.positions()
+            ctx.run(
+                f"X pushed by hand in back-EMF mode, {KEMF_HAND_S:g} s",
+                [(here, 0.1)],
+                Coast(hold - 1),
+                mode=_mode_from_move(int(Mode.BEMF_X)),
+                dwell_s=KEMF_HAND_S,
+            )
+        finally:
+            t, x, u = samples.close()
+        moved = float(np.ptp(x)) if len(x) else 0.0
+        if moved < span:
+            raise CalibrationError(
+                f"kemf: X by hand: the carriage moved over {moved * 1e3:.1f} mm in "
+                f"{KEMF_HAND_S:g} s, at least {span * 1e3:.0f} mm are needed (was it pushed? "
+                "against the mock: give it --hand-x)"
+            )
+        r = self._fit(t, x, u, "X")
+        how = f"X pushed by hand over {moved * 1e3:.0f} mm"
+        res.put("motor.x.k_phase_n_per_a", r.k_phase_n_per_a, _kemf_source(ctx.date, r, how))
+        res.data["X"] = r.to_dict()
+        res.summary.append(
+            f"X: K_phase {r.k_phase_n_per_a:.4f} N/A (95 % [{r.k_phase_ci95_n_per_a[0]:.4f}, "
+            f"{r.k_phase_ci95_n_per_a[1]:.4f}]), K_f {r.k_force_n_per_a:.3f} N/A, pushed by "
+            f"hand over {moved * 1e3:.0f} mm"
+        )
 
     @staticmethod
     def _fit(t: Any, x: Any, u: Any, axis: str) -> Any:

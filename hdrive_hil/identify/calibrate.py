@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from hdrive_hil.identify.calib_motion import CalibrationError, Travel
-from hdrive_hil.identify.calib_steps import STEPS, Context, Step, StepResult, step_names
+from hdrive_hil.identify.calib_steps import STEPS, Context, Kemf, Step, StepResult, step_names
 from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.runner import LoopOptions
 from hdrive_hil.loop.settings import file_digest, write_json
@@ -92,21 +92,26 @@ def apply_values(params: HDriveParams, steps: dict[str, Any]) -> HDriveParams:
     return out
 
 
-def select_steps(only: str | Sequence[str] | None) -> tuple[Step, ...]:
-    """Every step, or those named in ``only`` (one name or several), in the calibration's order.
+def select_steps(only: str | Sequence[str] | None, x_by_hand: bool = False) -> tuple[Step, ...]:
+    """Every step, or those named in ``only`` (one name or several), in the calibration's order;
+    with ``x_by_hand`` the ``kemf`` step measures X by a hand move instead of coasting.
 
     Raises
     ------
     CalibrationError
         No step of a name.
     """
+    steps = tuple(Kemf(x_by_hand=True) if s.name == "kemf" and x_by_hand else s for s in STEPS)
     if only is None:
-        return STEPS
+        return steps
     names = {only} if isinstance(only, str) else set(only)
     unknown = sorted(names - set(step_names()))
     if unknown:
         raise CalibrationError(f"--only: no step {unknown[0]!r} (one of {', '.join(step_names())})")
-    return tuple(step for step in STEPS if step.name in names)
+    if x_by_hand and "kemf" not in names:
+        raise CalibrationError("--x-by-hand: the X hand move is part of the kemf step, which "
+                               f"--only {', '.join(sorted(names))} does not run")  # fmt: skip
+    return tuple(step for step in steps if step.name in names)
 
 
 def dry_run_lines(params: HDriveParams, steps: Sequence[Step]) -> list[str]:
@@ -172,6 +177,7 @@ def calibrate(
     state_path: Path | None = None,
     progress: Callable[[str], None] = lambda _s: None,
     date: datetime.date | None = None,
+    x_by_hand: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run the calibration's steps on ``link``; return the state (every finished step).
 
@@ -192,6 +198,10 @@ def calibrate(
         Called with each progress line.
     date : datetime.date, optional
         The date in the provenance (default today).
+    x_by_hand : callable, optional
+        Measure X's constant by a hand move (``--x-by-hand``) instead of coasting: called with
+        the instruction before the recording, it returns when the user is ready (or raises
+        :class:`CalibrationError`).
 
     Raises
     ------
@@ -203,7 +213,7 @@ def calibrate(
         Ctrl-C / SIGTERM (the drives were stopped first).
     """
     base = DEFAULT_PARAMS_PATH if base_file is None else base_file
-    steps = select_steps(only)
+    steps = select_steps(only, x_by_hand is not None)
     state: dict[str, Any] = (
         load_state(state_path, base)
         if state_path is not None
@@ -218,7 +228,7 @@ def calibrate(
             continue
         params = apply_values(base_params, {k: v for k, v in done.items() if k != step.name})
         offsets = done.get("home", {}).get("data", {}).get("offset_m", (0.0, 0.0, 0.0))
-        ctx = Context(link, params, loop, Travel.of(params, offsets), day, progress)
+        ctx = Context(link, params, loop, Travel.of(params, offsets), day, progress, x_by_hand)
         progress(f"[{i}/{len(steps)}] {step.name}: {step.what}")
         cycles0 = link.stats.as_dict().get("cycles", 0)
         t0 = time.monotonic()

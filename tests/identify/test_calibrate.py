@@ -32,9 +32,9 @@ STRUCTURAL = DATA / "plants" / "structural.toml"
 PERTURB, SEED = 0.1, 3
 
 
-def _invoke(args: list[str], plant: Path | None = None, faults: str = "") -> Any:
+def _invoke(args: list[str], plant: Path | None = None, faults: str = "", hand_x: str = "") -> Any:
     with open_machine(
-        "mock", params_path=plant, perturb=PERTURB, seed=SEED, faults=faults
+        "mock", params_path=plant, perturb=PERTURB, seed=SEED, faults=faults, hand_x=hand_x
     ) as machine:
         return CliRunner().invoke(
             cli, ["calibrate", "-i", "virtual", "-c", machine.channel, "--lockstep", *args]
@@ -90,6 +90,7 @@ def test_only_given_twice_runs_those_steps_in_the_calibrations_order() -> None:
         (["--params", "/nonexistent.toml", "--dry-run"], "nonexistent"),
         (["--out", "/nonexistent/dir/cal.toml"], "--out"),
         (["--resume", "/nonexistent/dir/state.json"], "--resume"),
+        (["--x-by-hand", "--only", "masses", "--dry-run"], "--x-by-hand"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args: list[str], needle: str) -> None:
@@ -119,6 +120,36 @@ def test_kemf_measures_each_motor_constant_within_target(tmp_path: Path) -> None
     text = out.read_text()
     assert "calibrated by hdrive-hil calibrate (kemf)" in text and "95 % CI" in text
     assert "motor.y1.k_phase_n_per_a" in result.output  # the diff against --params
+
+
+def test_x_by_hand_measures_the_x_constant_within_target(tmp_path: Path) -> None:
+    """The mock's hand (--hand-x) pushes X in back-EMF mode while the gantry holds; on the
+    emulated bus nothing prompts."""
+    out = tmp_path / "cal.toml"
+    result = _invoke(["--only", "kemf", "--x-by-hand", "--out", str(out)], hand_x="strokes")
+    assert result.exit_code == 0, result.output
+    assert "emulated bus, no prompt" in result.output and "pushed by hand over" in result.output
+    true, cal = _true(None), load_params(out)
+    # measured: +0.034 % (the issue's target for motor constants: 0.3 %)
+    assert _rel(cal.motor("x").k_phase_n_per_a, true.motor("x").k_phase_n_per_a) < 0.003
+    assert "X pushed by hand over" in out.read_text()
+
+
+def test_x_by_hand_with_nobody_pushing_is_a_one_line_failure(tmp_path: Path) -> None:
+    result = _invoke(["--only", "kemf", "--x-by-hand", "--out", str(tmp_path / "cal.toml")])
+    assert result.exit_code == 1, result.output
+    errors = [ln for ln in result.output.splitlines() if ln.startswith("hdrive-hil:")]
+    assert len(errors) == 1 and "X by hand: the carriage moved over" in errors[0], result.output
+    assert "--hand-x" in errors[0] and not (tmp_path / "cal.toml").exists()
+
+
+def test_dry_run_with_x_by_hand_describes_the_hand_move() -> None:
+    result = CliRunner().invoke(
+        cli, ["calibrate", "-i", "virtual", "-c", "calib-dry", "--dry-run", "--x-by-hand"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "and X (by hand)" in result.output and "while a hand pushes it" in result.output
+    assert "coasting in back-EMF mode" not in result.output
 
 
 def test_a_fault_mid_step_stops_safely_and_keeps_no_partial_step(tmp_path: Path) -> None:
