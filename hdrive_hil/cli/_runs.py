@@ -46,10 +46,12 @@ def run_options(func: F) -> F:
             config_option,
             click.option(
                 "--move",
-                "move_path",
+                "move_paths",
                 required=True,
+                multiple=True,
                 type=click.Path(dir_okay=False, path_type=Path),
-                help="Move file (TOML waypoints, see moves/).",
+                help="Move file (TOML waypoints, see moves/). With --learn, give it more than "
+                "once to learn on a set of moves: each of the --repeat rounds runs every move.",
             ),
             click.option(
                 "--strategy",
@@ -82,15 +84,18 @@ def run_options(func: F) -> F:
                 type=click.IntRange(min=1, max=50),
                 default=1,
                 show_default=True,
-                help="Run the move N times on the same machine (a return move between runs); "
-                "the record's 'repetitions' holds every run's, the rest is the last run's.",
+                help="Run the move N times on the same machine (a return move between runs; "
+                "with several --move, N rounds of the set); the record's 'repetitions' holds "
+                "every run's, the rest is the last run's.",
             ),
             click.option(
                 "--learn",
                 is_flag=True,
                 help="Identify the motor constants, X carriage mass, friction, cogging and Y "
-                "joint stiffnesses between repetitions (needs --repeat 2 or more); an update "
-                "is kept only if the next run's estimated peak yaw is lower.",
+                "joint stiffnesses between repetitions (needs --repeat 2 or more) from every "
+                "run of every --move; an update is kept only if the next run's estimated peak "
+                "yaw is lower (on a set: on every move, within one encoder count, and lower "
+                "in sum).",
             ),
             click.option(
                 "--learned-out",
@@ -134,17 +139,28 @@ def plant_params_option(func: F) -> F:
     )(func)
 
 
-def check_repeat(repeat: int, learn: bool, learned_out: Path | None = None) -> None:
+def check_repeat(
+    repeat: int, learn: bool, learned_out: Path | None = None, moves: tuple[Path, ...] = ()
+) -> None:
     """``--learn`` needs more than one run to learn between; ``--learned-out`` needs
-    ``--learn`` and a file it can write (checked before anything runs).
+    ``--learn`` and a file it can write; several ``--move`` need ``--learn``, each move once
+    (checked before anything runs).
 
     Raises
     ------
     click.UsageError
-        ``--learn`` with one run, ``--learned-out`` without ``--learn``.
+        ``--learn`` with one run, ``--learned-out`` without ``--learn``, several ``--move``
+        without ``--learn`` or one of them twice.
     HdriveError
         ``--learned-out`` names a folder, or a file in a folder that cannot be written.
     """
+    if len(moves) > 1:
+        if not learn:
+            raise click.UsageError("--move more than once needs --learn (a set to learn on)")
+        stems = [m.stem for m in moves]
+        twice = next((n for n in stems if stems.count(n) > 1), None)
+        if twice is not None:
+            raise click.UsageError(f"--move {twice} is given twice (a set runs each move once)")
     if learn and repeat < 2:
         raise click.UsageError("--learn needs --repeat 2 or more (it learns between runs)")
     if learned_out is not None:
@@ -155,12 +171,16 @@ def check_repeat(repeat: int, learn: bool, learned_out: Path | None = None) -> N
         check_learned_out(learned_out)
 
 
-def announce(move: Path, strategy: str, repeat: int, params_path: Path | None, where: str) -> None:
-    """Check the move (against ``--config``'s limits too), then say on stderr what starts
+def announce(
+    moves: tuple[Path, ...], strategy: str, repeat: int, params_path: Path | None, where: str
+) -> None:
+    """Check the moves (against ``--config``'s limits too), then say on stderr what starts
     (a run takes seconds; shown on a terminal, not under ``--quiet``)."""
-    check_moves([move], params_path)
-    runs = f", {repeat} repetitions" if repeat > 1 else ""
-    progress_note(f"hdrive-hil: running {move.name} with {strategy}{runs} {where} ...")
+    check_moves(list(moves), params_path)
+    names = ", ".join(m.name for m in moves)
+    unit = "rounds" if len(moves) > 1 else "repetitions"
+    runs = f", {repeat} {unit}" if repeat > 1 else ""
+    progress_note(f"hdrive-hil: running {names} with {strategy}{runs} {where} ...")
 
 
 @contextlib.contextmanager
@@ -187,10 +207,13 @@ def report(record: dict[str, Any], as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(record, indent=2))
     else:
+        entries = record.get("learned") or []
+        several = len(record.get("learned_on") or []) > 1
         for i, rep in enumerate(record.get("repetitions", [])[:-1], start=1):
             yaw = rep["peak_yaw_rad"]
+            move = f" ({entries[i - 1]['move']})" if several and i <= len(entries) else ""
             click.echo(
-                f"run {i}: {'completed' if rep['completed'] else 'STOPPED'}, peak yaw "
+                f"run {i}{move}: {'completed' if rep['completed'] else 'STOPPED'}, peak yaw "
                 f"{'-' if yaw is None else f'{yaw * 1e6:.4g} urad'}"
             )
 
@@ -198,6 +221,10 @@ def report(record: dict[str, Any], as_json: bool) -> None:
             v = record[key]
             return "-" if v is None else f"{v * scale:.4g} {unit}"
 
+        if several:
+            kept = record.get("learned_kept_round")
+            what = "nothing learned kept" if kept is None else f"kept the update of round {kept}"
+            click.echo(f"learned on {', '.join(record['learned_on'])}: {what}")
         state = "completed" if record["completed"] else f"STOPPED: {record['reason']}"
         click.echo(
             f"{record['strategy']}: {state}, {record['cycles']} cycles ({record['duration_s']} s)"

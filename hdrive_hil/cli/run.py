@@ -63,7 +63,7 @@ def run(
     fd: bool,
     bus_settings: dict[str, Any],
     arm: bool,
-    move_path: Path,
+    move_paths: tuple[Path, ...],
     strategy: str,
     params_path: Path | None,
     log_path: Path | None,
@@ -83,6 +83,8 @@ def run(
     out: end of the move, safety stop (exit 3, one line why), Ctrl-C, SIGTERM or an injected
     stop (exit 130).
     On a hardware interface it needs --arm (vcan, loopback and virtual do not).
+    With --learn, --move given more than once is a learning set: --repeat rounds of every
+    move, learning on all of them together.
     """
     require_log_format(log_path)
     with user_errors():
@@ -95,12 +97,13 @@ def run(
             if source is not click.core.ParameterSource.DEFAULT_MAP:
                 raise click.UsageError("--rate cannot be used with --lockstep")
             rate_hz = None  # a --config file's rate is for real-time runs
-        check_repeat(repeat, learn, learned_out)
-        action = f"enable the drives {', '.join(AXES)} and run {move_path} with {strategy}"
+        check_repeat(repeat, learn, learned_out, move_paths)
+        moves = ", ".join(str(m) for m in move_paths)
+        action = f"enable the drives {', '.join(AXES)} and run {moves} with {strategy}"
         require_arm(interface, channel, arm, action)
-        announce(move_path, strategy, repeat, params_path, "on the bus")
+        announce(move_paths, strategy, repeat, params_path, "on the bus")
         spec = RunSpec(
-            move_path,
+            move_paths[0],
             strategy,
             params_path,
             log_path,
@@ -109,9 +112,11 @@ def run(
             learned_out=learned_out,
             inject=inject,
             home=home_path,
+            more_moves=move_paths[1:],
         )
         try:
-            with stop_on_signals() as stop, repetition_progress(repeat) as progress:
+            runs = repeat * len(move_paths)
+            with stop_on_signals() as stop, repetition_progress(runs) as progress:
                 result = run_on_bus(
                     spec, interface, channel, lockstep=lockstep, rate_hz=rate_hz, fd=fd,
                     realtime_setup=not no_rt, progress=progress, stop=stop,

@@ -1,4 +1,5 @@
-"""``hdrive-hil simulate``: one move against the emulated machine in this process (lockstep)."""
+"""``hdrive-hil simulate``: one move (or a learning set) against the emulated machine in this
+process (lockstep)."""
 
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ from hdrive_hil.cli._runs import (
     epilog=example(
         "hdrive-hil simulate --move moves/y_x90.toml",
         "hdrive-hil simulate --move moves/y_x90.toml --perturb 0.2 --seed 1 --repeat 5 --learn",
+        "hdrive-hil simulate --move moves/x_only.toml --move moves/y_x90.toml --perturb 0.1 "
+        "--repeat 3 --learn --learned-out learned.toml",
         "hdrive-hil simulate --move moves/y_x90.toml --plant-params tests/data/plants/lugre.toml",
     ),
 )
@@ -54,7 +57,7 @@ from hdrive_hil.cli._runs import (
 )
 @inject_option
 def simulate(
-    move_path: Path,
+    move_paths: tuple[Path, ...],
     strategy: str,
     params_path: Path | None,
     log_path: Path | None,
@@ -74,7 +77,8 @@ def simulate(
     The same loop, strategy and supervisor as ``run``, over an in-process virtual bus in
     lockstep, so the result record equals ``run --lockstep`` against ``hdrive-hil mock
     --lockstep`` (timing fields aside).  Exit 3 after a safety stop, 130 after ``--inject
-    stop`` (as Ctrl-C).
+    stop`` (as Ctrl-C).  With ``--learn``, ``--move`` given more than once is a learning set:
+    ``--repeat`` rounds of every move, learning on all of them together.
     """
     require_log_format(log_path)
     with user_errors():
@@ -83,15 +87,15 @@ def simulate(
         from hdrive_hil.loop.session import simulate as simulate_run
         from hdrive_hil.model.params import check_perturbation
 
-        check_repeat(repeat, learn, learned_out)
+        check_repeat(repeat, learn, learned_out, move_paths)
         check_perturbation(perturb, perturb_friction_law)
         if plant_params_path is not None:
             from hdrive_hil.model.params import load_params
 
             load_params(plant_params_path)  # before the start line: nothing ran
-        announce(move_path, strategy, repeat, params_path, "against the emulated machine")
+        announce(move_paths, strategy, repeat, params_path, "against the emulated machine")
         spec = RunSpec(
-            move_path,
+            move_paths[0],
             strategy,
             params_path,
             log_path,
@@ -100,9 +104,10 @@ def simulate(
             plant_params_path,
             learned_out,
             inject,
+            more_moves=move_paths[1:],
         )
         try:
-            with repetition_progress(repeat) as progress:
+            with repetition_progress(repeat * len(move_paths)) as progress:
                 result = simulate_run(
                     spec,
                     perturb=perturb,

@@ -13,6 +13,13 @@ remaining repetitions run the kept model). A fit whose own confidence check fail
 is not a machine, :attr:`~hdrive_hil.control.learning.Identification.rejected_fit`, or a
 rejected joint fit) is not part of a candidate at all.
 
+A session may learn on a set of moves (``--move`` given more than once): each round runs every
+move of the set, the identification fits the runs of all of them together, and a candidate is
+tried for a whole round; it is kept only if the round confirms it on every move (no move's score
+above its kept best by more than :data:`SET_MARGIN_COUNTS` encoder counts over the joint spacing,
+no guarded trial handed over) and the round's scores together are strictly below the kept bests
+together. A set of one move is the rule above.
+
 The score is what a real machine measures: the peak of the strategy's estimated beam yaw
 (``peak_yaw_est_rad``, the Kalman observer on the encoders and the currents sent), or, for a
 strategy without an estimate, the peak encoder skew over the joint spacing
@@ -23,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,7 +39,13 @@ from hdrive_hil.control.joint_ident import JointFit
 from hdrive_hil.control.learning import Identification
 from hdrive_hil.model.params import HDriveParams
 
-__all__ = ["Acceptance", "Candidate", "candidate_from_fits", "run_score"]
+__all__ = ["SET_MARGIN_COUNTS", "Acceptance", "Candidate", "candidate_from_fits", "run_score"]
+
+#: In a learning set, how far (encoder counts over the joint spacing ``2 d``) one move's score
+#: may exceed its kept best in a round that keeps a candidate: identical runs scatter by about
+#: one count (the carriages come to rest anywhere within their counts), so a bar of zero would
+#: reject every update that helps most moves of a set on the scatter of one.
+SET_MARGIN_COUNTS = 1.0
 
 
 def run_score(record: dict[str, Any], params: HDriveParams) -> tuple[float, str]:
@@ -93,70 +107,140 @@ class Candidate:
 class Acceptance:
     """The kept model of a learning session and the record of every decision.
 
+    A session learns on a *set* of moves (one or more): each round runs every move of the
+    set once, in order, and a candidate is tried for a whole round.  It is kept only if the
+    round confirms it on every move: no move's score above its kept best by more than
+    ``margin_rad``, no guarded trial handed over, and the round's scores together strictly
+    below the kept bests together.  A move whose run breaks the first two rejects the
+    candidate at once (the rest of the round runs the kept model).  For a set of one move
+    this is the single rule "strictly below the kept best, whole move run" (the margin
+    cannot matter there).
+
     Parameters
     ----------
     base : HDriveParams
-        The session's own model (the first run's).
-    first : dict
-        The first run's result record: its score is the first baseline.
+        The session's own model (the first round's).
+    first : dict or sequence of dict
+        The first round's result records, one per move of the set: their scores are the
+        first baselines.
+    moves : sequence of str, optional
+        The set's move names, in order (default: one unnamed move).
+    margin_rad : float
+        How far a move's score may exceed its kept best in a round that keeps a candidate
+        (only a set of two or more moves gives it a meaning).
     """
 
-    def __init__(self, base: HDriveParams, first: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        base: HDriveParams,
+        first: dict[str, Any] | Sequence[dict[str, Any]],
+        moves: Sequence[str] | None = None,
+        margin_rad: float = 0.0,
+    ) -> None:
+        records = [first] if isinstance(first, dict) else list(first)
+        self.moves = list(moves) if moves is not None else [""] * len(records)
+        if len(self.moves) != len(records) or not records:
+            raise ValueError("acceptance: one first record per move of the set")
         self.kept = Candidate(base)
-        self.best_rad, self.score_name = run_score(first, base)
+        scored = [run_score(r, base) for r in records]
+        #: The kept model's best score per move of the set.
+        self.bests = [s for s, _ in scored]
+        self.score_name = scored[0][1]
+        self.margin_rad = float(margin_rad)
         #: True after a rejection: no further update is proposed.
         self.closed = False
+        #: The round whose candidate is the kept model (None: the session's own model).
+        self.kept_round: int | None = None
+        self._round = 1
+        self._trial: list[tuple[int, float, dict[str, Any]]] = []
         #: One entry per run (the record's ``learned``).
         self.entries: list[dict[str, Any]] = [
             {
+                "move": name,
+                "round": 1,
                 "prepared_with": "base",
                 "values": None,
                 "proposed": None,
                 "fits": None,
                 "score": self.score_name,
-                "score_rad": self.best_rad,
+                "score_rad": best,
                 "best_kept_score_rad": None,
                 "kept": True,
                 "guard": None,
             }
+            for name, best in zip(self.moves, self.bests, strict=True)
         ]
 
-    def judge(
-        self, prepared: Candidate, record: dict[str, Any], guard: dict[str, Any] | None = None
-    ) -> bool:
-        """Score the run ``record`` that was prepared with ``prepared``; keep or reject it.
+    @property
+    def best_rad(self) -> float:
+        """The kept best score of the set's first (or only) move."""
+        return self.bests[0]
 
-        A run prepared with the kept model only measures it again (its score may lower the
-        baseline).  A run prepared with a candidate keeps it when its score is strictly
-        below the baseline and the candidate ran the whole move (``guard``, the guarded
-        trial's report: a candidate the kept model had to take over from is rejected, even
-        if the run it did not finish scored lower); else the kept model stays and the session
-        closes.  Returns whether ``prepared`` is the kept model after this run.
+    def judge(
+        self,
+        prepared: Candidate,
+        record: dict[str, Any],
+        guard: dict[str, Any] | None = None,
+        move: int = 0,
+    ) -> bool:
+        """Score the run ``record`` of the set's move ``move`` that was prepared with
+        ``prepared``; keep or reject a candidate when its round decides it.
+
+        A run prepared with the kept model only measures it again (its score may lower that
+        move's baseline).  A run prepared with a candidate (rounds start at the set's first
+        move) rejects it at once when it scores above its move's kept best by more than the
+        margin or the kept model had to take over (``guard``, the guarded trial's report:
+        even if the run it did not finish scored lower); at the set's last move the round
+        keeps it when its scores together are strictly below the kept bests together.  A
+        rejection restores the kept model and closes the session.  Returns False when this
+        run rejected ``prepared`` (the kept model runs next), else True.
         """
+        if move == 0:
+            self._round += 1
         score, _ = run_score(record, prepared.params)
         trial = not prepared.same_model(self.kept)
-        before = self.best_rad
+        before = self.bests[move]
+        entry: dict[str, Any] = {
+            "move": self.moves[move],
+            "round": self._round,
+            "prepared_with": "candidate" if trial else "kept",
+            "values": prepared.values,
+            "proposed": prepared.values if trial else None,
+            "fits": (prepared.fits or None) if trial else None,
+            "score": self.score_name,
+            "score_rad": score,
+            "best_kept_score_rad": before,
+            "kept": True,
+            "guard": guard,
+        }
+        self.entries.append(entry)
+        if not trial:
+            self.bests[move] = min(before, score)
+            return True
         handed_over = guard is not None and guard.get("switched_at_cycle") is not None
-        kept = (score < before and not handed_over) if trial else True
-        if kept:
+        self._trial.append((move, score, entry))
+        if handed_over or not score <= before + self.margin_rad:
+            return self._decide(prepared, False)
+        if move < len(self.moves) - 1:
+            entry["kept"] = None  # the round decides
+            return True
+        total = math.fsum(s for _, s, _ in self._trial)
+        kept_total = math.fsum(self.bests[m] for m, _, _ in self._trial)
+        return self._decide(prepared, total < kept_total)
+
+    def _decide(self, prepared: Candidate, keep: bool) -> bool:
+        """The round's decision on ``prepared``: every entry of its trial says it."""
+        for m, score, entry in self._trial:
+            entry["kept"] = keep
+            if keep:
+                self.bests[m] = min(self.bests[m], score)
+        self._trial = []
+        if keep:
             self.kept = prepared
-            self.best_rad = min(before, score)
-        elif trial:
+            self.kept_round = self._round
+        else:
             self.closed = True
-        self.entries.append(
-            {
-                "prepared_with": "candidate" if trial else "kept",
-                "values": prepared.values,
-                "proposed": prepared.values if trial else None,
-                "fits": (prepared.fits or None) if trial else None,
-                "score": self.score_name,
-                "score_rad": score,
-                "best_kept_score_rad": before,
-                "kept": kept,
-                "guard": guard,
-            }
-        )
-        return kept
+        return keep
 
 
 def candidate_from_fits(ident: Identification, joint_fit: JointFit, kept: Candidate) -> Candidate:

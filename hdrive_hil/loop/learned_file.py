@@ -4,8 +4,9 @@ The file is the session's own parameter file (``--params``, default the shipped 
 kept learned values substituted, written in full
 (:func:`~hdrive_hil.model.params_writer.write_params`), so ``--params FILE`` reads it as any
 other; every value that was not learned keeps its value (bit for bit) and its source, every
-learned one says in its source by which command, on which date, from which move and with
-which fit residual it was learned.
+learned one says in its source by which command, on which date, from which move (or set of
+moves) and with which fit residual it was learned; the header names the moves and the run (or
+round of a set) whose update was kept.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import datetime
 import os
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -55,11 +57,22 @@ def _fit_note(fits: dict[str, Any], section: str) -> str:
     )
 
 
+def _moves_note(moves: str | Sequence[str]) -> str:
+    """``move NAME`` for one move, ``moves A, B, C`` for a learning set."""
+    names = [moves] if isinstance(moves, str) else list(moves)
+    return f"move {names[0]}" if len(names) == 1 else f"moves {', '.join(names)}"
+
+
 def learned_sources(
-    kept: Candidate, base_file: Path, move: str, command: str, date: datetime.date
+    kept: Candidate,
+    base_file: Path,
+    move: str | Sequence[str],
+    command: str,
+    date: datetime.date,
 ) -> dict[Key, str]:
     """The ``source`` of every entry of the learned file: the base file's, and for each value
-    that differs from the base file's a note of how it was learned."""
+    that differs from the base file's a note of how it was learned (``move``: the move, or
+    the moves of a learning set)."""
     base = load_params(base_file)
     doc = tomllib.loads(base_file.read_text(encoding="utf-8"))
     sources = base_sources(doc)
@@ -67,7 +80,8 @@ def learned_sources(
         if value_of(kept.params, section, axis, key) == value_of(base, section, axis, key):
             continue
         sources[(section, axis, key)] = (
-            f"learned by hdrive-hil {command} --learn on {date.isoformat()}, move {move}, "
+            f"learned by hdrive-hil {command} --learn on {date.isoformat()}, "
+            f"{_moves_note(move)}, "
             f"{_fit_note(kept.fits, section)}"
         )
     return sources
@@ -77,9 +91,10 @@ def write_learned(
     path: Path,
     kept: Candidate,
     params_file: Path | None,
-    move: str,
+    move: str | Sequence[str],
     command: str,
     date: datetime.date | None = None,
+    kept_round: int | None = None,
 ) -> Path:
     """Write the kept model ``kept`` as a complete parameter file at ``path``.
 
@@ -90,19 +105,29 @@ def write_learned(
         The session's kept model (its ``fits`` give the residuals of the notes).
     params_file : Path or None
         The session's own parameter file (None: the shipped one).
-    move : str
-        The move the values were learned on.
+    move : str or sequence of str
+        The move the values were learned on, or the moves of a learning set.
     command : str
         ``simulate`` or ``run``.
     date : datetime.date, optional
         Default: today.
+    kept_round : int, optional
+        The run (the round, for a set) whose tried update is the kept model, for the header
+        (None: no update was kept, the file is the base file's model).
     """
     base_file = DEFAULT_PARAMS_PATH if params_file is None else params_file
     day = date or datetime.date.today()
     sources = learned_sources(kept, base_file, move, command, day)
+    several = not isinstance(move, str) and len(move) > 1
+    kept_note = (
+        "no update was kept"
+        if kept_round is None
+        else f"kept: the update tried in {'round' if several else 'run'} {kept_round}"
+    )
     header = (
         f"Parameter file written by hdrive-hil {command} --learn on {day.isoformat()}:\n"
-        f"{base_file} with the values its learning series on move {move} kept (their source\n"
-        "says how they were learned); read it with --params."
+        f"{base_file} with the values kept by its learning series\n"
+        f"on {_moves_note(move)} ({kept_note}; their source says how they were learned);\n"
+        "read it with --params."
     )
     return write_params(path, kept.params, sources, header)

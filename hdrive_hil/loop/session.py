@@ -33,7 +33,12 @@ from hdrive_hil.control.strategies import Strategy
 from hdrive_hil.control.trajectory import Plan, Trajectory, Waypoint, sample
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.link.hostlink import HostLink
-from hdrive_hil.loop.acceptance import Acceptance, Candidate, candidate_from_fits
+from hdrive_hil.loop.acceptance import (
+    SET_MARGIN_COUNTS,
+    Acceptance,
+    Candidate,
+    candidate_from_fits,
+)
 from hdrive_hil.loop.homing import home_offsets
 from hdrive_hil.loop.inject import parse_inject
 from hdrive_hil.loop.interrupt import StopRequest
@@ -102,11 +107,7 @@ class RunSettings:
         params_file = DEFAULT_PARAMS_PATH if spec.params is None else spec.params
         self.log = spec.log
         self.base: dict[str, Any] = {
-            "move": {
-                "file": str(spec.move),
-                "digest": file_digest(spec.move),
-                "settle_s": SETTLE_S,
-            },
+            "move": _move_settings(spec.move),
             "params_file": {
                 "file": None if spec.params is None else str(spec.params),
                 "digest": file_digest(params_file),
@@ -115,6 +116,8 @@ class RunSettings:
             "repeat": spec.repeat,
             "learn": spec.learn,
         }
+        if spec.more_moves:
+            self.base["learning_set"] = [str(m) for m in spec.moves]
         if home_offsets is not None and spec.home is not None:
             self.base["home"] = {
                 "file": str(spec.home),
@@ -123,15 +126,22 @@ class RunSettings:
             }
         self.current: dict[str, Any] | None = None
 
-    def hook(self, **run: Any) -> Callable[[dict[str, Any]], None]:
-        """The ``on_start`` of one run (``run``: its kind and number)."""
+    def hook(self, move: Path | None = None, **run: Any) -> Callable[[dict[str, Any]], None]:
+        """The ``on_start`` of one run (``run``: its kind and number; ``move``: the move of
+        a learning set's run, default the spec's move)."""
+        base = self.base if move is None else {**self.base, "move": _move_settings(move)}
 
         def on_start(loop: dict[str, Any]) -> None:
-            self.current = {**loop, **self.base, "run": run}
+            self.current = {**loop, **base, "run": run}
             if self.log is not None:
                 write_sidecar(self.log, {"settings": self.current})
 
         return on_start
+
+
+def _move_settings(move: Path) -> dict[str, Any]:
+    """A run's move in its settings: the file, its digest, the settling time."""
+    return {"file": str(move), "digest": file_digest(move), "settle_s": SETTLE_S}
 
 
 @dataclass(frozen=True)
@@ -169,12 +179,19 @@ class RunSpec:
         as ``encoder + offset_m`` of its axis (machine coordinates, the move's and the
         parameter file's), also in the record and in ``replay``.  ``simulate`` refuses it:
         its in-process machine starts at home.
+    more_moves : tuple of Path
+        With ``learn``: the other moves of a learning set (``--move`` given more than once).
+        ``repeat`` is then the number of rounds, each of which runs :attr:`moves` in order
+        (a gentle move between two runs); the identification fits the runs of all of them,
+        and a candidate is kept only if the next round confirms it on every move
+        (:class:`~hdrive_hil.loop.acceptance.Acceptance`).
 
     Raises
     ------
     HdriveError
         ``repeat`` outside its range, ``learn`` with a single run, ``learned_out`` without
-        ``learn`` or where no file can be written.
+        ``learn`` or where no file can be written, ``more_moves`` without ``learn`` or a
+        move given twice.
     """
 
     move: Path
@@ -187,9 +204,21 @@ class RunSpec:
     learned_out: Path | None = None
     inject: str = ""
     home: Path | None = None
+    more_moves: tuple[Path, ...] = ()
+
+    @property
+    def moves(self) -> tuple[Path, ...]:
+        """Every move of the session, in the order each round runs them."""
+        return (self.move, *self.more_moves)
 
     def __post_init__(self) -> None:
         parse_inject(self.inject)  # a bad spec fails before anything runs
+        if self.more_moves and not self.learn:
+            raise HdriveError("--move more than once needs --learn (a set of moves to learn on)")
+        names = [m.stem for m in self.moves]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise HdriveError(f"--move {twice[0]} is given twice (a learning set runs each once)")
         if not 1 <= self.repeat <= MAX_REPEAT:
             raise HdriveError(f"--repeat {self.repeat} is outside 1..{MAX_REPEAT}")
         if self.learn and self.repeat < 2:
@@ -200,13 +229,16 @@ class RunSpec:
             check_learned_out(self.learned_out)
 
 
-def _prepare(spec: RunSpec, dt_s: float) -> tuple[HDriveParams, Any, Any]:
+def _prepare(spec: RunSpec, dt_s: float) -> tuple[HDriveParams, list[Plan], Any]:
+    """The controller's model, the plan of every move of ``spec`` and the strategy."""
     params = load_params(spec.params)
-    move = load_move(spec.move, params)
-    plan = move.plan(dt_s, settle_s=SETTLE_S)
-    check_stops_in_travel(plan, params, str(spec.move))
+    plans = []
+    for path in spec.moves:
+        plan = load_move(path, params).plan(dt_s, settle_s=SETTLE_S)
+        check_stops_in_travel(plan, params, str(path))
+        plans.append(plan)
     strategy = make_strategy(spec.strategy)
-    return params, plan, strategy
+    return params, plans, strategy
 
 
 def simulate(
@@ -230,7 +262,7 @@ def simulate(
     """
     check_perturbation(perturb, perturb_friction_law)
     proto = load_protocol()
-    params, plan, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
+    params, plans, strategy = _prepare(spec, cycle_time_s(proto, "Setpoint", "simulate"))
     if spec.home is not None:
         raise HdriveError("a home record is for a run on a bus: simulate's machine starts at home")
     plant_file = spec.params if spec.plant_params is None else spec.plant_params
@@ -248,7 +280,7 @@ def simulate(
         if any(e.kind == "host-silent" for e in inject)
         else 0.0,
     }
-    with _in_process(plan, machine, spec.log) as link:
+    with _in_process(plans[0], machine, spec.log) as link:
         options = LoopOptions(lockstep=True, inject=inject)
         settings = RunSettings(
             spec,
@@ -266,7 +298,7 @@ def simulate(
             spec,
             settings,
             lambda: _repetitions(
-                spec, link, strategy, plan, params, options, settings, progress, "simulate"
+                spec, link, strategy, plans, params, options, settings, progress, "simulate"
             ),
         )
     return result
@@ -376,7 +408,7 @@ def run_on_bus(
                 raise HdriveError(f"--rate {rate_hz} Hz is outside 10..5000 Hz")
             link.cycle_s = 1.0 / rate_hz
             link.answer_timeout_s = link.cycle_s
-        params, plan, strategy = _prepare(spec, link.cycle_s)
+        params, plans, strategy = _prepare(spec, link.cycle_s)
         options = LoopOptions(
             lockstep=lockstep,
             realtime_setup=realtime_setup,
@@ -389,7 +421,7 @@ def run_on_bus(
             spec,
             settings,
             lambda: _repetitions(
-                spec, link, strategy, plan, params, options, settings, progress, "run"
+                spec, link, strategy, plans, params, options, settings, progress, "run"
             ),
         )
     return result
@@ -412,91 +444,163 @@ def return_plan(plan: Plan, dt_s: float) -> Plan:
     return gentle_move(end, start, dt_s, "return")
 
 
+def _between(frm: Plan, to: Plan, dt_s: float) -> Plan:
+    """The gentle move from ``frm``'s last sample to ``to``'s first: the return move of a
+    single move's series, the transition between two moves of a learning set."""
+    if frm is to:
+        return return_plan(frm, dt_s)
+    end = (float(frm.pos_m[2, -1]), float(frm.pos_m[0, -1]))
+    start = (float(to.pos_m[2, 0]), float(to.pos_m[0, 0]))
+    return gentle_move(end, start, dt_s, "transition")
+
+
 def _repetitions(
     spec: RunSpec,
     link: HostLink,
     strategy: Strategy,
-    plan: Plan,
+    plans: list[Plan],
     params: HDriveParams,
     options: LoopOptions,
     settings: RunSettings,
     progress: Progress | None = None,
     command: str = "simulate",
 ) -> RunResult:
-    """Run the move ``spec.repeat`` times (return moves between, learning if asked); the
-    result is the last repetition's, its record gains ``repetitions`` (one result record per
-    run) and, when learning, ``learned`` (per run: the values it was prepared with, the
-    update it tried, the fits, its score and whether its model was kept:
-    :mod:`hdrive_hil.loop.acceptance`) and ``learned_kept`` (the kept values at the end).
-    ``command`` names the command in a learned parameter file's provenance.
+    """Run the move ``spec.repeat`` times (return moves between, learning if asked), or, for
+    a learning set (``plans``: one per move of ``spec.moves``), ``spec.repeat`` rounds of
+    every move in order (a gentle transition between two runs).
 
-    A repetition that does not complete (a safety stop) ends the series: its result is
-    returned.  The identification between runs, like the runs, uses one BLAS thread
+    The result is the last run's, its record gains ``repetitions`` (one result record per
+    run, in order) and, when learning, ``learned`` (per run: its move and round, the values
+    it was prepared with, the update it tried, the fits, its score and whether its model was
+    kept: :mod:`hdrive_hil.loop.acceptance`), ``learned_kept`` (the kept values at the end),
+    ``learned_on`` (the set's move names) and ``learned_kept_round`` (the round, for one move
+    the repetition, whose update is the kept model; None: nothing learned was kept).  ``command``
+    names the command in a learned parameter file's provenance.
+
+    A run that does not complete (a safety stop) ends the series: its result is returned.
+    The identification between rounds, like the runs, uses one BLAS thread
     (:func:`~hdrive_hil.model.numerics.single_threaded_blas`): the learned values must not
     depend on the process's thread count either.
     """
     with single_threaded_blas():
         hook = settings.hook
-        result = run_move(link, strategy, plan, params, options, hook(kind="move", repetition=1))
-        if progress is not None:
-            progress(1, spec.repeat)
+        many = len(plans) > 1
+        names = [m.stem for m in spec.moves]
+        total = spec.repeat * len(plans)
+        dt = link.cycle_s
+        back_kind = "transition" if many else "return"
+        results: list[RunResult] = []
+
+        def move_hook(i: int, rnd: int) -> Callable[[dict[str, Any]], None]:
+            return hook(move=spec.moves[i] if many else None, kind="move", repetition=rnd)
+
+        def travel(frm: Plan, to: Plan, model: HDriveParams, rnd: int) -> RunResult | None:
+            """The gentle move between two runs; the failed run if it did not complete."""
+            on_start = hook(kind=back_kind, repetition=rnd)
+            homing = run_move(link, strategy, _between(frm, to, dt), model, options, on_start)
+            if homing.completed:
+                return None
+            homing.record["reason"] = f"{back_kind} move: {homing.record['reason']}"
+            return homing
+
+        def done(run: RunResult) -> None:
+            results.append(run)
+            if progress is not None:
+                progress(len(results), total)
+
+        # the first round: every move with the session's own model
+        result: RunResult | None = None
+        for i, plan in enumerate(plans):
+            if i:
+                result = travel(plans[i - 1], plan, params, 1)
+                if result is not None:
+                    break
+            result = run_move(link, strategy, plan, params, options, move_hook(i, 1))
+            done(result)
+            if not result.completed:
+                break
+        assert result is not None
         if spec.repeat == 1:
             return result
-        results = [result]
-        back = return_plan(plan, link.cycle_s)
-        accept = Acceptance(params, result.record) if spec.learn else None
-        best = result  # the kept model's best run: the envelope of a guarded trial
-        joints = JointExcitation(plan) if spec.learn else None
-        while len(results) < spec.repeat and result.completed:
-            rep = len(results) + 1
+        ok = result.completed and len(results) == len(plans)
+        margin = SET_MARGIN_COUNTS * params.drive.encoder_resolution_m / (2 * params.joint_offset_m)
+        accept = (
+            Acceptance(params, [r.record for r in results], names, margin)
+            if spec.learn and len(results) == len(plans)
+            else None
+        )
+        best = list(results)  # per move, the kept model's best run: a guarded trial's envelope
+        joints = JointExcitation(plans[0]) if spec.learn else None
+        rnd = 1
+        while ok and rnd < spec.repeat:
+            rnd += 1
             kept = accept.kept if accept is not None else Candidate(params)
-            on_start = hook(kind="return", repetition=rep)
-            homing = run_move(link, strategy, back, kept.params, options, on_start)
-            if not homing.completed:
-                result = homing
-                result.record["reason"] = f"return move: {homing.record['reason']}"
+            failed = travel(plans[-1], plans[0], kept.params, rnd)
+            if failed is not None:
+                result = failed
                 break
             prepared = kept
             if joints is not None and accept is not None and not accept.closed:
-                ident = identify([r.rows for r in results], params, link.cycle_s)
-                # the joint stiffnesses from an excitation dwell at the start (not a
-                # repetition), under the kept model; the fit is linearised around the
+                ident = identify([r.rows for r in results], params, dt)
+                # the joint stiffnesses from an excitation dwell at the first move's start
+                # (not a repetition), under the kept model; the fit is linearised around the
                 # force balance's candidate
                 excited = joints.run(
-                    link, strategy, kept.params, options, hook(kind="excitation", repetition=rep)
+                    link, strategy, kept.params, options, hook(kind="excitation", repetition=rnd)
                 )
                 if not excited.completed:
                     result = excited
                     result.record["reason"] = f"joint excitation: {excited.record['reason']}"
                     break
-                fit = joints.fit(ident.params, link.cycle_s)
+                fit = joints.fit(ident.params, dt)
                 prepared = candidate_from_fits(ident, fit, kept)
-            runner: Strategy = strategy
-            if accept is not None:
-                if not prepared.same_model(accept.kept):
-                    # the kept model's instance is made while the strategy is in its mode
-                    runner = _guarded(strategy, accept, best, params, options)
-                strategy.use_identified_model(prepared.identified)
-            on_start = hook(kind="move", repetition=rep)
-            result = run_move(link, runner, plan, prepared.params, options, on_start)
-            # the record's ``learned`` entry of the run says whether the kept model took over
-            guard = runner.report() if isinstance(runner, GuardedStrategy) else None
-            results.append(result)
-            before = accept.best_rad if accept is not None else math.inf
-            if accept is not None and not accept.judge(prepared, result.record, guard):
-                # rejected: the next run (and the return move before it) is the kept model's
-                strategy.use_identified_model(accept.kept.identified)
-            elif accept is not None and accept.best_rad < before:
-                best = result
-            if progress is not None:
-                progress(len(results), spec.repeat)
-        reps = [dict(r.record) for r in results]
-        result.record["repetitions"] = reps
+            this_round: dict[int, RunResult] = {}
+            for i, plan in enumerate(plans):
+                if i:
+                    # between two moves of a round: the kept model, in its mode
+                    if accept is not None:
+                        strategy.use_identified_model(accept.kept.identified)
+                    failed = travel(plans[i - 1], plan, kept.params, rnd)
+                    if failed is not None:
+                        result = failed
+                        ok = False
+                        break
+                runner: Strategy = strategy
+                if accept is not None:
+                    if not prepared.same_model(accept.kept):
+                        # the kept model's instance is made while the strategy is in its mode
+                        runner = _guarded(strategy, accept, best[i], params, options, i)
+                    strategy.use_identified_model(prepared.identified)
+                result = run_move(link, runner, plan, prepared.params, options, move_hook(i, rnd))
+                # the record's ``learned`` entry of the run says whether the kept model took over
+                guard = runner.report() if isinstance(runner, GuardedStrategy) else None
+                this_round[i] = result
+                done(result)
+                if accept is not None:
+                    before = list(accept.bests)
+                    if not accept.judge(prepared, result.record, guard, i):
+                        # rejected: the rest of the series (and the moves between) is the
+                        # kept model's
+                        strategy.use_identified_model(accept.kept.identified)
+                        prepared = accept.kept
+                    for j, (now, then) in enumerate(zip(accept.bests, before, strict=True)):
+                        if now < then:
+                            best[j] = this_round[j]
+                    kept = accept.kept
+                if not result.completed:
+                    ok = False
+                    break
+        result.record["repetitions"] = [dict(r.record) for r in results]
         if accept is not None:
             result.record["learned"] = accept.entries
             result.record["learned_kept"] = accept.kept.values
+            result.record["learned_on"] = names
+            result.record["learned_kept_round"] = accept.kept_round
             if spec.learned_out is not None:
-                write_learned(spec.learned_out, accept.kept, spec.params, spec.move.stem, command)
+                write_learned(
+                    spec.learned_out, accept.kept, spec.params, names, command,
+                    kept_round=accept.kept_round,
+                )  # fmt: skip
         return result
 
 
@@ -514,12 +618,14 @@ def _guarded(
     best: RunResult,
     params: HDriveParams,
     options: LoopOptions,
+    move: int = 0,
 ) -> GuardedStrategy:
     """The trial of a learned candidate with the kept model beside it (a second instance of
     the strategy, made in the kept model's mode), which takes over once the candidate's
     running score exceeds the envelope of ``best``, the kept model's best run: its running
     peak score per cycle plus one encoder count over the joint spacing
-    (:mod:`hdrive_hil.control.guarded`): no trial run is much worse than the kept ones."""
+    (:mod:`hdrive_hil.control.guarded`): no trial run is much worse than the kept ones.
+    ``move``: the learning set's move ``best`` is a run of (its kept best score)."""
     kept = type(strategy)(**strategy.options)
     kept.options = dict(strategy.options)
     kept.use_identified_model(accept.kept.identified)
@@ -531,13 +637,13 @@ def _guarded(
     margin = GUARD_MARGIN_COUNTS * params.drive.encoder_resolution_m * half_span
     envelope = np.maximum(
         np.maximum.accumulate(np.nan_to_num(est, nan=0.0)) + margin,
-        GUARD_FLOOR * accept.best_rad,
+        GUARD_FLOOR * accept.bests[move],
     )
     return GuardedStrategy(
         strategy,
         kept,
         accept.kept.params,
-        envelope.tolist() if envelope.size else [accept.best_rad + margin],
+        envelope.tolist() if envelope.size else [accept.bests[move] + margin],
         half_span,
         from_cycle=max(0, options.hold_cycles),
     )
