@@ -316,6 +316,15 @@ BENCHES = [
         passthrough=r"^stress: .*( OK| MISS)$",
     ),
     Bench(
+        "learning",
+        "bench_learn_transfer.py",
+        ["--jobs", "2"],
+        ["--seeds", "1", "--no-plant", "--no-calibrated", "--rounds", "2"],
+        [],
+        timeout_s=3600.0,
+        passthrough=r"^learn transfer: .*( OK| MISS)$",
+    ),
+    Bench(
         "soak",
         "bench_soak.py",
         ["--minutes", "0.5"],
