@@ -9,7 +9,10 @@ start, same strategy, not recorded) brings the machine back where the move start
 repetition so far (:func:`hdrive_hil.control.learning.identify`) before the next one, and the
 Y joint stiffnesses from an excitation dwell at the move's start after each return move
 (:mod:`hdrive_hil.loop.joint_excitation`); the next run tries them, and they are kept only if
-its measured score confirms them (:mod:`hdrive_hil.loop.acceptance`).
+its measured score confirms them (:mod:`hdrive_hil.loop.acceptance`).  A learning set
+(``RunSpec.more_moves``: ``--move`` more than once) runs ``repeat`` rounds of every move
+instead, a gentle transition between two runs; the identification fits the runs of all of them
+and a round tries each update on every move.
 """
 
 from __future__ import annotations
