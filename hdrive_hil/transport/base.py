@@ -39,6 +39,12 @@ LOG = logging.getLogger(__name__)
 
 #: Frame-log formats python-can picks from the file suffix.
 LOG_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".mf4", ".trc")
+#: BLF containers: python-can compresses a 128 KiB container at zlib's default level when it
+#: is full, about 3 ms on the loop's thread, which a real-time loop cannot take in one cycle's
+#: slack (a stall of several cycles every ~400). A 16 KiB container at level 1 compresses in
+#: about 0.1 ms; the file stays a standard BLF (any container size is valid), about 15 % larger.
+BLF_CONTAINER_BYTES = 16 * 1024
+BLF_COMPRESSION_LEVEL = 1
 
 _LIVE: weakref.WeakSet[Transport] = weakref.WeakSet()
 _LIVE_LOCK = threading.Lock()
@@ -199,10 +205,15 @@ class Transport(abc.ABC):
                 f"frame log {path}: unknown format '{suffix or path.name}' "
                 f"(choose from: {', '.join(LOG_SUFFIXES)})"
             )
+        options: dict[str, Any] = {}
+        if suffix == ".blf":
+            options["compression_level"] = BLF_COMPRESSION_LEVEL
         try:
-            writer: can.io.generic.MessageWriter = can.Logger(path)
+            writer: can.io.generic.MessageWriter = can.Logger(path, **options)
         except (OSError, ValueError, ImportError, NotImplementedError) as err:
             raise TransportError(f"cannot open frame log {path}: {err}") from err
+        if isinstance(writer, can.BLFWriter):
+            writer.max_container_size = BLF_CONTAINER_BYTES
         return writer
 
     # -- properties -------------------------------------------------------------------------

@@ -168,6 +168,29 @@ def test_frame_log_formats(tmp_path: Path, unique_channel: str, suffix: str) -> 
         assert [m.is_rx for m in can.LogReader(tmp_path / f"rx{suffix}")] == [True] * len(frames)
 
 
+def test_blf_containers_are_small_enough_for_a_cycles_slack(
+    tmp_path: Path, unique_channel: str
+) -> None:
+    """python-can compresses a BLF container on the writer's thread when it is full: the
+    transport's are 16 KiB at zlib level 1 (about 0.1 ms each, not 3 ms for 128 KiB at the
+    default level), and the file stays a BLF that reads back whole and in order."""
+    from hdrive_hil.transport.base import BLF_CONTAINER_BYTES
+
+    path = tmp_path / "many.blf"
+    frames = [can.Message(arbitration_id=0x100 + i % 64, is_extended_id=False,
+                          data=i.to_bytes(8, "little")) for i in range(3000)]  # fmt: skip
+    with open_transport("virtual", unique_channel, log_path=path) as tx:
+        tx.send_many(frames)
+    raw = path.read_bytes()
+    # the file header ("LOGG") and then one top-level object ("LOBJ") per container: the
+    # frames' own objects are inside the compressed containers
+    containers = raw.count(b"LOBJ")
+    payload = 3000 * 48  # a CAN_MESSAGE object: 32 bytes of headers, 16 of frame
+    assert containers >= payload // BLF_CONTAINER_BYTES
+    read = list(can.LogReader(path))
+    assert [bytes(m.data) for m in read] == [bytes(f.data) for f in frames]
+
+
 def test_frame_log_survives_an_error(tmp_path: Path, unique_channel: str) -> None:
     path = tmp_path / "crash.blf"
     with pytest.raises(RuntimeError), open_transport("virtual", unique_channel, log_path=path) as t:
