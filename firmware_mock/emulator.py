@@ -156,6 +156,8 @@ class Emulator:
         self.plant = self.firmware.plant
         self.drives = self.firmware.drives
         self.receiver = Receiver(config, proto, self.firmware, self.reports, self.stats, self.lag)
+        if not config.lockstep:
+            self.receiver.latch = self._latch_at
         self._t0_wall = 0.0
         self._last_hb_wall = -math.inf
         #: Real time: poll this long before (and after) the next setpoint is expected (0: never).
@@ -163,6 +165,12 @@ class Emulator:
         self._intervals: list[float] = []
         self._last_arrival: float | None = None
         self._period_s = self.timing.cycle_s
+
+    def _latch_at(self, t_s: float) -> None:
+        """Latch the drives' encoders at monotonic time ``t_s`` (the plant's present state is
+        at ``t0 + steps_done dt`` on the same clock)."""
+        fw = self.firmware
+        fw.latch_encoders(t_s - (self._t0_wall + fw.steps_done * fw.plant.dt_s))
 
     def _plant_time(self) -> float:
         return self.firmware.t_s()

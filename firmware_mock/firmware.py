@@ -213,6 +213,27 @@ class Firmware:
         enc[1] = e2.reading_m
         enc[2] = ex.reading_m
 
+    def latch_encoders(self, ahead_s: float) -> None:
+        """The drives latch their scales at the SYNC (the Setpoint's arrival), into
+        :attr:`pos_enc`: the plant's positions ``ahead_s`` after its present state (negative:
+        before), extrapolated with its velocities.
+
+        Real time only: the plant runs on the wall clock in steps and is caught up when the
+        mock gets to run, so its present state is wherever the last pass left it.  A drive in
+        cyclic synchronous operation samples its inputs on the SYNC (CiA 402), so the answer's
+        position is that of the arrival instant, not of the mock's scheduling: the latest
+        sample of the drives' own 5 kHz grid would put up to a sample period of jitter into
+        the position (at 1 m/s, 200 um), which no drive has.  The extrapolation's error is
+        ``a ahead_s^2 / 2``, below a count for the mock's queueing delays.  The velocity stays
+        the drives' estimate on their own grid.
+        """
+        plant = self.plant
+        e1, e2, ex = self.encoders
+        enc = self.pos_enc
+        enc[0] = e1.read(plant.y1_m + plant.v_y1_mps * ahead_s)
+        enc[1] = e2.read(plant.y2_m + plant.v_y2_mps * ahead_s)
+        enc[2] = ex.read(plant.x_m + plant.v_x_mps * ahead_s)
+
     def _sample(self) -> None:
         """One sample of the drives' encoders and estimators at the present plant state."""
         plant = self.plant

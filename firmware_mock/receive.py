@@ -97,6 +97,10 @@ class Receiver:
         #: The watchdog time of the mode (0: disabled).
         self.watchdog_s = config.active_watchdog_s
         self._stale_after_s = config.watchdog_s if config.watchdog_s > 0 else float("inf")
+        #: Real time: ``latch(t)`` latches the drives' encoders at monotonic time ``t`` (the
+        #: setpoint's arrival, the SYNC: :meth:`Firmware.latch_encoders`); None: the answer
+        #: reports the drives' latest sample (lockstep, where the SYNC is the cycle boundary).
+        self.latch: Callable[[float], None] | None = None
 
     # -- frames ---------------------------------------------------------------------------------
     def _lost(self, msg: can.Message) -> bool:
@@ -198,7 +202,10 @@ class Receiver:
         by_drive[0] += 1
         by_drive[1] += 1
         by_drive[2] += 1
-        fw.sample_encoders()
+        if self.latch is not None and stamp_s and not self.config.lockstep:
+            self.latch(received)
+        else:
+            fw.sample_encoders()
         self.reports.encoders(drives, fw.pos_enc, fw.velocities(), int(values["Counter"]))
         if changed is not None:
             for k in range(3):

@@ -198,3 +198,31 @@ def test_summary_counts_unknown_and_malformed_frames(proto) -> None:
         stats = emulator.run(StopFlag())
     assert stats.unknown_id == 2 and stats.malformed == 1
     assert "2 unknown-ID frames, 1 malformed frames" in stats.summary()
+
+
+def test_real_time_answers_latch_the_encoders_at_the_setpoints_arrival(rig, proto) -> None:
+    """A drive samples on the SYNC: in real time the answer's position is the plant's at the
+    setpoint's arrival, not wherever the mock's catch-up left it when it got to run (the
+    drives' latest 5 kHz sample would jitter by up to 200 um at 1 m/s)."""
+    emulator, host, tx = rig
+    answers(host, proto)
+    plant = emulator.firmware.plant
+    now = time.monotonic()
+    emulator._catch_up(now)  # as the loop does before it acts on a pass's frames
+    v_mps = 1.0
+    state = plant.state
+    # every carriage at 1 m/s, the beam straight: (y1, y2, yb, phi, ub, x, and their rates)
+    state[:] = (0.1, 0.1, 0.1, 0.0, 0.0, 0.0, v_mps, v_mps, v_mps, 0.0, 0.0, v_mps)
+    plant.set_state(state)
+    enc = proto.codec("Encoder_Y1")
+    queued_s = 300e-6
+    emulator.receiver.on_frames([setpoint(tx, stamp_s=time.time() - queued_s)], now)
+    positions = []
+    while (msg := host.recv(0.0)) is not None:
+        if msg.arbitration_id == enc.frame_id:
+            positions.append(proto.decode(enc.frame_id, bytes(msg.data))["Position"])
+    assert len(positions) == 1
+    # the plant stands where the test put it; the arrival was 300 us earlier (300 um back),
+    # give or take the catch-up offset of at most a plant step and the scale's few counts
+    back_m = plant.y1_m - positions[0]
+    assert back_m == pytest.approx(v_mps * queued_s, abs=v_mps * plant.dt_s + 5e-6)
