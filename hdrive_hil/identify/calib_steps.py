@@ -594,6 +594,18 @@ class Masses(Step):
                            kin.vel_mps[:, :2].mean(axis=1), kin.pos_m[:, :2],
                            p.motor_y1.pole_pitch_m, p.friction_y1.atan_c_s_per_m,
                            ctx.dt_s)  # fmt: skip
+        # each side's own balance (X at the beam's centre, the beam straight): motor i pushes
+        # its carriage and half of the beam and the X carriage, so the two sides differ by
+        # the carriages' difference alone (and their own friction and cogging)
+        sides = [
+            fits.mass_fit(
+                fits.thrust_n(kin.current_a[:, i], kin.pos_m[:, i], p.motor(axis)),
+                kin.acc_mps2[:, i], kin.vel_mps[:, i], kin.pos_m[:, i],
+                p.motor(axis).pole_pitch_m, p.friction(axis).atan_c_s_per_m, ctx.dt_s,
+            )
+            for i, axis in ((0, "y1"), (1, "y2"))
+        ]  # fmt: skip
+        diff_kg = float(sides[0].theta[0] - sides[1].theta[0])
         c, d = ctx.travel.x_inset(0.05)
         y = _mid_y(ctx.travel)
         ctx.goto((y, y, c))
@@ -605,8 +617,12 @@ class Masses(Step):
                            p.motor_x.pole_pitch_m, p.friction_x.atan_c_s_per_m,
                            ctx.dt_s)  # fmt: skip
         m_y, m_x = float(fy.theta[0]), float(fx.theta[0])
-        beam = m_y - m_x - p.y1_carriage_kg - p.y2_carriage_kg
-        if not (m_x > 0 and beam > 0):
+        # the carriages' sum stays the --params file's (Y motion cannot tell it from the
+        # beam's), their difference is measured: each side's total is then right
+        mean_c = 0.5 * (p.y1_carriage_kg + p.y2_carriage_kg)
+        m_c1, m_c2 = mean_c + 0.5 * diff_kg, mean_c - 0.5 * diff_kg
+        beam = m_y - m_x - m_c1 - m_c2
+        if not (m_x > 0 and beam > 0 and m_c1 > 0 and m_c2 > 0):
             raise CalibrationError(
                 f"masses: the fit gives a Y total of {m_y:.2f} kg and an X carriage of "
                 f"{m_x:.2f} kg, which leaves no beam: check the motor constants (kemf)"
@@ -620,14 +636,20 @@ class Masses(Step):
         res.put("masses.beam_kg", beam, _src(
             "masses", ctx.date, f"Y total {m_y:.3f} kg (95 % CI [{lo:.3f}, {hi:.3f}], residual "
             f"{fy.residual_rms:.3g} N RMS, gantry force balance) less the X carriage and the "
-            "Y carriages of the --params file"))  # fmt: skip
-        why = (
-            "not measured by calibrate: Y motion moves the carriages and the beam together, so "
-            "only the Y total is seen (the beam took the rest); the split would take weighing "
-            "a carriage, or a yaw-inertia test with the X carriage at several positions"
+            "Y carriages"))  # fmt: skip
+        d_lo = float(sides[0].ci95(0)[0] - sides[1].ci95(0)[1])
+        d_hi = float(sides[0].ci95(0)[1] - sides[1].ci95(0)[0])
+        for key, value in (("masses.y1_carriage_kg", m_c1), ("masses.y2_carriage_kg", m_c2)):
+            res.put(key, value, _src(
+                "masses", ctx.date, f"each Y side's force balance over the gantry round trips, "
+                f"X at the centre: Y1 - Y2 = {diff_kg:+.3f} kg (95 % CI [{d_lo:+.3f}, "
+                f"{d_hi:+.3f}]); their sum kept at the --params file's {2 * mean_c:g} kg (Y "
+                "motion moves the carriages and the beam together)"))  # fmt: skip
+        res.not_measured["inertias.beam_kgm2"] = (
+            "not measured by calibrate: Y motion moves the carriages and the beam together; "
+            "the beam's yaw inertia would take a yaw-inertia test with the X carriage at "
+            "several positions"
         )
-        for key in ("masses.y1_carriage_kg", "masses.y2_carriage_kg", "inertias.beam_kgm2"):
-            res.not_measured[key] = why
         res.not_measured["inertias.x_carriage_kgm2"] = (
             "not measured by calibrate: the X carriage's own rotation is that of the beam; it "
             "would take a yaw excitation with the carriage at both ends of the beam"
@@ -635,8 +657,8 @@ class Masses(Step):
         res.data = {"y_total_kg": m_y, "y_total_ci95_kg": [lo, hi], "x_carriage_kg": m_x}
         res.summary.append(
             f"Y total {m_y:.3f} kg (95 % [{lo:.3f}, {hi:.3f}]), X carriage {m_x:.3f} kg, "
-            f"beam {beam:.3f} kg (the Y carriages kept at {p.y1_carriage_kg:g}/"
-            f"{p.y2_carriage_kg:g} kg)"
+            f"beam {beam:.3f} kg, Y carriages {m_c1:.3f}/{m_c2:.3f} kg (their difference "
+            f"measured, their sum the file's)"
         )
         return res
 

@@ -49,6 +49,12 @@ def _rel(a: float, b: float) -> float:
     return abs(a / b - 1.0)
 
 
+def _side_kg(p: Any, side: str) -> float:
+    """The mass one Y motor accelerates with X at the beam's centre."""
+    carriage = p.y1_carriage_kg if side == "y1" else p.y2_carriage_kg
+    return float(carriage + 0.5 * (p.beam_kg + p.x_carriage_kg))
+
+
 def test_dry_run_prints_every_envelope_and_enables_nothing() -> None:
     proto = load_protocol()
     sp = proto.codec("Setpoint")
@@ -228,9 +234,12 @@ def test_calibrate_a_structurally_different_plant_resumed_after_a_stop(tmp_path:
         "CoM": _rel(cal.x_carriage_com_offset_m, true.x_carriage_com_offset_m),
         **{f"Fc {a}": _rel(cal.friction(a).coulomb_n, true.friction(a).coulomb_n)
            for a in ("y1", "y2", "x")},
+        # each Y motor's load at X = 0 (its carriage, half the beam and the X carriage): the
+        # carriages' difference is measured, their sum is the nominal file's
+        **{f"side {j}": _rel(_side_kg(cal, j), _side_kg(true, j)) for j in ("y1", "y2")},
     }  # fmt: skip
     limits = {"K": 0.002, "Y total": 0.01, "X carriage": 0.01, "k_y": 0.08, "CoM": 0.2,
-              "Fc": 0.15}  # fmt: skip
+              "Fc": 0.15, "side": 0.01}  # fmt: skip
     for name, err in errors.items():
         assert err < limits[name.split()[0] if name.split()[0] in limits else name], (name, err)
     for a in ("y1", "y2", "x"):
