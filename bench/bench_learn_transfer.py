@@ -29,6 +29,7 @@ import argparse
 import math
 import tempfile
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,10 +74,12 @@ class Case:
         return self.base_urad / self.learned_urad if self.learned_urad > 0 else math.inf
 
 
-def holdouts() -> list[Path]:
-    """``diagonal`` and every move class of moves/classes/ (the moves never learned on)."""
+def holdouts(names: Sequence[str] = ()) -> list[Path]:
+    """``diagonal`` and every move class of moves/classes/ (the moves never learned on), or
+    those of them named."""
     classes = sorted(CLASSES_DIR.glob("*.toml")) if CLASSES_DIR.is_dir() else []
-    return [STANDARD_MOVES_DIR / "diagonal.toml", *classes]
+    every = [STANDARD_MOVES_DIR / "diagonal.toml", *classes]
+    return [h for h in every if h.stem in names] if names else every
 
 
 def learning_set(holdout: Path) -> list[Path]:
@@ -110,7 +113,7 @@ def _calibrate(plant: Plant, out: Path) -> None:
     write_calibrated(out, None, state)
 
 
-def run_plant(plant: Plant, rounds: int, calibrated: bool) -> list[Case]:
+def run_plant(plant: Plant, rounds: int, calibrated: bool, names: Sequence[str] = ()) -> list[Case]:
     """Every hold-out on ``plant``: learned from the nominal file (and from a calibrated one)."""
     from hdrive_hil.loop.session import RunSpec, simulate
     from hdrive_hil.model.numerics import single_threaded_blas
@@ -122,7 +125,7 @@ def run_plant(plant: Plant, rounds: int, calibrated: bool) -> list[Case]:
             cal = Path(tmp) / "calibrated.toml"
             _calibrate(plant, cal)
             bases.append(("calibrated", cal))
-        for holdout in holdouts():
+        for holdout in holdouts(names):
             moves = learning_set(holdout)
             for base, base_file in bases:
                 t0 = time.monotonic()
@@ -186,6 +189,12 @@ def main() -> None:
     ap.add_argument("--plant-seed", type=int, default=31)
     ap.add_argument("--no-plant", action="store_true", help="only the perturbed nominal plants")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument(
+        "--holdouts",
+        nargs="+",
+        default=[],
+        help="only these hold-out moves (default: diagonal and every move class)",
+    )
     ap.add_argument("--no-calibrated", action="store_true",
                     help="leave out the calibrated start (a calibration per plant)")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=1, choices=(1, 2),
@@ -197,12 +206,15 @@ def main() -> None:
         plants.append(Plant(f"{args.plant.stem} {args.perturb:g} seed {args.plant_seed}",
                             args.plant, args.perturb, args.plant_seed))  # fmt: skip
     calibrated = not args.no_calibrated
-    names = ", ".join(h.stem for h in holdouts())
+    chosen = holdouts(args.holdouts)
+    if not chosen:
+        ap.error(f"--holdouts: none of {args.holdouts} is a hold-out move")
+    names = ", ".join(h.stem for h in chosen)
     print(f"observer, {args.rounds} rounds on the standard moves minus the hold-out ({names}); "
           "peak true yaw of the hold-out's first run")  # fmt: skip
     t0 = time.monotonic()
     cases: list[Case] = []
-    todo: list[Any] = [(p, args.rounds, calibrated) for p in plants]
+    todo: list[Any] = [(p, args.rounds, calibrated, tuple(args.holdouts)) for p in plants]
     if args.jobs > 1:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
             for found in pool.map(run_plant, *zip(*todo, strict=True)):
