@@ -98,6 +98,7 @@ def test_nominal_skew_and_current_limits(nominal, move: str) -> None:  # type: i
 KNOWN_LOSSES: frozenset[tuple[int, str, str]] = frozenset()
 
 
+@pytest.mark.timeout(600)  # 36 lockstep runs: 28 s at load 2, over 120 s at load 8
 @pytest.mark.parametrize("seed", PERTURB_SEEDS)
 def test_perturbed_plant_lower_than_every_baseline(seed: int) -> None:
     losses = set()

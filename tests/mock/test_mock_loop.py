@@ -216,7 +216,11 @@ def test_real_time_answers_latch_the_encoders_at_the_setpoints_arrival(rig, prot
     plant.set_state(state)
     enc = proto.codec("Encoder_Y1")
     queued_s = 300e-6
-    emulator.receiver.on_frames([setpoint(tx, stamp_s=time.time() - queued_s)], now)
+    # the receive clock read when the frame is acted on: exactly 300 us after its stamp, so
+    # no scheduling of a loaded test machine enters the figure
+    stamp_s = time.time()
+    emulator.receiver.wall_time = lambda: stamp_s + queued_s
+    emulator.receiver.on_frames([setpoint(tx, stamp_s=stamp_s)], now)
     positions = []
     while (msg := host.recv(0.0)) is not None:
         if msg.arbitration_id == enc.frame_id:
