@@ -1,8 +1,9 @@
-"""Build script for the optional C cores (codec, fixed-step plant); metadata in pyproject.toml.
+"""Build script for the optional C cores (codec, fixed-step plant, the observer strategy's
+cycle); metadata in pyproject.toml.
 
-Both extensions are optional: without a compiler the install still succeeds and the pure-Python
-code is used (the generated codec, the generated ``_equations.py`` and ``FixedStepPlant``'s
-Python step).
+All extensions are optional: without a compiler the install still succeeds and the pure-Python
+code is used (the generated codec, the generated ``_equations.py``, ``FixedStepPlant``'s
+Python step and ``ObserverStrategy``'s Python update).
 """
 
 from setuptools import Extension, setup
@@ -29,6 +30,13 @@ setup(
                 "-fno-builtin-pow",
             ],
             optional=True,  # no compiler: FixedStepPlant steps in Python (_equations.py)
+        ),
+        Extension(
+            "hdrive_hil.control._fastcycle",
+            sources=["hdrive_hil/control/_fastcycle.c"],
+            # rounds as the Python strategy does: no fused multiply-add, no fast-math
+            extra_compile_args=["-O2", "-std=c99", "-ffp-contract=off", "-fno-fast-math"],
+            optional=True,  # no compiler: ObserverStrategy.update runs in Python
         ),
     ]
 )

@@ -42,6 +42,7 @@ import dataclasses
 import math
 from typing import Any
 
+from hdrive_hil.control import fastcycle
 from hdrive_hil.control.antitilt import Feedforward, antitilt_feedforward, prepare_discretisations
 from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.filters import Biquad, first_order_lowpass
@@ -182,6 +183,7 @@ class ObserverStrategy(Strategy):
         self._applied = [0.0, 0.0, 0.0]  # what update(k - 2) returned: acted before meas k
         self._last: Currents = (0.0, 0.0, 0.0)  # what update(k - 1) returned
         self._started = False
+        self._core: Any = None  # the C cycle (hdrive_hil.control.fastcycle), or None
 
     def use_identified_model(self, identified: bool = True) -> None:
         """With identified parameters the disturbance feedforward is dropped: the model now
@@ -325,11 +327,36 @@ class ObserverStrategy(Strategy):
         self._applied[:] = (0.0, 0.0, 0.0)
         self._last = (0.0, 0.0, 0.0)
         self._started = False
+        self._core = fastcycle.build_core(self)
+
+    @property
+    def compiled(self) -> bool:
+        """True if :meth:`update` runs in C (:mod:`hdrive_hil.control.fastcycle`)."""
+        return self._core is not None
+
+    def sync_state(self) -> None:
+        """Write the C cycle's controller and filter state into the Python controllers
+        (``c1``, ``c2``, ``cx``, ``skew``, ``dlp``), which the C cycle leaves as
+        :meth:`reset` made them; nothing to do when :meth:`update` runs in Python."""
+        if self._core is not None:
+            fastcycle.store_state(self._core, self)
 
     def update(self, k: int, meas: Measurement) -> Currents:
         """Axis loops on the corrected references, feedforward, then the differential
         current: yaw damping, skew axis, disturbance feedforward."""
         i = self._index(k)
+        core = self._core
+        if core is not None:  # the same operations in C
+            if not self._started:
+                if self.observer is not None:
+                    self.observer.reset(meas.pos_m)
+                self._started = True
+            out = core.update(k, i, self._applied, meas.pos_m, meas.vel_mps, self.ref_m,
+                              self.vref_mps, self.ff_a, self.vdef_mps, self.vskew_mps)  # fmt: skip
+            self.yaw_est_rad = core.yaw_est_rad
+            self._applied[:] = self._last
+            self._last = out
+            return out
         r, v, f = self.ref_m, self.vref_mps, self.ff_a
         pm, pv = meas.pos_m, meas.vel_mps
         h = self.half_count_m

@@ -144,7 +144,9 @@ class Observer:
         self._prev_p = [0.0, 0.0, 0.0]
         self._prev_v = [0.0, 0.0, 0.0]
         self.grid_m: FloatArray = np.zeros(0)
+        self._stack: FloatArray = np.zeros((0, 2 * N_STATES, self._nz))
         self._cells: list[FloatArray] = []
+        self._q = current_step_a()  # the Setpoint's current resolution
         self._x0 = 0.0
         self._inv_h = 0.0
         self._last_cell = 0
@@ -176,9 +178,11 @@ class Observer:
             hi_m = lo_m + 1e-6
         grid = np.linspace(lo_m, hi_m, n)
         ups = [self.design_at(float(g)).update for g in grid]
-        self._cells = [
-            np.ascontiguousarray(np.vstack([ups[i], ups[i + 1] - ups[i]])) for i in range(n - 1)
-        ]
+        # one array (the C cycle reads it: hdrive_hil.control.fastcycle), one view per cell
+        self._stack = np.ascontiguousarray(
+            np.stack([np.vstack([ups[i], ups[i + 1] - ups[i]]) for i in range(n - 1)])
+        )
+        self._cells = list(self._stack)
         self.grid_m = grid
         self._x0 = float(grid[0])
         self._inv_h = 1.0 / float(grid[1] - grid[0])
@@ -243,7 +247,7 @@ class Observer:
         z = self._z
         known = self.known
         pp, pv = self._prev_p, self._prev_v
-        lim, q, h = self._ilim, current_step_a(), self._half_count
+        lim, q, h = self._ilim, self._q, self._half_count
         use_v = self._nm == 6
         for a in range(3):
             i = float(applied_currents_a[a])
