@@ -100,6 +100,34 @@ BENCHES = [
     ),
     Bench(
         "compute",
+        "bench_cycle.py",
+        [],
+        ["--strategies", "observer", "independent"],
+        [
+            Figure(
+                "observer cycle compute (lockstep), p50",
+                r"^observer\s+step p50\s+" + NUM,
+                "us",
+                "< 20 us",
+                below(20),
+            ),
+            Figure(
+                "observer cycle compute (lockstep), p99", r"^observer\s+step .*?p99\s+" + NUM, "us"
+            ),
+            Figure(
+                "observer cycle compute, Python fallback, p50",
+                r"^observer \(Python\)\s+step p50\s+" + NUM,
+                "us",
+            ),
+            Figure(
+                "independent cycle compute (lockstep), p50",
+                r"^independent\s+step p50\s+" + NUM,
+                "us",
+            ),
+        ],
+    ),
+    Bench(
+        "compute",
         "bench_observer.py",
         ["--seeds", "2"],
         ["--seeds", "0", "--moves", "y_x90"],
