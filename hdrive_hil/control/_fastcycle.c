@@ -563,6 +563,124 @@ static PyObject *py_gemv(PyObject *mod, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* -- the loop's bookkeeping around the strategy (hdrive_hil/loop/cycle.py) ------------- */
+
+/* Row k of the 2-D float64 (or bool, is_bool) array arr = the sequence val, as numpy's
+ * arr[k] = val stores it (each item's float, or its truth); anything else (another dtype,
+ * shape or kind of value) is left to numpy's own assignment. */
+static int put_row(PyObject *arr, Py_ssize_t k, PyObject *val, int is_bool) {
+    Py_buffer a;
+    if (PyObject_GetBuffer(arr, &a, PyBUF_RECORDS) < 0) {
+        PyErr_Clear();
+        goto numpy;
+    }
+    const char *want = is_bool ? "?" : "d";
+    if (a.ndim != 2 || a.format == NULL || strcmp(a.format, want) != 0 || k < 0 ||
+        k >= a.shape[0] || PySequence_Check(val) != 1 || PySequence_Size(val) != a.shape[1]) {
+        PyErr_Clear();
+        PyBuffer_Release(&a);
+        goto numpy;
+    }
+    char *row = (char *)a.buf + k * a.strides[0];
+    for (Py_ssize_t j = 0; j < a.shape[1]; j++) {
+        PyObject *item = PySequence_GetItem(val, j);
+        if (item == NULL) {
+            PyBuffer_Release(&a);
+            return -1;
+        }
+        if (is_bool) {
+            const int t = PyObject_IsTrue(item);
+            Py_DECREF(item);
+            if (t < 0) {
+                PyBuffer_Release(&a);
+                return -1;
+            }
+            *(char *)(row + j * a.strides[1]) = (char)t;
+        } else {
+            const double d = PyFloat_Check(item) ? PyFloat_AS_DOUBLE(item) : NAN;
+            const int plain = PyFloat_Check(item);
+            Py_DECREF(item);
+            if (!plain) { /* an int, a string...: numpy's conversion */
+                PyBuffer_Release(&a);
+                goto numpy;
+            }
+            *(double *)(row + j * a.strides[1]) = d;
+        }
+    }
+    PyBuffer_Release(&a);
+    return 0;
+numpy : {
+    PyObject *key = PyLong_FromSsize_t(k);
+    if (key == NULL)
+        return -1;
+    const int r = PyObject_SetItem(arr, key, val);
+    Py_DECREF(key);
+    return r;
+}
+}
+
+static int put_attr_row(PyObject *rows, const char *name, Py_ssize_t k, PyObject *src,
+                        const char *src_name, int is_bool) {
+    PyObject *arr = PyObject_GetAttrString(rows, name);
+    if (arr == NULL)
+        return -1;
+    PyObject *val = src_name != NULL ? PyObject_GetAttrString(src, src_name) : Py_NewRef(src);
+    if (val == NULL) {
+        Py_DECREF(arr);
+        return -1;
+    }
+    const int r = put_row(arr, k, val, is_bool);
+    Py_DECREF(val);
+    Py_DECREF(arr);
+    return r;
+}
+
+/* write_row(rows, k, sent, answers, truth): CycleStep's first writes of move cycle k */
+static PyObject *py_write_row(PyObject *mod, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "write_row(rows, k, sent, answers, truth)");
+        return NULL;
+    }
+    PyObject *rows = args[0], *answers = args[3];
+    const Py_ssize_t k = PyLong_AsSsize_t(args[1]);
+    if (k == -1 && PyErr_Occurred())
+        return NULL;
+    if (put_attr_row(rows, "current_a", k, args[2], NULL, 0) < 0 ||
+        put_attr_row(rows, "pos_m", k, answers, "pos_m", 0) < 0 ||
+        put_attr_row(rows, "vel_mps", k, answers, "vel_mps", 0) < 0 ||
+        put_attr_row(rows, "arrived", k, answers, "arrived", 1) < 0 ||
+        put_attr_row(rows, "truth", k, args[4], NULL, 0) < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+/* quantise(currents, step): (round(c / step) * step for each of the three), as Python rounds */
+static PyObject *py_quantise(PyObject *mod, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "quantise(currents, step)");
+        return NULL;
+    }
+    const double q = PyFloat_AsDouble(args[1]);
+    if (q == -1.0 && PyErr_Occurred())
+        return NULL;
+    double c[3];
+    for (int a = 0; a < 3; a++) {
+        if (get_item(args[0], a, &c[a]) < 0)
+            return NULL;
+        const double x = c[a] / q;
+        if (isnan(x)) {
+            PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer");
+            return NULL;
+        }
+        if (isinf(x)) {
+            PyErr_SetString(PyExc_OverflowError, "cannot convert float infinity to integer");
+            return NULL;
+        }
+        c[a] = round_step(c[a], q);
+    }
+    return Py_BuildValue("(ddd)", c[0], c[1], c[2]);
+}
+
 static PyMethodDef Core_methods[] = {
     {"update", (PyCFunction)(void (*)(void))Core_update, METH_FASTCALL,
      "update(k, i, applied, pos, vel, ref, vref, ff, vdef, vskew) -> (i_y1, i_y2, i_x)"},
@@ -593,6 +711,10 @@ static PyType_Spec Core_spec = {
 
 static PyMethodDef module_methods[] = {
     {"gemv", py_gemv, METH_VARARGS, "gemv(address, ilp64, a, x, y, m, n): y = a x."},
+    {"write_row", (PyCFunction)(void (*)(void))py_write_row, METH_FASTCALL,
+     "write_row(rows, k, sent, answers, truth): the record's row k as CycleStep writes it."},
+    {"quantise", (PyCFunction)(void (*)(void))py_quantise, METH_FASTCALL,
+     "quantise(currents, step): the currents rounded to the step, as Python rounds."},
     {NULL, NULL, 0, NULL},
 };
 

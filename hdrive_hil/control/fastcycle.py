@@ -41,7 +41,7 @@ try:
 except ImportError:  # no compiler at install time: the strategy's Python update is used
     _fastcycle = None
 
-__all__ = ["available", "build_core", "gemv_function", "store_state"]
+__all__ = ["available", "bookkeeping", "build_core", "gemv_function", "store_state"]
 
 #: cblas_dgemv symbols, with their integer width (True: 64-bit)
 _GEMV_SYMBOLS = (
@@ -115,6 +115,14 @@ def gemv_function(shape: tuple[int, int]) -> tuple[int, bool] | None:
 def available() -> bool:
     """True if the C cycle (``hdrive_hil.control._fastcycle``) is importable."""
     return _fastcycle is not None
+
+
+def bookkeeping() -> tuple[Any, Any] | None:
+    """The compiled ``quantise`` and ``write_row`` of :mod:`hdrive_hil.loop.cycle` (the same
+    floats as its Python ones), or None without the extension."""
+    if _fastcycle is None:
+        return None
+    return _fastcycle.quantise, _fastcycle.write_row
 
 
 def _biquad(b: Biquad) -> tuple[float, ...]:

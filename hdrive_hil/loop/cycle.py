@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from hdrive_hil.control import fastcycle
 from hdrive_hil.control.strategies import Measurement, Strategy
 from hdrive_hil.loop.record import RunRecord
 from hdrive_hil.loop.supervisor import AnswersLike, Supervisor
@@ -39,6 +40,22 @@ def quantise(currents: Currents, step_a: float) -> Currents:
     so the record, the strategy's memory of what it sent, and the drives agree."""
     q = step_a
     return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
+
+
+def _write_row(rows: RunRecord, k: int, sent: Currents, answers: AnswersLike, truth: Any) -> None:
+    """Row ``k`` with the answers as they came (numpy's assignments; the C cycle's
+    ``write_row`` stores the same values)."""
+    rows.current_a[k] = sent
+    rows.pos_m[k] = answers.pos_m
+    rows.vel_mps[k] = answers.vel_mps
+    rows.arrived[k] = answers.arrived
+    rows.truth[k] = truth
+
+
+#: The compiled bookkeeping (``hdrive_hil.control._fastcycle``) or the Python above.
+_fast = fastcycle.bookkeeping()
+_quantise = quantise if _fast is None else _fast[0]
+_write = _write_row if _fast is None else _fast[1]
 
 
 class CycleStep:
@@ -116,21 +133,19 @@ class CycleStep:
         if k < 0:
             sup.check_sent(k, sent)
             sup.check_answers(k, answers, pos, vel, tracker)
-            currents = quantise(self.strategy.update(j, meas), self.current_step_a)
+            currents = _quantise(self.strategy.update(j, meas), self.current_step_a)
             sup.check_currents(k, currents)
             return currents
         rows = self.rows
-        rows.current_a[k] = sent
-        rows.pos_m[k] = answers.pos_m
-        rows.vel_mps[k] = answers.vel_mps
-        rows.arrived[k] = answers.arrived
-        rows.truth[k] = truth
+        _write(rows, k, sent, answers, truth)
         rows.n = k + 1
         sup.check_sent(k, sent)
+        bridged = sup.bridged
         sup.check_answers(k, answers, pos, vel, tracker)
-        rows.pos_m[k] = pos  # a missing answer: the prediction the strategy uses
-        rows.vel_mps[k] = vel
-        currents = quantise(self.strategy.update(j, meas), self.current_step_a)
+        if sup.bridged != bridged:  # a missing answer: the prediction the strategy uses
+            rows.pos_m[k] = pos  # (else the answers' own floats, already there)
+            rows.vel_mps[k] = vel
+        currents = _quantise(self.strategy.update(j, meas), self.current_step_a)
         rows.yaw_est_rad[k] = self.strategy.yaw_est_rad
         sup.check_currents(k, currents)
         if k % DRIVE_CHECK_EVERY == 0:

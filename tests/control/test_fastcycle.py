@@ -1,5 +1,6 @@
 """The compiled cycle of the ``observer`` strategy (``_fastcycle.c``) against its Python update,
-the reference and the fallback.
+and the compiled bookkeeping of :mod:`hdrive_hil.loop.cycle` against its Python code: the
+references and the fallbacks.
 
 Both perform the same floating-point operations in the same order (the observer's
 matrix-vector product is numpy's own BLAS call in both), so whole lockstep moves must record
@@ -8,6 +9,10 @@ the same floats, bit for bit, whichever options the strategy runs with.
 
 from __future__ import annotations
 
+import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +22,16 @@ import pytest
 from hdrive_hil.control import fastcycle
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
 from hdrive_hil.control.registry import make_strategy
+from hdrive_hil.loop import cycle
+from hdrive_hil.loop.record import RunRecord
 from hdrive_hil.loop.session import SETTLE_S, simulate_plan
 from hdrive_hil.model import load_params
 from hdrive_hil.model.params import HDriveParams
 
 pytestmark = pytest.mark.skipif(not fastcycle.available(), reason="C cycle not built")
 
-IDEAL_SENSING = Path(__file__).parents[1] / "data" / "plants" / "ideal_sensing.toml"
+REPO = Path(__file__).resolve().parents[2]
+IDEAL_SENSING = REPO / "tests" / "data" / "plants" / "ideal_sensing.toml"
 FIELDS = ("pos_m", "vel_mps", "current_a", "truth", "yaw_est_rad")
 
 
@@ -92,3 +100,73 @@ def test_gemv_is_numpys() -> None:
     """The core's product is found and agrees with np.dot (else the strategy stays in Python,
     correct but slower)."""
     assert fastcycle.gemv_function((36, 27)) is not None
+
+
+def _simulate_json(args: list[str], compiled: bool) -> str:
+    env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    block = "" if compiled else "import sys; sys.modules['hdrive_hil.control._fastcycle'] = None; "
+    proc = subprocess.run(
+        [sys.executable, "-c", f"{block}from hdrive_hil.cli import main; main()", "simulate",
+         *args, "--json"],
+        env=env, cwd=REPO, capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def test_without_the_extension_a_run_writes_the_same_record() -> None:
+    """The whole fallback (strategy and the loop's bookkeeping in Python, as with no compiler)
+    against the compiled run: the JSON result record byte for byte."""
+    args = ["--move", "moves/y_x90.toml", "--strategy", "observer", "--perturb", "0.1",
+            "--seed", "1"]  # fmt: skip
+    assert _simulate_json(args, True) == _simulate_json(args, False)
+
+
+def test_compiled_quantise_rounds_as_python() -> None:
+    fast = fastcycle.bookkeeping()
+    assert fast is not None
+    q = 0.001
+    rng = np.random.default_rng(3)
+    values = [0.0, -0.0, 0.0004, -0.0004, 0.0005, -0.0005, 0.0015, -0.0025, 0.0035, 2.5e-3,
+              12.0, -12.0, 1e-300, -1e-300, *rng.normal(0.0, 3.0, 300)]  # fmt: skip
+    for a in range(0, len(values) - 2):
+        c = (values[a], values[a + 1], values[a + 2])
+        want, got = cycle.quantise(c, q), fast[0](c, q)
+        assert np.array(want).tobytes() == np.array(got).tobytes(), c
+    for bad, err in ((math.nan, ValueError), (math.inf, OverflowError)):
+        with pytest.raises(err):
+            cycle.quantise((0.0, bad, 0.0), q)
+        with pytest.raises(err):
+            fast[0]((0.0, bad, 0.0), q)
+
+
+class _Answers:
+    def __init__(self, pos: Any, vel: Any, arrived: Any) -> None:
+        self.pos_m, self.vel_mps, self.arrived, self.fault = pos, vel, arrived, (0, 0, 0)
+
+
+@pytest.mark.parametrize(
+    "answers",
+    [
+        _Answers(
+            np.array([0.1, -0.0, np.nan]),
+            np.array([1e-9, 2.0, -3.0]),
+            np.array([True, False, True]),
+        ),
+        _Answers([0.25, 1, np.float64(3.5)], (0.0, -0.0, 7), [1, 0, True]),
+        _Answers(
+            np.array([1, 2, 3]), np.array([0.5, 0.5, 0.5], dtype=np.float32), np.array([1, 0, 2])
+        ),
+    ],
+)
+def test_compiled_row_write_stores_numpys_values(answers: _Answers) -> None:
+    fast = fastcycle.bookkeeping()
+    assert fast is not None
+    want, got = RunRecord(4), RunRecord(4)
+    sent, truth = (0.001, -0.0, 2), (np.nan, 1.0, 2.0, -3e-7)
+    cycle._write_row(want, 2, sent, answers, truth)  # type: ignore[arg-type]
+    fast[1](got, 2, sent, answers, truth)
+    for f in ("current_a", "pos_m", "vel_mps", "arrived", "truth"):
+        assert getattr(want, f).tobytes() == getattr(got, f).tobytes(), f
+    with pytest.raises(IndexError):
+        fast[1](got, 4, sent, answers, truth)
