@@ -53,9 +53,13 @@ _GEMV_SYMBOLS = (
 
 
 def _blas_libraries() -> list[str]:
-    """Shared libraries that may hold numpy's BLAS: the loaded ones named like a BLAS, then
-    those numpy's wheel ships."""
+    """Shared libraries that may hold numpy's BLAS: those numpy's wheel ships first (another
+    package's BLAS loaded beside, e.g. scipy's, is not numpy's), then the loaded ones named
+    like a BLAS (a distribution's numpy links the system's)."""
+    here = os.path.dirname(np.__file__)
     paths: list[str] = []
+    for pattern in ("../numpy.libs/*blas*", ".dylibs/*blas*"):
+        paths += sorted(os.path.realpath(p) for p in glob.glob(os.path.join(here, pattern)))
     try:
         with open("/proc/self/maps", encoding="ascii", errors="replace") as maps:
             for line in maps:
@@ -65,11 +69,6 @@ def _blas_libraries() -> list[str]:
                     paths.append(path)
     except OSError:
         pass
-    here = os.path.dirname(np.__file__)
-    for pattern in ("../numpy.libs/*blas*", ".dylibs/*blas*"):
-        for path in sorted(glob.glob(os.path.join(here, pattern))):
-            if path not in paths:
-                paths.append(path)
     return paths
 
 
