@@ -565,51 +565,26 @@ static PyObject *py_gemv(PyObject *mod, PyObject *args) {
 
 /* -- the loop's bookkeeping around the strategy (hdrive_hil/loop/cycle.py) ------------- */
 
-/* Row k of the 2-D float64 (or bool, is_bool) array arr = the sequence val, as numpy's
- * arr[k] = val stores it (each item's float, or its truth); anything else (another dtype,
- * shape or kind of value) is left to numpy's own assignment. */
-static int put_row(PyObject *arr, Py_ssize_t k, PyObject *val, int is_bool) {
-    Py_buffer a;
-    if (PyObject_GetBuffer(arr, &a, PyBUF_RECORDS) < 0) {
-        PyErr_Clear();
-        goto numpy;
-    }
-    const char *want = is_bool ? "?" : "d";
-    if (a.ndim != 2 || a.format == NULL || strcmp(a.format, want) != 0 || k < 0 ||
-        k >= a.shape[0] || PySequence_Check(val) != 1 || PySequence_Size(val) != a.shape[1]) {
-        PyErr_Clear();
-        PyBuffer_Release(&a);
-        goto numpy;
-    }
-    char *row = (char *)a.buf + k * a.strides[0];
-    for (Py_ssize_t j = 0; j < a.shape[1]; j++) {
-        PyObject *item = PySequence_GetItem(val, j);
-        if (item == NULL) {
-            PyBuffer_Release(&a);
-            return -1;
-        }
-        if (is_bool) {
-            const int t = PyObject_IsTrue(item);
-            Py_DECREF(item);
-            if (t < 0) {
-                PyBuffer_Release(&a);
-                return -1;
-            }
-            *(char *)(row + j * a.strides[1]) = (char)t;
-        } else {
-            const double d = PyFloat_Check(item) ? PyFloat_AS_DOUBLE(item) : NAN;
-            const int plain = PyFloat_Check(item);
-            Py_DECREF(item);
-            if (!plain) { /* an int, a string...: numpy's conversion */
-                PyBuffer_Release(&a);
-                goto numpy;
-            }
-            *(double *)(row + j * a.strides[1]) = d;
-        }
-    }
-    PyBuffer_Release(&a);
-    return 0;
-numpy : {
+/* RowWriter(rows): CycleStep's first writes of a move cycle into the record rows (a
+ * RunRecord), row k of current_a, pos_m, vel_mps, arrived and truth, with the values numpy's
+ * rows.<name>[k] = value stores: float64 and bool items copied, Python floats as they are,
+ * bools as their truth.  The record's arrays are held from construction (a record whose
+ * attribute names another array by now gets numpy's own assignment); a source array (the
+ * answers' pos_m, vel_mps, arrived: one per link, refilled every cycle) is held from the
+ * first cycle it is seen; anything else (another dtype or shape, ints, strings) is left to
+ * numpy's assignment. */
+#define N_ROWS 5
+static const char *ROW_NAMES[N_ROWS] = {"current_a", "pos_m", "vel_mps", "arrived", "truth"};
+static const Py_ssize_t ROW_WIDTH[N_ROWS] = {3, 3, 3, 3, 4};
+static PyObject *row_names[N_ROWS];
+
+typedef struct {
+    PyObject_HEAD
+    Py_buffer dst[N_ROWS];
+    Py_buffer src[N_ROWS]; /* by row; only the answers' three are used */
+} Writer;
+
+static int numpy_put(PyObject *arr, Py_ssize_t k, PyObject *val) {
     PyObject *key = PyLong_FromSsize_t(k);
     if (key == NULL)
         return -1;
@@ -617,42 +592,149 @@ numpy : {
     Py_DECREF(key);
     return r;
 }
+
+static int row_format_ok(const Py_buffer *b, int is_bool, int ndim, Py_ssize_t width) {
+    return b->ndim == ndim && b->format != NULL && strcmp(b->format, is_bool ? "?" : "d") == 0 &&
+           b->shape[ndim - 1] == width;
 }
 
-static int put_attr_row(PyObject *rows, const char *name, Py_ssize_t k, PyObject *src,
-                        const char *src_name, int is_bool) {
-    PyObject *arr = PyObject_GetAttrString(rows, name);
-    if (arr == NULL)
-        return -1;
-    PyObject *val = src_name != NULL ? PyObject_GetAttrString(src, src_name) : Py_NewRef(src);
-    if (val == NULL) {
-        Py_DECREF(arr);
-        return -1;
-    }
-    const int r = put_row(arr, k, val, is_bool);
-    Py_DECREF(val);
-    Py_DECREF(arr);
-    return r;
-}
-
-/* write_row(rows, k, sent, answers, truth): CycleStep's first writes of move cycle k */
-static PyObject *py_write_row(PyObject *mod, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 5) {
-        PyErr_SetString(PyExc_TypeError, "write_row(rows, k, sent, answers, truth)");
+/* the cached buffer of source array val for row r, acquiring it when val is new; NULL: not a
+ * usable array (no exception set) */
+static Py_buffer *source(Writer *w, int r, PyObject *val, int is_bool) {
+    Py_buffer *b = &w->src[r];
+    if (b->obj == val)
+        return b;
+    if (b->obj != NULL)
+        PyBuffer_Release(b);
+    b->obj = NULL;
+    if (!PyObject_CheckBuffer(val))
+        return NULL;
+    if (PyObject_GetBuffer(val, b, PyBUF_RECORDS_RO) < 0) {
+        PyErr_Clear();
+        b->obj = NULL;
         return NULL;
     }
-    PyObject *rows = args[0], *answers = args[3];
+    if (!row_format_ok(b, is_bool, 1, ROW_WIDTH[r])) {
+        PyBuffer_Release(b);
+        b->obj = NULL;
+        return NULL;
+    }
+    return b;
+}
+
+/* row k of destination d from val; 1: done, 0: leave it to numpy, -1: exception */
+static int copy_row(Writer *w, int r, Py_ssize_t k, PyObject *val) {
+    const Py_buffer *d = &w->dst[r];
+    const int is_bool = r == 3;
+    const Py_ssize_t n = ROW_WIDTH[r];
+    char *row = (char *)d->buf + k * d->strides[0];
+    Py_buffer *b = source(w, r, val, is_bool);
+    if (b != NULL) {
+        for (Py_ssize_t j = 0; j < n; j++) {
+            const char *s = (const char *)b->buf + j * b->strides[0];
+            if (is_bool)
+                row[j * d->strides[1]] = *s;
+            else
+                memcpy(row + j * d->strides[1], s, sizeof(double));
+        }
+        return 1;
+    }
+    if (!PyTuple_CheckExact(val) || PyTuple_GET_SIZE(val) != n)
+        return 0;
+    for (Py_ssize_t j = 0; j < n; j++) { /* check first: numpy's assignment is all or none */
+        PyObject *item = PyTuple_GET_ITEM(val, j);
+        if (is_bool ? !PyBool_Check(item) : !PyFloat_Check(item))
+            return 0;
+    }
+    for (Py_ssize_t j = 0; j < n; j++) {
+        PyObject *item = PyTuple_GET_ITEM(val, j);
+        if (is_bool)
+            row[j * d->strides[1]] = (char)(item == Py_True);
+        else {
+            const double v = PyFloat_AS_DOUBLE(item);
+            memcpy(row + j * d->strides[1], &v, sizeof(double));
+        }
+    }
+    return 1;
+}
+
+static int Writer_init(Writer *self, PyObject *args, PyObject *kwds) {
+    PyObject *rows;
+    if (!PyArg_ParseTuple(args, "O", &rows))
+        return -1;
+    for (int r = 0; r < N_ROWS; r++) {
+        if (self->dst[r].obj != NULL) {
+            PyErr_SetString(PyExc_RuntimeError, "RowWriter: initialised twice");
+            return -1;
+        }
+        PyObject *arr = PyObject_GetAttr(rows, row_names[r]);
+        if (arr == NULL)
+            return -1;
+        const int got = PyObject_GetBuffer(arr, &self->dst[r], PyBUF_RECORDS);
+        Py_DECREF(arr);
+        if (got < 0)
+            return -1;
+        if (!row_format_ok(&self->dst[r], r == 3, 2, ROW_WIDTH[r])) {
+            PyErr_Format(PyExc_ValueError, "RowWriter: rows.%s is not a (n, %zd) %s array",
+                         ROW_NAMES[r], ROW_WIDTH[r], r == 3 ? "bool" : "float64");
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* write(rows, k, sent, answers, truth) */
+static PyObject *Writer_write(Writer *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "write(rows, k, sent, answers, truth)");
+        return NULL;
+    }
+    PyObject *rows = args[0];
     const Py_ssize_t k = PyLong_AsSsize_t(args[1]);
     if (k == -1 && PyErr_Occurred())
         return NULL;
-    if (put_attr_row(rows, "current_a", k, args[2], NULL, 0) < 0 ||
-        put_attr_row(rows, "pos_m", k, answers, "pos_m", 0) < 0 ||
-        put_attr_row(rows, "vel_mps", k, answers, "vel_mps", 0) < 0 ||
-        put_attr_row(rows, "arrived", k, answers, "arrived", 1) < 0 ||
-        put_attr_row(rows, "truth", k, args[4], NULL, 0) < 0)
-        return NULL;
+    for (int r = 0; r < N_ROWS; r++) {
+        PyObject *arr = PyObject_GetAttr(rows, row_names[r]);
+        if (arr == NULL)
+            return NULL;
+        PyObject *val = r == 0   ? Py_NewRef(args[2])
+                        : r == 4 ? Py_NewRef(args[4])
+                                 : PyObject_GetAttr(args[3], row_names[r]);
+        if (val == NULL) {
+            Py_DECREF(arr);
+            return NULL;
+        }
+        int done = 0;
+        if (arr == self->dst[r].obj && k >= 0 && k < self->dst[r].shape[0])
+            done = copy_row(self, r, k, val);
+        if (done == 0)
+            done = numpy_put(arr, k, val) < 0 ? -1 : 1;
+        Py_DECREF(val);
+        Py_DECREF(arr);
+        if (done < 0)
+            return NULL;
+    }
     Py_RETURN_NONE;
 }
+
+static void Writer_dealloc(Writer *self) {
+    for (int r = 0; r < N_ROWS; r++) {
+        if (self->dst[r].obj != NULL)
+            PyBuffer_Release(&self->dst[r]);
+        if (self->src[r].obj != NULL)
+            PyBuffer_Release(&self->src[r]);
+    }
+    PyTypeObject *type = Py_TYPE(self);
+    type->tp_free((PyObject *)self);
+    Py_DECREF(type);
+}
+
+static PyMethodDef Writer_methods[] = {
+    {"write", (PyCFunction)(void (*)(void))Writer_write, METH_FASTCALL,
+     "write(rows, k, sent, answers, truth): row k as CycleStep writes it."},
+    {NULL, NULL, 0, NULL},
+};
+
 
 /* quantise(currents, step): (round(c / step) * step for each of the three), as Python rounds */
 static PyObject *py_quantise(PyObject *mod, PyObject *const *args, Py_ssize_t nargs) {
@@ -693,35 +775,39 @@ static PyMemberDef Core_members[] = {
     {NULL, 0, 0, 0, NULL},
 };
 
-/* a heap type: made from its slots at import */
-static PyType_Slot Core_slots[] = {
-    {Py_tp_doc, "The observer strategy's cycle in C (see hdrive_hil/control/fastcycle.py)."},
-    {Py_tp_new, PyType_GenericNew},
-    {Py_tp_init, Core_init},
-    {Py_tp_dealloc, Core_dealloc},
-    {Py_tp_methods, Core_methods},
-    {Py_tp_members, Core_members},
-    {0, NULL},
-};
-
-static PyType_Spec Core_spec = {
-    "hdrive_hil.control._fastcycle.ObserverCore", sizeof(Core), 0, Py_TPFLAGS_DEFAULT,
-    Core_slots,
-};
-
 static PyMethodDef module_methods[] = {
     {"gemv", py_gemv, METH_VARARGS, "gemv(address, ilp64, a, x, y, m, n): y = a x."},
-    {"write_row", (PyCFunction)(void (*)(void))py_write_row, METH_FASTCALL,
-     "write_row(rows, k, sent, answers, truth): the record's row k as CycleStep writes it."},
     {"quantise", (PyCFunction)(void (*)(void))py_quantise, METH_FASTCALL,
      "quantise(currents, step): the currents rounded to the step, as Python rounds."},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef moduledef = {
-    PyModuleDef_HEAD_INIT, "_fastcycle", "The observer strategy's cycle in C.", -1,
-    module_methods,
+    PyModuleDef_HEAD_INIT,
+    .m_name = "_fastcycle",
+    .m_doc = "The observer strategy's cycle and the loop's bookkeeping in C.",
+    .m_size = -1,
+    .m_methods = module_methods,
 };
+
+/* module.<short name> = a heap type made from its slots (name: a literal, the type keeps it) */
+static int add_type(PyObject *m, const char *name, int size, const char *doc, void *init,
+                    void *dealloc, PyMethodDef *methods, PyMemberDef *members) {
+    PyType_Slot slots[] = {
+        {Py_tp_doc, (void *)doc},    {Py_tp_new, PyType_GenericNew}, {Py_tp_init, init},
+        {Py_tp_dealloc, dealloc},    {Py_tp_methods, methods},       {Py_tp_members, members},
+        {0, NULL},
+    };
+    PyType_Spec spec = {name, size, 0, Py_TPFLAGS_DEFAULT, slots};
+    PyObject *type = PyType_FromSpec(&spec);
+    if (type == NULL || PyModule_AddObject(m, strrchr(name, '.') + 1, type) < 0) {
+        Py_XDECREF(type);
+        return -1;
+    }
+    return 0;
+}
+
+static PyMemberDef no_members[] = {{NULL, 0, 0, 0, NULL}};
 
 PyMODINIT_FUNC PyInit__fastcycle(void) {
     s_k = PyUnicode_InternFromString("k");
@@ -729,12 +815,20 @@ PyMODINIT_FUNC PyInit__fastcycle(void) {
     s_yaw_rate = PyUnicode_InternFromString("yaw_rate_radps");
     if (s_k == NULL || s_yaw_rad == NULL || s_yaw_rate == NULL)
         return NULL;
+    for (int r = 0; r < N_ROWS; r++) {
+        row_names[r] = PyUnicode_InternFromString(ROW_NAMES[r]);
+        if (row_names[r] == NULL)
+            return NULL;
+    }
     PyObject *m = PyModule_Create(&moduledef);
     if (m == NULL)
         return NULL;
-    PyObject *type = PyType_FromSpec(&Core_spec);
-    if (type == NULL || PyModule_AddObject(m, "ObserverCore", type) < 0) {
-        Py_XDECREF(type);
+    if (add_type(m, "hdrive_hil.control._fastcycle.ObserverCore", sizeof(Core),
+                 "The observer strategy's cycle in C (see hdrive_hil/control/fastcycle.py).",
+                 Core_init, Core_dealloc, Core_methods, Core_members) < 0 ||
+        add_type(m, "hdrive_hil.control._fastcycle.RowWriter", sizeof(Writer),
+                 "The record rows of CycleStep's move cycles (see hdrive_hil/loop/cycle.py).",
+                 Writer_init, Writer_dealloc, Writer_methods, no_members) < 0) {
         Py_DECREF(m);
         return NULL;
     }

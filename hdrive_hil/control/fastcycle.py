@@ -117,11 +117,13 @@ def available() -> bool:
 
 
 def bookkeeping() -> tuple[Any, Any] | None:
-    """The compiled ``quantise`` and ``write_row`` of :mod:`hdrive_hil.loop.cycle` (the same
-    floats as its Python ones), or None without the extension."""
+    """The compiled ``quantise`` of :mod:`hdrive_hil.loop.cycle` and the ``RowWriter`` type
+    (``RowWriter(rows).write(rows, k, sent, answers, truth)``: the record row as
+    ``CycleStep.step`` writes it), the same floats as the Python code; None without the
+    extension."""
     if _fastcycle is None:
         return None
-    return _fastcycle.quantise, _fastcycle.write_row
+    return _fastcycle.quantise, _fastcycle.RowWriter
 
 
 def _biquad(b: Biquad) -> tuple[float, ...]:

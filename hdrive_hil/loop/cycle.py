@@ -44,7 +44,7 @@ def quantise(currents: Currents, step_a: float) -> Currents:
 
 def _write_row(rows: RunRecord, k: int, sent: Currents, answers: AnswersLike, truth: Any) -> None:
     """Row ``k`` with the answers as they came (numpy's assignments; the C cycle's
-    ``write_row`` stores the same values)."""
+    ``RowWriter`` stores the same values)."""
     rows.current_a[k] = sent
     rows.pos_m[k] = answers.pos_m
     rows.vel_mps[k] = answers.vel_mps
@@ -55,7 +55,16 @@ def _write_row(rows: RunRecord, k: int, sent: Currents, answers: AnswersLike, tr
 #: The compiled bookkeeping (``hdrive_hil.control._fastcycle``) or the Python above.
 _fast = fastcycle.bookkeeping()
 _quantise = quantise if _fast is None else _fast[0]
-_write = _write_row if _fast is None else _fast[1]
+
+
+def _row_writer(rows: RunRecord) -> Any:
+    """The compiled row writer's ``write`` for ``rows``, or :func:`_write_row`."""
+    if _fast is None:
+        return _write_row
+    try:
+        return _fast[1](rows).write
+    except (TypeError, ValueError, BufferError):  # not a RunRecord's arrays
+        return _write_row
 
 
 class CycleStep:
@@ -81,7 +90,7 @@ class CycleStep:
         velocities: it is refilled in place).
     """
 
-    __slots__ = ("current_step_a", "hold", "meas", "rows", "strategy", "supervisor")
+    __slots__ = ("_write", "current_step_a", "hold", "meas", "rows", "strategy", "supervisor")
 
     def __init__(
         self,
@@ -97,6 +106,7 @@ class CycleStep:
         self.hold = hold
         self.current_step_a = current_step_a
         self.meas = Measurement()
+        self._write = _row_writer(rows)
 
     def step(
         self,
@@ -137,7 +147,7 @@ class CycleStep:
             sup.check_currents(k, currents)
             return currents
         rows = self.rows
-        _write(rows, k, sent, answers, truth)
+        self._write(rows, k, sent, answers, truth)
         rows.n = k + 1
         sup.check_sent(k, sent)
         bridged = sup.bridged

@@ -165,8 +165,14 @@ def test_compiled_row_write_stores_numpys_values(answers: _Answers) -> None:
     want, got = RunRecord(4), RunRecord(4)
     sent, truth = (0.001, -0.0, 2), (np.nan, 1.0, 2.0, -3e-7)
     cycle._write_row(want, 2, sent, answers, truth)  # type: ignore[arg-type]
-    fast[1](got, 2, sent, answers, truth)
-    for f in ("current_a", "pos_m", "vel_mps", "arrived", "truth"):
-        assert getattr(want, f).tobytes() == getattr(got, f).tobytes(), f
+    writer = fast[1](got)
+    for _ in range(2):  # the second time with the source arrays held
+        writer.write(got, 2, sent, answers, truth)
+        for f in ("current_a", "pos_m", "vel_mps", "arrived", "truth"):
+            assert getattr(want, f).tobytes() == getattr(got, f).tobytes(), f
     with pytest.raises(IndexError):
-        fast[1](got, 4, sent, answers, truth)
+        writer.write(got, 4, sent, answers, truth)
+    other = RunRecord(4)  # not the writer's arrays: numpy's assignment
+    writer.write(other, 1, sent, answers, truth)
+    cycle._write_row(want, 1, sent, answers, truth)  # type: ignore[arg-type]
+    assert other.pos_m[1].tobytes() == want.pos_m[1].tobytes()
