@@ -222,10 +222,9 @@ class Firmware:
         mock gets to run, so its present state is wherever the last pass left it.  A drive in
         cyclic synchronous operation samples its inputs on the SYNC (CiA 402), so the answer's
         position is that of the arrival instant, not of the mock's scheduling: the latest
-        sample of the drives' own 5 kHz grid would put up to a sample period of jitter into
-        the position (at 1 m/s, 200 um), which no drive has.  The extrapolation's error is
-        ``a ahead_s^2 / 2``, below a count for the mock's queueing delays.  The velocity stays
-        the drives' estimate on their own grid.
+        sample of the drives' own grid would put up to a sample period of timing jitter into
+        the position, which no drive has (docs/sensing.md).  The extrapolation's error is
+        ``a ahead_s^2 / 2``.  The velocity stays the drives' estimate on their own grid.
         """
         plant = self.plant
         e1, e2, ex = self.encoders

@@ -202,7 +202,7 @@ class Receiver:
         by_drive[0] += 1
         by_drive[1] += 1
         by_drive[2] += 1
-        if self.latch is not None and stamp_s and not self.config.lockstep:
+        if self.latch is not None and stamp_s:  # set in real time only
             self.latch(received)
         else:
             fw.sample_encoders()

@@ -15,7 +15,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -355,27 +355,27 @@ class Kemf(Step):
     """
 
     name = "kemf"
-    what = "K_phase of Y1, Y2 (back-EMF while the partner drives) and X (coasting)"
-    stop = (
-        "with a Y side in back-EMF mode only its partner can brake: the one-sided loop's "
-        f"planned stop from {KEMF_Y_MPS:g} m/s (one motor decelerates the gantry at 1 m/s^2 "
-        "within 5 mm); X coasting has no power stage: friction stops it within about 0.12 m "
-        "(0.25 m at half the friction), the gantry's loops hold Y; a fault: {quick_stop} "
-        "(all in current mode again), zero current and DISABLE"
-    )
-    fastest_mps = KEMF_X_MPS
+    #: How X moves while it is measured, by the X method: (``what``'s word, the stop's clause).
+    _X_METHODS: ClassVar[dict[bool, tuple[str, str]]] = {
+        False: ("coasting", "X coasting has no power stage: friction stops it within about "
+                "0.12 m (0.25 m at half the friction)"),
+        True: ("by hand", "X pushed by hand has no power stage (zero current): only the hand "
+               "moves it"),
+    }  # fmt: skip
 
     def __init__(self, x_by_hand: bool = False) -> None:
         #: X by a hand move (``--x-by-hand``) instead of coasting.
         self.x_by_hand = x_by_hand
-        if x_by_hand:
-            self.what = "K_phase of Y1, Y2 (back-EMF while the partner drives) and X (by hand)"
-            self.stop = self.stop.replace(
-                "X coasting has no power stage: friction stops it within about 0.12 m "
-                "(0.25 m at half the friction)",
-                "X pushed by hand has no power stage (zero current): only the hand moves it",
-            )
-            self.fastest_mps = KEMF_Y_MPS  # X is not driven: the gantry's runs are the fastest
+        how, x_clause = self._X_METHODS[x_by_hand]
+        self.what = f"K_phase of Y1, Y2 (back-EMF while the partner drives) and X ({how})"
+        self.stop = (
+            "with a Y side in back-EMF mode only its partner can brake: the one-sided loop's "
+            f"planned stop from {KEMF_Y_MPS:g} m/s (one motor decelerates the gantry at "
+            f"1 m/s^2 within 5 mm); {x_clause}, the gantry's loops hold Y; a fault: "
+            "{quick_stop} (all in current mode again), zero current and DISABLE"
+        )
+        # X by hand is not driven: the gantry's runs are the step's fastest
+        self.fastest_mps = KEMF_Y_MPS if x_by_hand else KEMF_X_MPS
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """The two one-sided runs and the coast (or the hand move)."""

@@ -39,10 +39,10 @@ LOG = logging.getLogger(__name__)
 
 #: Frame-log formats python-can picks from the file suffix.
 LOG_SUFFIXES = (".asc", ".blf", ".csv", ".log", ".mf4", ".trc")
-#: BLF containers: python-can compresses a 128 KiB container at zlib's default level when it
-#: is full, about 3 ms on the loop's thread, which a real-time loop cannot take in one cycle's
-#: slack (a stall of several cycles every ~400). A 16 KiB container at level 1 compresses in
-#: about 0.1 ms; the file stays a standard BLF (any container size is valid), about 15 % larger.
+#: BLF containers: python-can compresses a full container on the writer's thread, and its
+#: own 128 KiB at zlib's default level do not fit in a real-time cycle's slack; small ones at
+#: level 1 do, and the file stays a standard BLF (any container size is valid; figures in
+#: docs/logs.md).
 BLF_CONTAINER_BYTES = 16 * 1024
 BLF_COMPRESSION_LEVEL = 1
 
