@@ -736,7 +736,8 @@ static PyMethodDef Writer_methods[] = {
 };
 
 
-/* quantise(currents, step): (round(c / step) * step for each of the three), as Python rounds */
+/* quantise(currents, step): (round(c / step) * step for each of the three), as Python rounds;
+   a non-finite current is passed on unchanged */
 static PyObject *py_quantise(PyObject *mod, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 2) {
         PyErr_SetString(PyExc_TypeError, "quantise(currents, step)");
@@ -749,15 +750,8 @@ static PyObject *py_quantise(PyObject *mod, PyObject *const *args, Py_ssize_t na
     for (int a = 0; a < 3; a++) {
         if (get_item(args[0], a, &c[a]) < 0)
             return NULL;
-        const double x = c[a] / q;
-        if (isnan(x)) {
-            PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer");
-            return NULL;
-        }
-        if (isinf(x)) {
-            PyErr_SetString(PyExc_OverflowError, "cannot convert float infinity to integer");
-            return NULL;
-        }
+        if (!isfinite(c[a]))
+            continue; /* passed on: the supervisor's check_currents stops on it */
         c[a] = round_step(c[a], q);
     }
     return Py_BuildValue("(ddd)", c[0], c[1], c[2]);

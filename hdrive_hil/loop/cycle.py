@@ -20,6 +20,7 @@ alone, so a replayed run recomputes exactly the currents the run sent.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from hdrive_hil.control import fastcycle
@@ -35,11 +36,23 @@ Currents = tuple[float, float, float]
 DRIVE_CHECK_EVERY = 10
 
 
+def _keep_or_round(current_a: float, step_a: float) -> float:
+    return round(current_a / step_a) * step_a if math.isfinite(current_a) else current_a
+
+
 def quantise(currents: Currents, step_a: float) -> Currents:
     """``currents`` rounded to the Setpoint frame's resolution ``step_a``: what the bus carries,
-    so the record, the strategy's memory of what it sent, and the drives agree."""
+    so the record, the strategy's memory of what it sent, and the drives agree.
+
+    A non-finite current (a diverged controller) is passed on as it is, so that the
+    supervisor's :meth:`~hdrive_hil.loop.supervisor.Supervisor.check_currents` turns it into
+    a safety stop rather than the rounding raising an error the stop paths do not expect.
+    """
     q = step_a
-    return (round(currents[0] / q) * q, round(currents[1] / q) * q, round(currents[2] / q) * q)
+    c0, c1, c2 = currents
+    if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
+        return (_keep_or_round(c0, q), _keep_or_round(c1, q), _keep_or_round(c2, q))
+    return (round(c0 / q) * q, round(c1 / q) * q, round(c2 / q) * q)
 
 
 def _write_row(rows: RunRecord, k: int, sent: Currents, answers: AnswersLike, truth: Any) -> None:

@@ -133,11 +133,10 @@ def test_compiled_quantise_rounds_as_python() -> None:
         c = (values[a], values[a + 1], values[a + 2])
         want, got = cycle.quantise(c, q), fast[0](c, q)
         assert np.array(want).tobytes() == np.array(got).tobytes(), c
-    for bad, err in ((math.nan, ValueError), (math.inf, OverflowError)):
-        with pytest.raises(err):
-            cycle.quantise((0.0, bad, 0.0), q)
-        with pytest.raises(err):
-            fast[0]((0.0, bad, 0.0), q)
+    for bad in (math.nan, math.inf, -math.inf):  # passed on for check_currents to stop on
+        for got in (cycle.quantise((0.0015, bad, 0.0), q), fast[0]((0.0015, bad, 0.0), q)):
+            assert got[0] == 0.002
+            assert got[1] == bad or (math.isnan(bad) and math.isnan(got[1]))
 
 
 class _Answers:

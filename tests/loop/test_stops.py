@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import tomllib
 import uuid
@@ -212,6 +213,25 @@ def test_a_failing_strategy_hands_the_stop_to_the_drives(params, plan) -> None:
         simulate_plan(_Failing(), plan, params)
     stop = err.value.result.record["stop"]  # type: ignore[attr-defined]
     assert stop["kind"] == "drive quick stop" and stop["distance_m"] <= 0.060
+
+
+class _Diverging(Independent):
+    name = "diverging"
+
+    def update(self, k, meas):
+        i = super().update(k, meas)
+        if k >= 200 + round(T_FULL_SPEED_S / 1e-3):
+            return (i[0], math.nan, i[2])
+        return i
+
+
+def test_a_nan_current_is_a_safety_stop_not_an_error(params, plan) -> None:
+    rec = simulate_plan(_Diverging(), plan, params).record
+    assert not rec["completed"]
+    assert rec["reason"].startswith("Y2 current is not finite in cycle")
+    # a diverged controller cannot close the stop's loop: the drives' quick stop, on their ramps
+    assert rec["stop"]["kind"] == "drive quick stop" and rec["stop"]["distance_m"] <= 0.060
+    assert np.isfinite(rec["peak_yaw_rad"])
 
 
 def test_a_silent_host_is_stopped_by_the_drives_watchdog(params, plan) -> None:
