@@ -57,7 +57,13 @@ from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, DEFAULT_SKEW_BANDWID
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import FrictionParams, HDriveParams
 
-__all__ = ["ComputedTorque", "RigidForces", "friction_feedforward", "rigid_forces"]
+__all__ = [
+    "ComputedTorque",
+    "RigidForces",
+    "feedback_gains",
+    "friction_feedforward",
+    "rigid_forces",
+]
 
 
 @dataclass(frozen=True)
@@ -131,6 +137,30 @@ def rigid_forces(
                          for a in (y1, y2, fx, f1, f2)))  # fmt: skip
 
 
+def feedback_gains(params: HDriveParams, x_m: FloatArray, split: bool = True) -> list[list[float]]:
+    """Per cycle, the Y1 and Y2 gains of the mean feedback current, less one.
+
+    A mean feedback current ``u`` on both motors asks the gantry for the force
+    ``u (K_f,1 + K_f,2)``; the rigid machine accelerates without yawing only if Y1 and Y2 carry
+    the shares ``w1 = (1 - s) / 2`` and ``w2 = (1 + s) / 2`` of it (module docstring, with
+    ``a_x = 0``), where ``s = ((m_c2 - m_c1) + m_x x / d) / M`` and ``M`` is everything Y moves.
+    So motor ``i`` gets ``2 w_i K̄ / K_f,i`` times ``u``, ``K̄`` the mean force constant.
+    ``split`` False: the equal split (zero gains).
+    """
+    x = np.asarray(x_m, dtype=float)
+    if not split:
+        return [np.zeros_like(x).tolist(), np.zeros_like(x).tolist()]
+    m_all = params.y1_carriage_kg + params.y2_carriage_kg + params.beam_kg + params.x_carriage_kg
+    share = ((params.y2_carriage_kg - params.y1_carriage_kg)
+             + params.x_carriage_kg * x / params.joint_offset_m) / m_all  # fmt: skip
+    k1, k2 = params.motor_y1.k_f_n_per_a, params.motor_y2.k_f_n_per_a
+    k_mean = 0.5 * (k1 + k2)
+    return [
+        ((1.0 - share) * k_mean / k1 - 1.0).tolist(),
+        ((1.0 + share) * k_mean / k2 - 1.0).tolist(),
+    ]
+
+
 class ComputedTorque(Decoupled):
     """Rigid-body inverse dynamics feedforward, mean/skew/X feedback (see the module docstring).
 
@@ -142,6 +172,10 @@ class ComputedTorque(Decoupled):
         Bandwidth of the skew axis (decoupled's: the highest that stays robust).
     load_split : bool
         Split the gantry's force between Y1 and Y2 by the moment balance (False: equally).
+    feedback_split : bool
+        Split the mean axis's feedback by the same moment balance at the planned X (False:
+        equally): the feedback acts through the rigid machine's mass matrix, as in computed
+        torque control, so that correcting a mean tracking error does not yaw the beam.
     friction : bool
         Add the friction feedforward.
     friction_v_eps_mps : float
@@ -164,6 +198,7 @@ class ComputedTorque(Decoupled):
         *,
         skew_bandwidth_hz: float = DEFAULT_SKEW_BANDWIDTH_HZ,
         load_split: bool = True,
+        feedback_split: bool = True,
         friction: bool = True,
         friction_v_eps_mps: float = DEFAULT_FRICTION_V_EPS_MPS,
         filter_velocity_ref: bool = True,
@@ -175,6 +210,7 @@ class ComputedTorque(Decoupled):
             if not (math.isfinite(v) and v > 0):
                 raise ControlError(f"computed-torque: {what} must be > 0, got {v}")
         self.load_split = load_split
+        self.feedback_split = feedback_split
         self.friction = friction
         self.friction_v_eps_mps = friction_v_eps_mps
         self.filter_velocity_ref = filter_velocity_ref
@@ -185,6 +221,8 @@ class ComputedTorque(Decoupled):
         self.mean_ref: list[list[float]] = []
         self.skew_ref: list[list[float]] = []
         self.x_ref: list[list[float]] = []
+        # per cycle: the Y1 and Y2 gains of the mean feedback, less one (zero: equal split)
+        self.fb_gain: list[list[float]] = []
 
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
         """The shared tuning, the rigid inverse dynamics of ``plan``, the mean/skew/X rows."""
@@ -248,6 +286,7 @@ class ComputedTorque(Decoupled):
             (0.5 * (i2 - i1)).tolist(),
         ]
         self.x_ref = [np.asarray(r[2]).tolist(), np.asarray(vx).tolist(), ix.tolist()]
+        self.fb_gain = feedback_gains(params, led(pos[2]), self.feedback_split)
 
     def update(self, k: int, meas: Measurement) -> Currents:
         """Mean current to both Y motors, skew current with opposite signs, X."""
@@ -259,5 +298,7 @@ class ComputedTorque(Decoupled):
         uc = self.cm.update(m[0][i], m[1][i], m[2][i], 0.5 * (p0 + p1), 0.5 * (pv[0] + pv[1]))
         ud = self.cs.update(s[0][i], s[1][i], s[2][i], 0.5 * (p1 - p0), 0.5 * (pv[1] - pv[0]))
         ix = self.cx.update(x[0][i], x[1][i], x[2][i], p[2] + h, pv[2])
+        fb = uc - m[2][i]  # the mean axis's feedback, split by the load share
+        g = self.fb_gain
         lim = self.lim
-        return (_clamp(uc - ud, lim), _clamp(uc + ud, lim), ix)
+        return (_clamp(uc - ud + g[0][i] * fb, lim), _clamp(uc + ud + g[1][i] * fb, lim), ix)

@@ -9,7 +9,12 @@ import math
 import numpy as np
 import pytest
 
-from hdrive_hil.control.computed_torque import ComputedTorque, friction_feedforward, rigid_forces
+from hdrive_hil.control.computed_torque import (
+    ComputedTorque,
+    feedback_gains,
+    friction_feedforward,
+    rigid_forces,
+)
 from hdrive_hil.control.moves import standard_moves
 from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.trajectory import Plan
@@ -26,8 +31,7 @@ MAX_BOUND_M = 320e-6
 #: Peak-to-peak current at rest with the drives' M-method velocity (test_strategies.py).
 REST_RIPPLE_A = 0.05
 #: computed-torque's nominal peak yaw on y_x90 is at least this many times lower than
-#: independent's (measured 6.7 with the drives' M-method velocity, 23.6 against 158.9 urad;
-#: 5.8 with the true velocity, docs/control.md "Computed torque").
+#: independent's (docs/control.md "Computed torque").
 YAW_GAIN_OVER_INDEPENDENT = 4.0
 
 
@@ -82,6 +86,30 @@ def test_split_is_equal_at_the_centre(params: HDriveParams) -> None:
     f = rigid_forces(params, 0.0, np.linspace(-5.0, 5.0, 11), 0.0, 0.0, 0.0, friction=False)
     assert np.array_equal(f.y1_n, f.y2_n)
     assert f.y1_n[-1] == pytest.approx(0.5 * params.y_total_kg * 5.0, rel=1e-12)
+
+
+def test_mean_feedback_split_accelerates_without_yawing(params: HDriveParams) -> None:
+    """The split mean feedback is the force the rigid machine needs for a pure Y acceleration:
+    the two motors' forces from one mean current satisfy the moment balance at every X."""
+    p = dataclasses.replace(
+        params,
+        y1_carriage_kg=8.6,
+        y2_carriage_kg=7.4,
+        motor_y1=dataclasses.replace(params.motor_y1, k_phase_n_per_a=61.0 / 1.5),
+        motor_y2=dataclasses.replace(params.motor_y2, k_phase_n_per_a=58.5 / 1.5),
+    )
+    x = np.array([-0.27, -0.1, 0.0, 0.15, 0.27])
+    g1, g2 = (np.array(g) for g in feedback_gains(p, x))
+    u = 0.7  # A on each motor before the split
+    k1, k2 = p.motor_y1.k_f_n_per_a, p.motor_y2.k_f_n_per_a
+    f1, f2 = (1.0 + g1) * u * k1, (1.0 + g2) * u * k2
+    total = f1 + f2
+    assert np.allclose(total, u * (k1 + k2), rtol=1e-12)  # the mean axis's force is kept
+    a = total / (p.y1_carriage_kg + p.y2_carriage_kg + p.beam_kg + p.x_carriage_kg)
+    rigid = rigid_forces(p, x, a, 0.0, 0.0, 0.0, friction=False)
+    assert np.allclose(f1, rigid.y1_n, rtol=1e-12) and np.allclose(f2, rigid.y2_n, rtol=1e-12)
+    assert np.all(np.diff(g2) > 0)  # the carriage towards Y2 loads Y2
+    assert feedback_gains(p, x, split=False) == [[0.0] * 5, [0.0] * 5]
 
 
 def test_friction_feedforward_follows_the_velocity(params: HDriveParams) -> None:
