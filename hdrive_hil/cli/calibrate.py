@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +141,30 @@ def calibrate(
         _report(state, params_path, out_path, as_json)
 
 
+def make_hand_prompt(emulated: bool, progress: Callable[[str], None]) -> Callable[[str], None]:
+    """The ``--x-by-hand`` step's prompt: on a real bus the user confirms that a hand is on the
+    X carriage before recording starts (no answer, "no" or end of input: the step fails with
+    one line, nothing moves); on an emulated bus nobody is there to ask and the mock's hand
+    (``mock --hand-x``) pushes X."""
+    from hdrive_hil.identify.calib_motion import CalibrationError
+
+    def hand_prompt(instruction: str) -> None:
+        progress(instruction)
+        if emulated:
+            progress("X by hand: emulated bus, no prompt: the mock's hand (--hand-x) pushes X")
+            return
+        try:
+            ready = click.confirm("calibrate: your hand is on the X carriage: start recording?",
+                                  default=True, err=True)  # fmt: skip
+        except click.Abort:
+            ready = False
+        if not ready:
+            raise CalibrationError("kemf: X by hand: not started (not confirmed); the X "
+                                   "constant was not measured")  # fmt: skip
+
+    return hand_prompt
+
+
 def _run(
     interface: str,
     channel: str | None,
@@ -165,21 +190,7 @@ def _run(
         click.echo(f"calibrate: {line}", err=True)
 
     emulated = is_emulated_bus(interface, channel)[0]
-
-    def hand_prompt(instruction: str) -> None:
-        """Ask before the hand move; on an emulated bus nobody is there to ask."""
-        progress(instruction)
-        if emulated:
-            progress("X by hand: emulated bus, no prompt: the mock's hand (--hand-x) pushes X")
-            return
-        try:
-            ready = click.confirm("calibrate: your hand is on the X carriage: start recording?",
-                                  default=True, err=True)  # fmt: skip
-        except click.Abort:
-            ready = False
-        if not ready:
-            raise CalibrationError("kemf: X by hand: not started (not confirmed); the X "
-                                   "constant was not measured")  # fmt: skip
+    hand_prompt = make_hand_prompt(emulated, progress)
 
     try:
         with (
