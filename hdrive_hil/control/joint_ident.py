@@ -29,7 +29,13 @@ stiffnesses ``k_r`` set the soft yaw suspension mode (a few Hz, inside the loop)
 invisible in the band (with them in the fit the whitened Jacobian's condition number was 2e9,
 against 2.7 without), the X stiffnesses act along X.  The Y carriage and beam masses stay at
 the learning's values, so a stiffness absorbs their error (the scale the learning fixes with
-the nominal masses, which is the scale the feedforward needs).  A fit far from nominal (beyond
+the nominal masses, which is the scale the feedforward needs).  The calibration's ``joints``
+step, which has the absolute force scale from the back-EMF and the Y total from its force
+balance, fits them as well (``inertias=True``: :data:`INERTIAS`): above the joint modes a Y
+motor accelerates its carriage alone, the modes themselves are set by the stiffness against the
+carriage on one side and the beam's translation (the symmetric mode) or yaw (the antisymmetric
+one) on the other, so the 2x2 FRF tells a carriage's mass and the beam's yaw inertia from the
+stiffness, which a stiffness fitted alone would absorb.  A fit far from nominal (beyond
 :data:`BOUND_SD` prior standard deviations) or ill-conditioned is not a machine: it is
 rejected and the input joints kept.
 """
@@ -58,6 +64,7 @@ from hdrive_hil.protocol.scales import current_step_a
 
 __all__ = [
     "BOUND_SD",
+    "INERTIAS",
     "ExcitationConfig",
     "ExcitedStrategy",
     "JointFit",
@@ -65,6 +72,7 @@ __all__ = [
     "estimate_plant",
     "excitation_noise",
     "fit_joints",
+    "with_inertias",
 ]
 
 #: Prior standard deviation of each log stiffness factor (the machine is within tens of per
@@ -243,6 +251,10 @@ def estimate_plant(
 FITTED = (("joint_y1", "k_y_n_per_m"), ("joint_y2", "k_y_n_per_m"))
 #: Record keys of the fitted values (``learned`` entries).
 KEYS = ("joint_k_y_y1_n_per_m", "joint_k_y_y2_n_per_m")
+#: The inertias :func:`fit_joints` fits with ``inertias=True``, one log factor each, in this
+#: order: the two Y carriages' masses (the beam's mass takes their change, so the Y total the
+#: force balance measured is kept) and the beam's yaw inertia.
+INERTIAS = ("y1_carriage_kg", "y2_carriage_kg", "beam_kgm2")
 #: Start of the nuisance damping of each carriage (friction at rest), N s/m.
 _DAMPING_START_NS_PER_M = 100.0
 
@@ -267,6 +279,8 @@ class JointFit:
         Condition number of the Jacobian in prior-whitened coordinates.
     rejected : str or None
         Why the fit was rejected (None: accepted).
+    inertia_factors : tuple of float
+        Fitted / prior value of each :data:`INERTIAS` entry (empty: not fitted).
     """
 
     params: HDriveParams
@@ -276,6 +290,7 @@ class JointFit:
     residual: float
     condition: float
     rejected: str | None
+    inertia_factors: tuple[float, ...] = ()
 
 
 def _with_factors(params: HDriveParams, factors: Any) -> HDriveParams:
@@ -287,6 +302,18 @@ def _with_factors(params: HDriveParams, factors: Any) -> HDriveParams:
         joint_y1=dataclasses.replace(j1, k_y_n_per_m=j1.k_y_n_per_m * s1),
         joint_y2=dataclasses.replace(j2, k_y_n_per_m=j2.k_y_n_per_m * s2),
     )
+
+
+def with_inertias(params: HDriveParams, factors: Any) -> HDriveParams:
+    """``params`` with the :data:`INERTIAS` scaled by ``factors``; the beam's mass takes the
+    carriages' change, so the Y total stays ``params``'."""
+    s1, s2, sj = (float(v) for v in factors)
+    m1, m2 = params.y1_carriage_kg * s1, params.y2_carriage_kg * s2
+    beam = params.beam_kg + params.y1_carriage_kg + params.y2_carriage_kg - m1 - m2
+    return dataclasses.replace(
+        params, y1_carriage_kg=m1, y2_carriage_kg=m2, beam_kg=beam,
+        beam_kgm2=params.beam_kgm2 * sj,
+    )  # fmt: skip
 
 
 def model_plant(
@@ -333,15 +360,23 @@ def fit_joints(
     coherence: Any,
     dt_s: float,
     band_hz: tuple[float, float] = ExcitationConfig.band_hz,
+    *,
+    inertias: bool = False,
 ) -> JointFit:
     """Least-squares fit of the :data:`FITTED` stiffnesses to a measured 2x2 FRF.
 
-    Unknowns: the log factor of each stiffness against ``params`` and the log of each
-    carriage's nuisance damping.  Residual: the complex difference model - measurement of the
-    four entries, divided by the measured diagonal's magnitude at that frequency and weighted
-    by the square root of the coherence, in ``band_hz``.  Rejected (``params`` kept): a factor
-    beyond :data:`BOUND_SD` prior standard deviations, a Jacobian of the stiffnesses whose
-    condition number (prior-whitened) exceeds :data:`MAX_CONDITION`, or a solver failure.
+    Unknowns: the log factor of each stiffness against ``params``, with ``inertias`` the log
+    factor of each :data:`INERTIAS` entry too, and the log of each carriage's nuisance
+    damping.  Residual: the complex difference model - measurement of the four entries,
+    divided by the measured diagonal's magnitude at that frequency and weighted by the square
+    root of the coherence, in ``band_hz``.  Rejected (``params`` kept): a fitted factor beyond
+    :data:`BOUND_SD` prior standard deviations, a Jacobian of the fitted factors (the
+    dampings aside) whose condition number (prior-whitened) exceeds :data:`MAX_CONDITION`, or
+    a solver failure.
+
+    ``inertias`` is for a caller that knows the force scale and the Y total (the calibration):
+    without it a stiffness absorbs the error of the carriages' masses and of the beam's yaw
+    inertia that ``params`` holds, which is the scale the learning's feedforward works in.
     """
     from scipy.optimize import least_squares
 
@@ -353,37 +388,45 @@ def fit_joints(
     scale = np.sqrt(0.5 * (np.abs(meas[:, 0, 0]) ** 2 + np.abs(meas[:, 1, 1]) ** 2))
     weight = (w / scale)[:, None, None]
     nk = len(FITTED)
+    ni = len(INERTIAS) if inertias else 0
+    nf = nk + ni
+
+    def fitted_params(theta: FloatArray) -> HDriveParams:
+        p = _with_factors(params, np.exp(theta[:nk]))
+        return with_inertias(p, np.exp(theta[nk:nf])) if inertias else p
 
     def residual(theta: FloatArray) -> FloatArray:
-        p = _with_factors(params, np.exp(theta[:nk]))
-        m = model_plant(p, x_m, np.exp(theta[nk:]), f, dt_s)
+        m = model_plant(fitted_params(theta), x_m, np.exp(theta[nf:]), f, dt_s)
         r = ((m - meas) * weight).ravel()
         return np.concatenate([r.real, r.imag])
 
-    theta0 = np.concatenate([np.zeros(nk), np.full(2, math.log(_DAMPING_START_NS_PER_M))])
+    theta0 = np.concatenate([np.zeros(nf), np.full(2, math.log(_DAMPING_START_NS_PER_M))])
     nominal_values = _values(params)
     try:
-        sol = least_squares(residual, theta0, x_scale=np.full(nk + 2, PRIOR_SD), diff_step=1e-4)
+        sol = least_squares(residual, theta0, x_scale=np.full(nf + 2, PRIOR_SD), diff_step=1e-4)
     except (ValueError, np.linalg.LinAlgError) as err:
         return JointFit(params, nominal_values, (1.0,) * nk, (math.nan, math.nan), math.nan,
-                        math.inf, f"solver failed: {err}")  # fmt: skip
+                        math.inf, f"solver failed: {err}", (1.0,) * ni)  # fmt: skip
     factors = tuple(float(v) for v in np.exp(sol.x[:nk]))
-    damping = (float(math.exp(sol.x[nk])), float(math.exp(sol.x[nk + 1])))
-    sv = np.linalg.svd(sol.jac[:, :nk] * PRIOR_SD, compute_uv=False)
+    inertia_factors = tuple(float(v) for v in np.exp(sol.x[nk:nf]))
+    damping = (float(math.exp(sol.x[nf])), float(math.exp(sol.x[nf + 1])))
+    sv = np.linalg.svd(sol.jac[:, :nf] * PRIOR_SD, compute_uv=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     rms = float(np.sqrt(np.mean(sol.fun**2)))
-    far = [i for i, v in enumerate(sol.x[:nk]) if abs(v) > BOUND_SD * PRIOR_SD]
+    names = KEYS + INERTIAS[:ni]
+    far = [i for i, v in enumerate(sol.x[:nf]) if abs(v) > BOUND_SD * PRIOR_SD]
     reason = None
     if not sol.success:
         reason = f"solver: {sol.message}"
     elif far:
-        reason = "not a machine: " + ", ".join(f"{KEYS[i]} x{factors[i]:.2f}" for i in far)
+        reason = "not a machine: " + ", ".join(f"{names[i]} x{math.exp(sol.x[i]):.2f}" for i in far)
     elif cond > MAX_CONDITION:
         reason = f"ill-conditioned (condition {cond:.3g})"
     if reason is not None:
-        return JointFit(params, nominal_values, factors, damping, rms, cond, reason)
-    fitted = _with_factors(params, factors)
-    return JointFit(fitted, _values(fitted), factors, damping, rms, cond, None)
+        return JointFit(params, nominal_values, factors, damping, rms, cond, reason,
+                        inertia_factors)  # fmt: skip
+    fitted = fitted_params(sol.x)
+    return JointFit(fitted, _values(fitted), factors, damping, rms, cond, None, inertia_factors)
 
 
 def _values(params: HDriveParams) -> dict[str, float]:

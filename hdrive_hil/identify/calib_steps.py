@@ -19,7 +19,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from hdrive_hil.control.joint_ident import ExcitationConfig
+from hdrive_hil.control.joint_ident import FITTED as JOINT_FITTED
+from hdrive_hil.control.joint_ident import INERTIAS, ExcitationConfig, with_inertias
 from hdrive_hil.identify import calib_fits as fits
 from hdrive_hil.identify.calib_motion import (
     CalibrationError,
@@ -644,11 +645,11 @@ class Masses(Step):
                 "masses", ctx.date, f"each Y side's force balance over the gantry round trips, "
                 f"X at the centre: Y1 - Y2 = {diff_kg:+.3f} kg (95 % CI [{d_lo:+.3f}, "
                 f"{d_hi:+.3f}]); their sum kept at the --params file's {2 * mean_c:g} kg (Y "
-                "motion moves the carriages and the beam together)"))  # fmt: skip
+                "motion moves the carriages and the beam together; the joints step measures "
+                "each from the joint modes)"))  # fmt: skip
         res.not_measured["inertias.beam_kgm2"] = (
-            "not measured by calibrate: Y motion moves the carriages and the beam together; "
-            "the beam's yaw inertia would take a yaw-inertia test with the X carriage at "
-            "several positions"
+            "not measured by the masses step: Y motion moves the carriages and the beam "
+            "together; the joints step measures it from the joint modes"
         )
         res.not_measured["inertias.x_carriage_kgm2"] = (
             "not measured by calibrate: the X carriage's own rotation is that of the beam; it "
@@ -816,10 +817,24 @@ JOINT_X_M = (-0.2, 0.0, 0.2)
 
 class Joints(Step):
     """The Y joints' stiffnesses from excitation dwells at several X positions
-    (:class:`~hdrive_hil.loop.joint_excitation.JointExcitation`, the learning's dwell)."""
+    (:class:`~hdrive_hil.loop.joint_excitation.JointExcitation`, the learning's dwell).
+
+    Each dwell's 2x2 FRF is fitted with the stiffnesses, the Y carriages' masses and the beam's
+    yaw inertia as unknowns (:func:`~hdrive_hil.control.joint_ident.fit_joints` with
+    ``inertias``): a joint mode's frequency is its stiffness over the masses on both sides of
+    it, and Y motion (the ``masses`` step) cannot split the Y total into the carriages and the
+    beam, so a stiffness fitted alone takes the error of the carriages and of the beam's yaw
+    inertia.  Above the modes each motor accelerates its carriage alone: the FRF's mass line
+    there gives the carriage, and the two modes (beam translating, beam yawing) the beam's
+    share and its yaw inertia.  The beam's mass takes the carriages' change, so the Y total
+    stays the force balance's.
+    """
 
     name = "joints"
-    what = "Y joint stiffness per joint from the joint modes at several X positions"
+    what = (
+        "Y joint stiffness per joint, the Y carriages' masses and the beam's yaw inertia from "
+        "the joint modes at several X positions"
+    )
     stop = (
         "at rest under the standard loops with 0.2 A of noise on Y1/Y2; the supervisor stops "
         "an oscillation; a fault: {quick_stop}, zero current and DISABLE"
@@ -852,11 +867,13 @@ class Joints(Step):
             if not run.completed:
                 raise CalibrationError(f"joints: the dwell at X {x:+.2f} m stopped: "
                                        f"{run.record['reason']}")  # fmt: skip
-            fit = exc.fit(ctx.params, ctx.dt_s)
-            per_x.append({"x_m": x, "factors": list(fit.factors), "residual": fit.residual,
-                          "condition": fit.condition, "rejected": fit.rejected})  # fmt: skip
+            fit = exc.fit(ctx.params, ctx.dt_s, inertias=True)
+            per_x.append({"x_m": x, "factors": list(fit.factors),
+                          "inertia_factors": list(fit.inertia_factors),
+                          "residual": fit.residual, "condition": fit.condition,
+                          "rejected": fit.rejected})  # fmt: skip
             if fit.rejected is None:
-                factors.append(fit.factors)
+                factors.append((*fit.factors, *fit.inertia_factors))
         res.data = {"dwells": per_x}
         if not factors:
             for j in ("y1", "y2"):
@@ -869,16 +886,34 @@ class Joints(Step):
             return res
         logs = np.log(np.asarray(factors))
         mean = np.exp(logs.mean(axis=0))
+        lows, highs = np.exp(logs.min(axis=0)), np.exp(logs.max(axis=0))
+        how = (f"2x2 FRF fit of {len(factors)} excitation dwells at X "
+               + ", ".join(f"{d['x_m']:+.2f}" for d in per_x) + " m, the stiffnesses, the Y "
+               "carriages' masses and the beam's yaw inertia together (geometric mean; "
+               "residuals " + ", ".join(f"{d['residual']:.3g}" for d in per_x) + ")")  # fmt: skip
+        base = ctx.params
         for k, j in enumerate(("y1", "y2")):
-            base = getattr(ctx.params, f"joint_{j}").k_y_n_per_m
-            value = float(base * mean[k])
-            lo, hi = (float(base * np.exp(v)) for v in (logs[:, k].min(), logs[:, k].max()))
+            k0 = getattr(base, f"joint_{j}").k_y_n_per_m
+            value, lo, hi = (float(k0 * v) for v in (mean[k], lows[k], highs[k]))
             res.put(f"joints.{j}.k_y_n_per_m", value, _src(
-                "joints", ctx.date, f"2x2 FRF fit of {len(factors)} excitation dwells at X "
-                + ", ".join(f"{d['x_m']:+.2f}" for d in per_x) + f" m (geometric mean; range "
-                f"[{lo:.4g}, {hi:.4g}] N/m; residuals "
-                + ", ".join(f"{d['residual']:.3g}" for d in per_x) + ")"))  # fmt: skip
+                "joints", ctx.date, f"{how}; dwells [{lo:.4g}, {hi:.4g}] N/m"))  # fmt: skip
             res.summary.append(f"joint {j}: k_y {value:.4g} N/m (dwells {lo:.4g} .. {hi:.4g})")
+        nk = len(JOINT_FITTED)
+        fitted = with_inertias(base, mean[nk:])
+        for i, name in enumerate(INERTIAS):
+            key = f"inertias.{name}" if name.endswith("kgm2") else f"masses.{name}"
+            b0 = getattr(base, name)
+            lo, hi = b0 * lows[nk + i], b0 * highs[nk + i]
+            res.put(key, getattr(fitted, name), _src(
+                "joints", ctx.date, f"{how}; dwells [{lo:.4g}, {hi:.4g}]"))  # fmt: skip
+        res.put("masses.beam_kg", fitted.beam_kg, _src(
+            "joints", ctx.date, f"the Y total {base.y_total_kg:.3f} kg less the X carriage and "
+            f"the Y carriages of the {how}"))  # fmt: skip
+        res.summary.append(
+            f"Y carriages {fitted.y1_carriage_kg:.3f}/{fitted.y2_carriage_kg:.3f} kg, beam "
+            f"{fitted.beam_kg:.3f} kg, beam yaw inertia {fitted.beam_kgm2:.4g} kg m^2 (from "
+            "the joint modes)"
+        )
         damping = (
             "not measured by calibrate: the dwell's FRF shows the joint mode damped mostly by "
             "the carriages' friction at rest, which the fit takes as a nuisance damping; the "

@@ -86,8 +86,10 @@ class JointExcitation:
             self.x_m.append(float(np.mean(rows.pos_m[:n, X])))
         return result
 
-    def fit(self, params: HDriveParams, dt_s: float) -> JointFit:
-        """The joint stiffnesses from every dwell so far, fitted around ``params``."""
+    def fit(self, params: HDriveParams, dt_s: float, *, inertias: bool = False) -> JointFit:
+        """The joint stiffnesses from every dwell so far, fitted around ``params`` (with
+        ``inertias`` the carriages' masses and the beam's yaw inertia too:
+        :func:`~hdrive_hil.control.joint_ident.fit_joints`)."""
         f, plant, coh = estimate_plant(self.records, dt_s, self.config.nperseg)
         x_m = float(np.mean(self.x_m))
-        return fit_joints(params, x_m, f, plant, coh, dt_s, self.config.band_hz)
+        return fit_joints(params, x_m, f, plant, coh, dt_s, self.config.band_hz, inertias=inertias)

@@ -6,8 +6,9 @@ The identified values are compared with the plant's true ones (the plant file pe
 mock perturbs it); the calibration itself reads encoders, currents and Bemf frames only.  The
 tolerances are the figures measured (docs/cli.md, "calibrate") with a margin, each inside the
 issue's target: motor constants 0.3 %, Y total 2 %, X carriage 3 %, joint stiffness 5 % (the
-measured worst is 6 %: a stiffness absorbs the Y carriages' mass error, which Y motion cannot
-see; asserted at 8 %), CoM offset 10 %, Coulomb friction 25 %.
+joints step fits the Y carriages' masses and the beam's yaw inertia with the stiffnesses;
+measured within 1.2 %, asserted at 2.5 %, and the carriages within 1.3 %, asserted at 3 %),
+CoM offset 10 %, Coulomb friction 25 %.
 """
 
 from __future__ import annotations
@@ -156,6 +157,26 @@ def test_kemf_measures_each_motor_constant_within_target(tmp_path: Path) -> None
     assert "motor.y1.k_phase_n_per_a" in result.output  # the diff against --params
 
 
+def test_joints_measure_the_stiffnesses_and_the_carriages(tmp_path: Path) -> None:
+    """``kemf`` (the force scale) then ``joints`` on the nominal plant at 10 %: the joint
+    stiffnesses, the Y carriages' masses and the beam's yaw inertia from the joint modes.  With
+    the carriages and the yaw inertia held at the file's (+9.2/+5.4 % and +8.8 % off here) the
+    stiffnesses came out +6.1/+2.8 %."""
+    out = tmp_path / "cal.toml"
+    result = _invoke(["--only", "kemf", "--only", "joints", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    true, cal = _true(None), load_params(out)
+    for j in ("y1", "y2"):
+        k_cal, k_true = (getattr(p, f"joint_{j}").k_y_n_per_m for p in (cal, true))
+        assert _rel(k_cal, k_true) < 0.02, (j, k_cal, k_true)
+        m_cal, m_true = (getattr(p, f"{j}_carriage_kg") for p in (cal, true))
+        assert _rel(m_cal, m_true) < 0.02, (j, m_cal, m_true)
+    assert _rel(cal.beam_kgm2, true.beam_kgm2) < 0.03
+    # the beam takes the carriages' change: the Y total stays the file's (no masses step)
+    assert cal.y_total_kg == pytest.approx(load_params().y_total_kg, rel=1e-9)
+    assert "calibrated by hdrive-hil calibrate (joints)" in out.read_text()
+
+
 def test_x_by_hand_measures_the_x_constant_within_target(tmp_path: Path) -> None:
     """The mock's hand (--hand-x) pushes X in back-EMF mode while the gantry holds; on the
     emulated bus nothing prompts."""
@@ -237,9 +258,13 @@ def test_calibrate_a_structurally_different_plant_resumed_after_a_stop(tmp_path:
         # each Y motor's load at X = 0 (its carriage, half the beam and the X carriage): the
         # carriages' difference is measured, their sum is the nominal file's
         **{f"side {j}": _rel(_side_kg(cal, j), _side_kg(true, j)) for j in ("y1", "y2")},
+        # the joints step's: the carriages and the beam's yaw inertia from the joint modes
+        **{f"carriage {j}": _rel(getattr(cal, f"{j}_carriage_kg"),
+                                 getattr(true, f"{j}_carriage_kg")) for j in ("y1", "y2")},
+        "yaw inertia": _rel(cal.beam_kgm2, true.beam_kgm2),
     }  # fmt: skip
-    limits = {"K": 0.002, "Y total": 0.01, "X carriage": 0.01, "k_y": 0.08, "CoM": 0.2,
-              "Fc": 0.15, "side": 0.01}  # fmt: skip
+    limits = {"K": 0.002, "Y total": 0.01, "X carriage": 0.01, "k_y": 0.025, "CoM": 0.2,
+              "Fc": 0.15, "side": 0.01, "carriage": 0.03, "yaw inertia": 0.08}  # fmt: skip
     for name, err in errors.items():
         assert err < limits[name.split()[0] if name.split()[0] in limits else name], (name, err)
     for a in ("y1", "y2", "x"):

@@ -24,6 +24,7 @@ from hdrive_hil.control.joint_ident import (
     excitation_noise,
     fit_joints,
     model_plant,
+    with_inertias,
 )
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR, load_move
 from hdrive_hil.control.registry import make_strategy
@@ -132,6 +133,25 @@ def test_fit_on_a_model_frf() -> None:
     assert fit.rejected is None and fit.residual < 1e-4
     assert fit.factors == pytest.approx((1.15, 0.9), rel=1e-3)
     assert fit.damping_ns_per_m == pytest.approx((300.0, 300.0), rel=1e-2)
+
+
+def test_fit_with_inertias_tells_the_carriages_and_the_beam_from_the_stiffness() -> None:
+    """A model FRF of a machine whose Y carriages are 8 % and 5 % lighter than the file, whose
+    beam yaws with 9 % less inertia (the Y total kept) and whose joints are 5 % stiffer / 3 %
+    softer: fitted with ``inertias`` every factor comes back, the Y total unchanged; the
+    stiffnesses fitted alone take the masses' error (more than 2 % off)."""
+    machine = with_inertias(_scaled(1.05, 0.97), (0.92, 0.95, 0.91))
+    assert machine.y_total_kg == pytest.approx(NOMINAL.y_total_kg, rel=1e-12)
+    f, plant, coh = _synthetic(machine, 0.2)
+    fit = fit_joints(NOMINAL, 0.2, f, plant, coh, DT_S, inertias=True)
+    assert fit.rejected is None and fit.residual < 1e-4, fit
+    assert fit.factors == pytest.approx((1.05, 0.97), rel=1e-3)
+    assert fit.inertia_factors == pytest.approx((0.92, 0.95, 0.91), rel=1e-3)
+    assert fit.params.y_total_kg == pytest.approx(NOMINAL.y_total_kg, rel=1e-12)
+    assert fit.params.beam_kgm2 == pytest.approx(machine.beam_kgm2, rel=1e-3)
+    alone = fit_joints(NOMINAL, 0.2, f, plant, coh, DT_S)
+    assert alone.inertia_factors == ()
+    assert max(abs(a / b - 1.0) for a, b in zip(alone.factors, (1.05, 0.97), strict=True)) > 0.02
 
 
 def test_a_fit_that_is_not_a_machine_is_rejected() -> None:
