@@ -284,50 +284,78 @@ def _yaw_rows(params: HDriveParams, x_m: FloatArray, qdd: list[FloatArray], e: f
     return row(2), row(3)
 
 
-def com_offset_fit(params: HDriveParams, kin: Kinematics) -> tuple[float, LinearFit]:
+def com_offset_fit(
+    params: HDriveParams,
+    runs: Any,
+    windows: Any = None,
+) -> tuple[float, LinearFit]:
     """The X carriage's centre-of-mass offset across the beam from the yaw moment that X
-    accelerations need, measured on the Y motors' currents while the gantry holds.
+    accelerations need, measured on the Y motors' currents.
 
     Per sample the joint forces the Y carriages pass to the beam are what their motors push
-    less the carriages' own inertia and cogging (the parameters identified so far); their
-    friction, at micrometres of dither while the gantry holds, is no steady law (presliding)
-    and is fitted along as a damper per carriage;
-    the beam's yaw row of the model's mass matrix says which moment ``d (f2 - f1)`` the
-    measured motion needs, and its part proportional to the offset ``e`` (the X carriage's
-    ``m_x a_x e`` and its companions) is fitted after the low-pass, Gauss-Newton on ``e``
-    (the mass matrix holds ``e`` squared too).
+    less the carriages' own inertia and their friction by the model's steady law (the
+    ``friction`` step's: the carriages slide, so the steady law holds); the beam's yaw row of
+    the model's mass matrix says which moment ``d (f2 - f1)`` the measured motion needs, and
+    its part proportional to the offset ``e`` (the X carriage's ``m_x a_x e`` and its
+    companions) is fitted after the low-pass, Gauss-Newton on ``e`` (the mass matrix holds
+    ``e`` squared too).  Along with it: a constant moment per run (what the steady law leaves
+    of the two sides' friction difference) and each Y motor's cogging as a sine and cosine of
+    its position (the gantry moves over many pitches; the ``cogging`` step comes later).
+
+    The carriages must slide: at rest their friction is no steady law (presliding), takes
+    part of the moment and no current shows it.
+
+    Parameters
+    ----------
+    params : HDriveParams
+        The working model (masses, motor constants, friction identified so far).
+    runs : Kinematics or sequence of Kinematics
+        The runs.
+    windows : sequence of bool arrays, optional
+        Per run, the samples to fit (its rows of :class:`Kinematics`; default every sample):
+        where the gantry slides at constant speed.
 
     Returns
     -------
     (float, LinearFit)
-        ``e`` (m) and the last linearised fit (theta: ``de``, a constant moment, the
-        carriages' friction as a damper each).
+        ``e`` (m) and the last linearised fit (theta: ``de``, one constant moment per run, the
+        cogging's sine and cosine of Y1 and Y2).
     """
+    kins = [runs] if isinstance(runs, Kinematics) else list(runs)
+    masks = [None] * len(kins) if windows is None else list(windows)
     d = params.joint_offset_m
-    pos, vel, acc, cur = kin.pos_m, kin.vel_mps, kin.acc_mps2, kin.current_a
-    x = pos[:, 2]
-    phi = (pos[:, 1] - pos[:, 0]) / (2.0 * d)
-    qdd = [acc[:, 0], acc[:, 1], 0.5 * (acc[:, 0] + acc[:, 1]),
-           (acc[:, 1] - acc[:, 0]) / (2.0 * d), np.zeros_like(x), acc[:, 2]]  # fmt: skip
-    f_meas = []
-    for a, axis, m_c in ((0, "y1", params.y1_carriage_kg), (1, "y2", params.y2_carriage_kg)):
-        motor = params.motor(axis)
-        f = thrust_n(cur[:, a], pos[:, a], motor) + cogging_n(pos[:, a], motor)
-        f_meas.append(f - m_c * acc[:, a])
     k_r = params.joint_y1.k_r_nm_per_rad + params.joint_y2.k_r_nm_per_rad
-    moment = d * (f_meas[1] - f_meas[0]) - k_r * phi
+    prepared = []
+    for kin, mask in zip(kins, masks, strict=True):
+        pos, vel, acc, cur = kin.pos_m, kin.vel_mps, kin.acc_mps2, kin.current_a
+        phi = (pos[:, 1] - pos[:, 0]) / (2.0 * d)
+        qdd = [acc[:, 0], acc[:, 1], 0.5 * (acc[:, 0] + acc[:, 1]),
+               (acc[:, 1] - acc[:, 0]) / (2.0 * d), np.zeros_like(phi), acc[:, 2]]  # fmt: skip
+        f_meas = []
+        for a, axis, m_c in ((0, "y1", params.y1_carriage_kg), (1, "y2", params.y2_carriage_kg)):
+            f = thrust_n(cur[:, a], pos[:, a], params.motor(axis))
+            f_meas.append(f - m_c * acc[:, a] - friction_n(vel[:, a], params.friction(axis)))
+        moment = d * (f_meas[1] - f_meas[0]) - k_r * phi
+        cols = []
+        for a, axis in ((0, "y1"), (1, "y2")):
+            ang = 2.0 * math.pi * pos[:, a] / params.motor(axis).pole_pitch_m
+            cols += [np.sin(ang), np.cos(ang)]
+        keep = np.ones(len(phi), bool) if mask is None else np.asarray(mask, bool)
+        prepared.append((pos[:, 2], qdd, moment, np.column_stack(cols), keep[EDGE:-EDGE]))
+    n_runs = len(prepared)
     e = params.x_carriage_com_offset_m
     fit = None
-    for _ in range(3):
-        _, r0 = _yaw_rows(params, x, qdd, e)
-        _, r1 = _yaw_rows(params, x, qdd, e + 1e-3)
-        de_col = (r1 - r0) / 1e-3
-        # the Y carriages' friction while they hold: micrometres of dither, where a steady
-        # law does not hold (presliding); taken as a damper per carriage (a spring too
-        # overfits: +12 % against -14 % on the LuGre plant)
-        reg = np.column_stack([de_col, np.ones_like(x), vel[:, 0], vel[:, 1]])
-        target = moment - r0
-        fit = linear_fit(lowpassed(reg, kin.dt_s), lowpassed(target, kin.dt_s))
+    for _ in range(4):
+        regs, targets = [], []
+        for i, (x, qdd, moment, nuisance, keep) in enumerate(prepared):
+            _, r0 = _yaw_rows(params, x, qdd, e)
+            _, r1 = _yaw_rows(params, x, qdd, e + 1e-3)
+            const = np.zeros((len(x), n_runs))
+            const[:, i] = 1.0
+            reg = np.column_stack([(r1 - r0) / 1e-3, const, nuisance])
+            regs.append(lowpassed(reg, kins[i].dt_s)[keep])
+            targets.append(lowpassed(moment - r0, kins[i].dt_s)[keep])
+        fit = linear_fit(np.vstack(regs), np.concatenate(targets))
         e += float(fit.theta[0])
         if abs(fit.theta[0]) < 1e-6:
             break

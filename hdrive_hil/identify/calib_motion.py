@@ -48,6 +48,7 @@ __all__ = [
     "Travel",
     "read_positions",
     "run_plan",
+    "with_x_motion",
 ]
 
 #: Distance every calibration motion keeps from each end of the parameter file's travel, m.
@@ -159,6 +160,33 @@ def machine_plan(
     enc = [(travel.to_encoder(end), v) for end, v in targets]
     start = (float(start_enc_m[0]), float(start_enc_m[1]), float(start_enc_m[2]))
     return axis_plan(start, enc, accel_mps2, jerk_mps3, dt_s, name, dwell_s)
+
+
+def with_x_motion(plan: Plan, x_plan: Plan, start: int, name: str) -> Plan:
+    """``plan`` with ``x_plan``'s X row from sample ``start`` on (X at ``x_plan``'s last
+    position after it): an X motion while the gantry follows ``plan``.  Both must start
+    with X at the same position, and ``x_plan`` must end within ``plan``.
+
+    Raises
+    ------
+    CalibrationError
+        ``x_plan`` does not fit, or the two disagree on X's start.
+    """
+    if start < 0 or start + x_plan.n > plan.n:
+        raise CalibrationError(f"{name}: the X motion ({x_plan.n} cycles from {start}) does not "
+                               f"fit in the gantry's plan ({plan.n} cycles)")  # fmt: skip
+    if abs(float(plan.pos_m[2, 0]) - float(x_plan.pos_m[2, 0])) > 1e-9:
+        raise CalibrationError(f"{name}: the X motion starts where X is not")
+    rows = []
+    for a, b in ((plan.pos_m, x_plan.pos_m), (plan.vel_mps, x_plan.vel_mps),
+                 (plan.acc_mps2, x_plan.acc_mps2), (plan.jerk_mps3, x_plan.jerk_mps3)):  # fmt: skip
+        out = a.copy()
+        out[2, start : start + x_plan.n] = b[2]
+        out[2, start + x_plan.n :] = b[2, -1] if a is plan.pos_m else 0.0
+        out.setflags(write=False)
+        rows.append(out)
+    end = max(plan.motion_end_s, start * plan.dt_s + x_plan.motion_end_s)
+    return Plan(plan.dt_s, rows[0], rows[1], rows[2], rows[3], end, name=name)
 
 
 def run_plan(

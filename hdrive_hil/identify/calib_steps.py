@@ -23,6 +23,8 @@ from hdrive_hil.control.joint_ident import FITTED as JOINT_FITTED
 from hdrive_hil.control.joint_ident import INERTIAS, ExcitationConfig, with_inertias
 from hdrive_hil.identify import calib_fits as fits
 from hdrive_hil.identify.calib_motion import (
+    ACCEL_MPS2,
+    JERK_MPS3,
     CalibrationError,
     Coast,
     OneSided,
@@ -31,6 +33,7 @@ from hdrive_hil.identify.calib_motion import (
     machine_plan,
     read_positions,
     run_plan,
+    with_x_motion,
 )
 from hdrive_hil.identify.kemf import KemfError, analyze
 from hdrive_hil.link.hostlink import HostLink
@@ -948,48 +951,95 @@ def _strategy(name: str) -> Any:
 
 # -- com --------------------------------------------------------------------------------------
 COM_X_MPS, COM_X_ACCEL, COM_JERK_MPS3 = 0.8, 10.0, 50.0
+#: X round trips per gantry pass, and the gantry's speed meanwhile: far above the friction's
+#: Stribeck velocity, so the Y carriages slide (a steady law) instead of sticking
+#: (presliding, which takes part of the moment and no current shows).
+COM_TRIPS, COM_Y_MPS = 2, 0.05
+#: Rest between the X legs, and the gantry's sliding before the first and after the last, s.
+COM_DWELL_S, COM_SETTLE_S = 0.2, 0.3
 
 
 class Com(Step):
     """The X carriage's CoM offset across the beam from the yaw moment that X accelerations
-    need, on the Y motors' currents while the gantry holds (:func:`calib_fits.com_offset_fit`)."""
+    need, on the Y motors' currents while the gantry slides at constant speed
+    (:func:`calib_fits.com_offset_fit`).
+
+    A held gantry's carriages stick on their guides, and friction at rest is no steady law:
+    its presliding spring takes part of the yaw moment and no current shows it, so the offset
+    comes out small (LuGre friction).  Sliding at a constant speed well above the Stribeck
+    velocity, each carriage's friction is the steady law the ``friction`` step measured, at
+    an almost constant speed (the moment's dither changes it by micrometres per second);
+    the gantry goes up and back down, so each side's friction acts both ways.
+    """
 
     name = "com"
     what = (
         "X carriage centre-of-mass offset across the beam, from the yaw that X acceleration needs"
     )
     stop = (
-        f"the loop's planned stop (X from at most {COM_X_MPS:g} m/s); a fault: {{quick_stop}}, "
-        "zero current and DISABLE"
+        f"the loop's planned stop (X from at most {COM_X_MPS:g} m/s, the gantry from "
+        f"{COM_Y_MPS:g} m/s); a fault: {{quick_stop}}, zero current and DISABLE"
     )
     fastest_mps = COM_X_MPS
 
     def _x(self, travel: Travel) -> tuple[float, float]:
         return -0.15, 0.15
 
-    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
-        """Four X round trips."""
+    def _x_plan(self, travel: Travel, start: tuple[float, float, float], dt_s: float) -> Any:
+        """The X round trips from the encoders' ``start`` (X at the low end)."""
         a, b = self._x(travel)
+        y = travel.to_machine(start)[0]
+        return machine_plan(travel, start, [((y, y, b), COM_X_MPS), ((y, y, a), COM_X_MPS)]
+                            * COM_TRIPS, dt_s, "X round trips", COM_X_ACCEL, COM_DWELL_S,
+                            COM_JERK_MPS3)  # fmt: skip
+
+    def _y(self, travel: Travel, dt_s: float) -> tuple[float, float]:
+        """The gantry's pass: from the travel's low end, long enough for the X round trips
+        with :data:`COM_SETTLE_S` of sliding before and after."""
+        lo = travel.y_inset(0.02)[0]
+        x_s = self._x_plan(travel, travel.to_encoder((lo, lo, self._x(travel)[0])), dt_s).n * dt_s
+        ramp_m = COM_Y_MPS**2 / ACCEL_MPS2 + COM_Y_MPS * ACCEL_MPS2 / JERK_MPS3
+        return lo, lo + COM_Y_MPS * (x_s + 2.0 * COM_SETTLE_S) + ramp_m
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """The gantry up and down, X round trips on each pass."""
+        a, b = self._x(travel)
+        lo, hi = self._y(travel, 1e-3)
         return [
-            f"X {a:+.2f} <-> {b:+.2f} m four times at {COM_X_MPS:g} m/s, {COM_X_ACCEL:g} m/s^2, "
-            f"gantry held at y {_mid_y(travel):+.3f} m"
+            f"gantry y {lo:+.3f} -> {hi:+.3f} m and back at {COM_Y_MPS * 1e3:g} mm/s; on each "
+            f"pass X {a:+.2f} <-> {b:+.2f} m {COM_TRIPS} times at {COM_X_MPS:g} m/s, "
+            f"{COM_X_ACCEL:g} m/s^2"
         ]
 
     def run(self, ctx: Context) -> StepResult:
-        """The round trips and the fit."""
+        """The two passes and the fit."""
         res = StepResult()
-        a, b = self._x(ctx.travel)
-        y = _mid_y(ctx.travel)
-        ctx.goto((y, y, a))
-        run = ctx.run("X round trips", [((y, y, b), COM_X_MPS), ((y, y, a), COM_X_MPS)] * 4,
-                      accel_mps2=COM_X_ACCEL, jerk_mps3=COM_JERK_MPS3)  # fmt: skip
         p = ctx.params
-        kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
-        e, fit = fits.com_offset_fit(p, kin)
+        a, _b = self._x(ctx.travel)
+        lo, hi = self._y(ctx.travel, ctx.dt_s)
+        ctx.goto((lo, lo, a))
+        kins, windows = [], []
+        for y0, y1 in ((lo, hi), (hi, lo)):
+            name = f"gantry {y0:+.3f} -> {y1:+.3f} m, X round trips"
+            ctx.progress(f"  {name}")
+            here = read_positions(ctx.link, ctx.loop)
+            gantry = machine_plan(ctx.travel, here, [((y1, y1, a), COM_Y_MPS)], ctx.dt_s, name)
+            sliding = np.abs(np.abs(gantry.vel_mps[0]) - COM_Y_MPS) < 1e-6
+            first = int(np.argmax(sliding))
+            plan = with_x_motion(gantry, self._x_plan(ctx.travel, here, ctx.dt_s),
+                                 first + round(COM_SETTLE_S / ctx.dt_s), name)  # fmt: skip
+            run = run_plan(ctx.link, "independent", plan, p, ctx.loop)
+            kins.append(fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz))
+            # the fit's samples: the gantry's reference at its constant speed (the rows
+            # 1 .. n-2 of the kinematics)
+            vref = np.gradient(run.rows.ref_m[: run.rows.n, 0], ctx.dt_s)
+            windows.append((np.abs(np.abs(vref) - COM_Y_MPS) < 1e-3 * COM_Y_MPS)[1:-1])
+        e, fit = fits.com_offset_fit(p, kins, windows)
         sd = float(fit.std[0])
         res.put("geometry.x_carriage_com_offset_m", e, _src(
-            "com", ctx.date, f"yaw moment of 4 X round trips at {COM_X_ACCEL:g} m/s^2 on the Y "
-            f"currents, 95 % CI [{e - 1.96 * sd:.5f}, {e + 1.96 * sd:.5f}] m, residual "
+            "com", ctx.date, f"yaw moment of {2 * COM_TRIPS} X round trips at {COM_X_ACCEL:g} "
+            f"m/s^2 on the Y currents, the gantry sliding at {COM_Y_MPS * 1e3:g} mm/s both "
+            f"ways, 95 % CI [{e - 1.96 * sd:.5f}, {e + 1.96 * sd:.5f}] m, residual "
             f"{fit.residual_rms:.3g} N m RMS"))  # fmt: skip
         res.not_measured["geometry.x_thrust_offset_m"] = (
             "not measured by calibrate: the thrust line's offset drops out of the planar model "

@@ -8,7 +8,8 @@ tolerances are the figures measured (docs/cli.md, "calibrate") with a margin, ea
 issue's target: motor constants 0.3 %, Y total 2 %, X carriage 3 %, joint stiffness 5 % (the
 joints step fits the Y carriages' masses and the beam's yaw inertia with the stiffnesses;
 measured within 1.2 %, asserted at 2.5 %, and the carriages within 1.3 %, asserted at 3 %),
-CoM offset 10 %, Coulomb friction 25 %.
+CoM offset 10 % (measured with the gantry sliding within 0.3 %, asserted at 3 %), Coulomb
+friction 25 %.
 """
 
 from __future__ import annotations
@@ -177,6 +178,20 @@ def test_joints_measure_the_stiffnesses_and_the_carriages(tmp_path: Path) -> Non
     assert "calibrated by hdrive-hil calibrate (joints)" in out.read_text()
 
 
+def test_com_offset_on_a_plant_with_lugre_friction(tmp_path: Path) -> None:
+    """``kemf``, ``masses`` and ``com`` (the demo's commissioning) on the structural plant at
+    10 %, LuGre friction on every axis: the CoM offset within 3 %.  With the gantry held the
+    carriages stuck and their presliding took part of the yaw moment (-12.5 %); sliding, their
+    friction is a steady law."""
+    out = tmp_path / "cal.toml"
+    result = _invoke(["--only", "kemf", "--only", "masses", "--only", "com", "--out", str(out)],
+                     STRUCTURAL)  # fmt: skip
+    assert result.exit_code == 0, result.output
+    true, cal = _true(STRUCTURAL), load_params(out)
+    assert _rel(cal.x_carriage_com_offset_m, true.x_carriage_com_offset_m) < 0.03
+    assert "the gantry sliding at" in out.read_text()
+
+
 def test_x_by_hand_measures_the_x_constant_within_target(tmp_path: Path) -> None:
     """The mock's hand (--hand-x) pushes X in back-EMF mode while the gantry holds; on the
     emulated bus nothing prompts."""
@@ -263,7 +278,7 @@ def test_calibrate_a_structurally_different_plant_resumed_after_a_stop(tmp_path:
                                  getattr(true, f"{j}_carriage_kg")) for j in ("y1", "y2")},
         "yaw inertia": _rel(cal.beam_kgm2, true.beam_kgm2),
     }  # fmt: skip
-    limits = {"K": 0.002, "Y total": 0.01, "X carriage": 0.01, "k_y": 0.025, "CoM": 0.2,
+    limits = {"K": 0.002, "Y total": 0.01, "X carriage": 0.01, "k_y": 0.025, "CoM": 0.03,
               "Fc": 0.15, "side": 0.01, "carriage": 0.03, "yaw inertia": 0.08}  # fmt: skip
     for name, err in errors.items():
         assert err < limits[name.split()[0] if name.split()[0] in limits else name], (name, err)
