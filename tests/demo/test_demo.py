@@ -142,7 +142,7 @@ def test_commissioning_calibrates_the_example_plant_and_lowers_the_first_runs_ya
     c = summary["commissioning"]
     assert c["plant_params"] == str(DEMO_PLANT) and c["steps"] == list(COMMISSION_STEPS)
     assert c["completed"] and c["move"] == "x_during_y" and c["strategy"] == "observer"
-    # measured 56.0 against 4.4 urad (12.7x); the plant's own file gives 6.0 urad
+    # measured 56.0 against 5.2 urad (10.8x); the plant's own file gives 6.0 urad
     assert c["yaw_calibrated_file_rad"] < c["yaw_nominal_file_rad"] / 4
     assert c["yaw_ratio"] == round(c["yaw_nominal_file_rad"] / c["yaw_calibrated_file_rad"], 1)
     # the calibrated file: what the plant differs in, within the targets
