@@ -151,6 +151,9 @@ class Firmware:
             for e in self._emulations
         )
         self.steps_to_sample = self.steps_per_sample
+        #: Rms of the drives' sampling instant about the SYNC (``sensing.sync_jitter_s``).
+        self.sync_jitter_s = 0.0 if sensing.ideal else sensing.sync_jitter_s
+        self._rng_sync = random.Random(f"hdrive-mock:{config.seed}:sync")
         self.skew_limit_m = m.skew_limit_m
         #: Plant steps run since start.
         self.steps_done = 0
@@ -213,6 +216,11 @@ class Firmware:
         enc[1] = e2.reading_m
         enc[2] = ex.reading_m
 
+    def sync_offset_s(self) -> float:
+        """One draw of the sampling instant's offset from the SYNC-locked grid, s."""
+        jitter = self.sync_jitter_s
+        return self._rng_sync.gauss(0.0, jitter) if jitter > 0.0 else 0.0
+
     def latch_encoders(self, ahead_s: float) -> None:
         """The drives latch their scales at the SYNC (the Setpoint's arrival), into
         :attr:`pos_enc`: the plant's positions ``ahead_s`` after its present state (negative:
@@ -234,9 +242,17 @@ class Firmware:
         enc[2] = ex.read(plant.x_m + plant.v_x_mps * ahead_s)
 
     def _sample(self) -> None:
-        """One sample of the drives' encoders and estimators at the present plant state."""
+        """One sample of the drives' encoders and estimators at the present plant state, or
+        with ``sync_jitter_s`` at an instant drawn about it (extrapolated with the plant's
+        velocities): the estimates are computed from the jittered samples, as a drive's are."""
         plant = self.plant
         e1, e2, ex = self.encoders
+        if self.sync_jitter_s > 0.0:
+            dt = self.sync_offset_s()
+            e1.sample(plant.y1_m + plant.v_y1_mps * dt)
+            e2.sample(plant.y2_m + plant.v_y2_mps * dt)
+            ex.sample(plant.x_m + plant.v_x_mps * dt)
+            return
         e1.sample(plant.y1_m)
         e2.sample(plant.y2_m)
         ex.sample(plant.x_m)

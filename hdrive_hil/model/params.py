@@ -456,6 +456,7 @@ _SPEC: dict[str, dict[str, tuple[str, str]]] = {
         "signal_period_m": ("m", "pos"),
         "noise_m": ("m", "nonneg"),
         "difference_window_s": ("s", "pos"),
+        "sync_jitter_s": ("s", "nonneg"),
     },
     "homing": {
         "y1_switch_m": ("m", "any"),
@@ -478,6 +479,7 @@ _OPTIONAL: dict[str, frozenset[str]] = {
         {"quick_stop_decel_mps2", "quick_stop_gain_a_s_per_m", "abort_connection_option"}
     ),
     "homing": frozenset({"start_skew_m"}),
+    "sensing": frozenset({"sync_jitter_s"}),
 }
 _SUBTABLES = {"joints": ("y1", "y2"), "motor": AXES, "friction": AXES}
 
@@ -601,11 +603,7 @@ def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParam
             **lim,
         ),
         drive=_drive(doc),
-        sensing=(
-            SensingParams(**_section(doc, "sensing"))
-            if "sensing" in doc
-            else nominal_params().sensing
-        ),
+        sensing=_sensing(doc),
         homing=_homing(doc, g, lim["max_skew_m"]),
         source=source,
     )
@@ -642,15 +640,27 @@ def _homing(doc: dict[str, Any], geometry: dict[str, Any], max_skew_m: float) ->
     return h
 
 
-def _drive(doc: dict[str, Any]) -> DriveParams:
-    """``[drive]``; a key of :data:`_OPTIONAL` the file leaves out takes the shipped file's
-    value (a file written before the key existed still loads, with the drives' defaults)."""
-    values = _section(doc, "drive")
-    missing = _OPTIONAL["drive"] - values.keys()
+def _with_shipped(doc: dict[str, Any], section: str) -> dict[str, Any]:
+    """The keys of ``section``; a key of :data:`_OPTIONAL` the file leaves out takes the
+    shipped file's value (a file written before the key existed still loads)."""
+    values = _section(doc, section)
+    missing = _OPTIONAL[section] - values.keys()
     if missing:
-        shipped = nominal_params().drive
+        shipped = getattr(nominal_params(), section)
         values.update({key: getattr(shipped, key) for key in missing})
-    return DriveParams(**values)
+    return values
+
+
+def _sensing(doc: dict[str, Any]) -> SensingParams:
+    """``[sensing]`` (the shipped file's without it)."""
+    if "sensing" not in doc:
+        return nominal_params().sensing
+    return SensingParams(**_with_shipped(doc, "sensing"))
+
+
+def _drive(doc: dict[str, Any]) -> DriveParams:
+    """``[drive]``, the drives' defaults for the keys a file may leave out."""
+    return DriveParams(**_with_shipped(doc, "drive"))
 
 
 def load_params(path: str | Path | None = None) -> HDriveParams:

@@ -62,6 +62,9 @@ class SensingParams:
         Rms of white position noise at each sample, m.
     difference_window_s : float
         Window of the M method's count difference, s.
+    sync_jitter_s : float
+        Rms of the drive's sampling instant about the SYNC-locked grid, s: what the drive's
+        SYNC PLL leaves of the SYNC's arrival jitter (0: an ideal PLL).
     """
 
     estimator: str
@@ -71,6 +74,7 @@ class SensingParams:
     signal_period_m: float
     noise_m: float
     difference_window_s: float
+    sync_jitter_s: float = 0.0
 
     @property
     def ideal(self) -> bool:

@@ -35,7 +35,7 @@ def test_nominal_file_every_value_has_unit_and_source() -> None:
             n += 1
             assert set(entry) == {"value", "unit", "source"}
             assert entry["source"].strip()
-    assert n == 59  # 41 + the seven of [sensing] + the three stop keys of [drive] + [homing]
+    assert n == 60  # 41 + the eight of [sensing] + the three stop keys of [drive] + [homing]
 
 
 def test_nominal_values_match_the_thesis() -> None:
