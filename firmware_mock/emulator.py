@@ -54,6 +54,7 @@ from firmware_mock.receive import Receiver
 from firmware_mock.reports import Reports
 from firmware_mock.sender import FrameSender
 from firmware_mock.stats import EmulatorStats, LagMonitor
+from firmware_mock.sync_pll import SyncPll
 from hdrive_hil.errors import HdriveError, TransportError
 from hdrive_hil.protocol.enums import FaultCode
 
@@ -156,6 +157,8 @@ class Emulator:
         self.plant = self.firmware.plant
         self.drives = self.firmware.drives
         self.receiver = Receiver(config, proto, self.firmware, self.reports, self.stats, self.lag)
+        #: Real time: the drives' sampling instants, locked to the setpoints' arrivals.
+        self.sync = SyncPll(self.timing.cycle_s)
         if not config.lockstep:
             self.receiver.latch = self._latch_at
         self._t0_wall = 0.0
@@ -167,10 +170,13 @@ class Emulator:
         self._period_s = self.timing.cycle_s
 
     def _latch_at(self, t_s: float) -> None:
-        """Latch the drives' encoders at monotonic time ``t_s`` (the plant's present state is
-        at ``t0 + steps_done dt`` on the same clock)."""
+        """Latch the drives' encoders for the SYNC that arrived at monotonic time ``t_s``: at
+        the drives' SYNC-locked instant (:class:`~firmware_mock.sync_pll.SyncPll`) plus the
+        PLL's residual jitter (the plant's present state is at ``t0 + steps_done dt`` on the
+        same clock)."""
         fw = self.firmware
-        fw.latch_encoders(t_s - (self._t0_wall + fw.steps_done * fw.plant.dt_s))
+        t_sample = self.sync.update(t_s) + fw.sync_offset_s()
+        fw.latch_encoders(t_sample - (self._t0_wall + fw.steps_done * fw.plant.dt_s))
 
     def _plant_time(self) -> float:
         return self.firmware.t_s()
