@@ -18,10 +18,9 @@ import math
 import time
 from pathlib import Path
 
-from hdrive_hil.identify.calibrate import calibrate, calibrated_params
-from hdrive_hil.link.hostlink import HostLink
-from hdrive_hil.loop.machines import open_machine
-from hdrive_hil.loop.runner import LoopOptions
+from calibration import calibrate_mock
+
+from hdrive_hil.identify.calibrate import calibrated_params
 from hdrive_hil.model.params import HDriveParams, load_params
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,11 +59,7 @@ def main() -> None:
     args = ap.parse_args()
     true = load_params(args.plant).perturbed(args.perturb, args.seed)
     t0 = time.monotonic()
-    with (
-        open_machine("mock", params_path=args.plant, perturb=args.perturb, seed=args.seed) as m,
-        HostLink.open("virtual", m.channel) as link,
-    ):
-        state = calibrate(link, None, LoopOptions(lockstep=True))
+    state = calibrate_mock(args.plant, args.perturb, args.seed)
     wall = time.monotonic() - t0
     cal = calibrated_params(None, state)
     plant_s = sum(e.get("cycles", 0) for e in state["steps"].values()) * 1e-3

@@ -11,9 +11,10 @@ the hold-out's FIRST run (no learning) on the learned file against its first run
 nominal file, same plant: the ratio nominal / learned, target >= 1.5x on every case.
 
 With a calibration (default; ``--no-calibrated`` leaves it out): per plant the machine is
-calibrated first (``hdrive_hil.identify.calibrate``, as ``bench/bench_calibrate.py``), the set
-is learned on top of the calibrated file, and the hold-out's first run on calibrated+learned
-must never be worse than on the calibrated file alone (ratio >= 1.0x on every case).
+calibrated first (``bench/calibration.py``, the calibration ``bench/bench_calibrate.py`` runs),
+the set is learned on top of the calibrated file, and the hold-out's first run on
+calibrated+learned must never be worse than on the calibrated file alone (ratio >= 1.0x on
+every case).
 
 The figure is the emulator's true peak yaw of each first run (what the issue's target is
 stated in); the learning itself only ever sees encoders and currents.  Per case one line, then
@@ -34,6 +35,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from calibration import calibrate_mock
 
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR
 from hdrive_hil.model.params import DEFAULT_PARAMS_PATH
@@ -98,19 +101,9 @@ def _first_run_urad(move: Path, params: Path | None, plant: Plant) -> float:
 
 def _calibrate(plant: Plant, out: Path) -> None:
     """Calibrate the plant from the nominal file and write the calibrated file ``out``."""
-    from hdrive_hil.identify.calibrate import calibrate, write_calibrated
-    from hdrive_hil.link.hostlink import HostLink
-    from hdrive_hil.loop.machines import open_machine
-    from hdrive_hil.loop.runner import LoopOptions
+    from hdrive_hil.identify.calibrate import write_calibrated
 
-    with (
-        open_machine(
-            "mock", params_path=plant.file, perturb=plant.perturb, seed=plant.seed
-        ) as machine,
-        HostLink.open("virtual", machine.channel) as link,
-    ):
-        state = calibrate(link, None, LoopOptions(lockstep=True))
-    write_calibrated(out, None, state)
+    write_calibrated(out, None, calibrate_mock(plant.file, plant.perturb, plant.seed))
 
 
 def run_plant(plant: Plant, rounds: int, calibrated: bool, names: Sequence[str] = ()) -> list[Case]:

@@ -1,0 +1,48 @@
+"""The benches' calibration of an emulated plant, in one place.
+
+``bench_calibrate.py`` and ``bench_learn_transfer.py`` both calibrate a plant the controller
+does not know the way ``hdrive-hil calibrate --lockstep`` does against ``hdrive-hil mock``: the
+mock's machine in this process on a plant file perturbed as the mock perturbs it, a host link
+on its virtual bus, and :func:`hdrive_hil.identify.calibrate.calibrate` from the shipped
+nominal file.  The calibration reads encoders, currents and Bemf frames only; a bench that
+compares with the truth takes it from the plant file, never from a Truth frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+
+def calibrate_mock(
+    plant: Path | None,
+    perturb: float,
+    seed: int,
+) -> dict[str, Any]:
+    """Calibrate the in-process mock's plant from the nominal file, in lockstep.
+
+    Parameters
+    ----------
+    plant : Path or None
+        The plant's parameter file (None: the shipped nominal one).
+    perturb, seed : float, int
+        How the mock perturbs that file (``mock --perturb F --seed N``).
+
+    Returns
+    -------
+    dict
+        The calibration's state (every step's values, ``cycles`` and ``wall_s``), for
+        :func:`~hdrive_hil.identify.calibrate.calibrated_params` and
+        :func:`~hdrive_hil.identify.calibrate.write_calibrated` with the base file None.
+    """
+    # imported here: the bench modules' own imports stay light (worker processes, --help)
+    from hdrive_hil.identify.calibrate import calibrate
+    from hdrive_hil.link.hostlink import HostLink
+    from hdrive_hil.loop.machines import open_machine
+    from hdrive_hil.loop.runner import LoopOptions
+
+    with (
+        open_machine("mock", params_path=plant, perturb=perturb, seed=seed) as machine,
+        HostLink.open("virtual", machine.channel) as link,
+    ):
+        return calibrate(link, None, LoopOptions(lockstep=True))
