@@ -10,6 +10,7 @@ compares with the truth takes it from the plant file, never from a Truth frame.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,9 @@ def calibrate_mock(
     plant: Path | None,
     perturb: float,
     seed: int,
+    *,
+    only: str | Sequence[str] | None = None,
+    hand_x: str = "",
 ) -> dict[str, Any]:
     """Calibrate the in-process mock's plant from the nominal file, in lockstep.
 
@@ -27,6 +31,14 @@ def calibrate_mock(
         The plant's parameter file (None: the shipped nominal one).
     perturb, seed : float, int
         How the mock perturbs that file (``mock --perturb F --seed N``).
+    only : str or sequence of str, optional
+        Only these steps (``calibrate --only``); default every step.
+    hand_x : str
+        A ``mock --hand-x`` profile (e.g. ``"strokes"``): the mock's hand pushes the X carriage
+        and the ``kemf`` step measures X's constant by that hand move (``calibrate
+        --x-by-hand``) instead of coasting.  Empty (default): no hand, X coasts.  On an
+        emulated bus there is nobody to ask, so the step's prompt returns at once, as the
+        command's does there.
 
     Returns
     -------
@@ -41,8 +53,14 @@ def calibrate_mock(
     from hdrive_hil.loop.machines import open_machine
     from hdrive_hil.loop.runner import LoopOptions
 
+    def no_prompt(_instruction: str) -> None:
+        """The emulated hand needs no one to confirm it is on the carriage."""
+
     with (
-        open_machine("mock", params_path=plant, perturb=perturb, seed=seed) as machine,
+        open_machine(
+            "mock", params_path=plant, perturb=perturb, seed=seed, hand_x=hand_x
+        ) as machine,
         HostLink.open("virtual", machine.channel) as link,
     ):
-        return calibrate(link, None, LoopOptions(lockstep=True))
+        loop = LoopOptions(lockstep=True)
+        return calibrate(link, None, loop, only=only, x_by_hand=no_prompt if hand_x else None)
