@@ -30,8 +30,9 @@ DEMO_PLANT = Path(__file__).resolve().parents[2] / "examples" / "plants" / "heav
 #: forces with X off centre), ``com`` the carriage's offset across the beam (the yaw moment of
 #: an X acceleration).  Left out: ``home`` and ``directions`` (the mock starts at home with its
 #: encoders right), ``friction``, ``joints`` and ``cogging`` (on the example plant none of them
-#: moves the first run's peak yaw by more than the sensing's resolution; together they would
-#: triple the calibration's time: about 30 s here against 85-100 s for all eight).
+#: lowers the first run's peak yaw by as much as the sensing resolves, ``friction``'s values
+#: raise it, and together they would make the calibration more than twice as long; the figures
+#: are in docs/cli.md, "demo").
 COMMISSION_STEPS: tuple[str, ...] = ("kemf", "masses", "com")
 #: The move compared: X accelerates while the gantry moves, so both the masses and the CoM
 #: offset act on the yaw.
