@@ -305,8 +305,8 @@ def simulate(
         result = _logged(
             spec,
             settings,
-            lambda: _repetitions(
-                spec, link, strategy, plans, params, options, settings, progress, "simulate"
+            lambda: _Series(spec, link, strategy, plans, params, options, settings, progress).run(
+                "simulate"
             ),
         )
     return result
@@ -428,8 +428,8 @@ def run_on_bus(
         result = _logged(
             spec,
             settings,
-            lambda: _repetitions(
-                spec, link, strategy, plans, params, options, settings, progress, "run"
+            lambda: _Series(spec, link, strategy, plans, params, options, settings, progress).run(
+                "run"
             ),
         )
     return result
@@ -462,154 +462,207 @@ def _between(frm: Plan, to: Plan, dt_s: float) -> Plan:
     return gentle_move(end, start, dt_s, "transition")
 
 
-def _repetitions(
-    spec: RunSpec,
-    link: HostLink,
-    strategy: Strategy,
-    plans: list[Plan],
-    params: HDriveParams,
-    options: LoopOptions,
-    settings: RunSettings,
-    progress: Progress | None = None,
-    command: str = "simulate",
-) -> RunResult:
-    """Run the move ``spec.repeat`` times (return moves between, learning if asked), or, for
-    a learning set (``plans``: one per move of ``spec.moves``), ``spec.repeat`` rounds of
-    every move in order (a gentle transition between two runs).
+class _Series:
+    """A session's runs (:meth:`run`), in order, and its learning's acceptance."""
 
-    The result is the last run's, its record gains ``repetitions`` (one result record per
-    run, in order) and, when learning, ``learned`` (per run: its move and round, the values
-    it was prepared with, the update it tried, the fits, its score and whether its model was
-    kept: :mod:`hdrive_hil.loop.acceptance`), ``learned_kept`` (the kept values at the end),
-    ``learned_on`` (the set's move names) and ``learned_kept_round`` (the round, for one move
-    the repetition, whose update is the kept model; None: nothing learned was kept).  ``command``
-    names the command in a learned parameter file's provenance.
+    def __init__(
+        self,
+        spec: RunSpec,
+        link: HostLink,
+        strategy: Strategy,
+        plans: list[Plan],
+        params: HDriveParams,
+        options: LoopOptions,
+        settings: RunSettings,
+        progress: Progress | None,
+    ) -> None:
+        self.spec = spec
+        self.link = link
+        self.strategy = strategy
+        self.plans = plans
+        self.params = params
+        self.options = options
+        self.hook = settings.hook
+        self.progress = progress
+        self.many = len(plans) > 1
+        self.names = [m.stem for m in spec.moves]
+        self.total = spec.repeat * len(plans)
+        self.back_kind = "transition" if self.many else "return"
+        self.results: list[RunResult] = []
+        self.accept: Acceptance | None = None
 
-    A run that does not complete (a safety stop) ends the series: its result is returned.
-    The identification between rounds, like the runs, uses one BLAS thread
-    (:func:`~hdrive_hil.model.numerics.single_threaded_blas`): the learned values must not
-    depend on the process's thread count either.
-    """
-    with single_threaded_blas():
-        hook = settings.hook
-        many = len(plans) > 1
-        names = [m.stem for m in spec.moves]
-        total = spec.repeat * len(plans)
-        dt = link.cycle_s
-        back_kind = "transition" if many else "return"
-        results: list[RunResult] = []
+    def _move_hook(self, i: int, rnd: int) -> Callable[[dict[str, Any]], None]:
+        return self.hook(
+            move=self.spec.moves[i] if self.many else None, kind="move", repetition=rnd
+        )
 
-        def move_hook(i: int, rnd: int) -> Callable[[dict[str, Any]], None]:
-            return hook(move=spec.moves[i] if many else None, kind="move", repetition=rnd)
+    def _run(
+        self, runner: Strategy, plan: Plan, model: HDriveParams, i: int, rnd: int
+    ) -> RunResult:
+        """Run move ``i`` of the set in round ``rnd`` and count it."""
+        run = run_move(self.link, runner, plan, model, self.options, self._move_hook(i, rnd))
+        self.results.append(run)
+        if self.progress is not None:
+            self.progress(len(self.results), self.total)
+        return run
 
-        def travel(frm: Plan, to: Plan, model: HDriveParams, rnd: int) -> RunResult | None:
-            """The gentle move between two runs; the failed run if it did not complete."""
-            on_start = hook(kind=back_kind, repetition=rnd)
-            homing = run_move(link, strategy, _between(frm, to, dt), model, options, on_start)
-            if homing.completed:
-                return None
-            homing.record["reason"] = f"{back_kind} move: {homing.record['reason']}"
-            return homing
+    def _travel(self, frm: Plan, to: Plan, model: HDriveParams, rnd: int) -> RunResult | None:
+        """The gentle move between two runs; the failed run if it did not complete."""
+        on_start = self.hook(kind=self.back_kind, repetition=rnd)
+        between = _between(frm, to, self.link.cycle_s)
+        homing = run_move(self.link, self.strategy, between, model, self.options, on_start)
+        if homing.completed:
+            return None
+        homing.record["reason"] = f"{self.back_kind} move: {homing.record['reason']}"
+        return homing
 
-        def done(run: RunResult) -> None:
-            results.append(run)
-            if progress is not None:
-                progress(len(results), total)
+    def run(self, command: str) -> RunResult:
+        """Run the move ``spec.repeat`` times (return moves between, learning if asked), or, for
+        a learning set (``plans``: one per move of ``spec.moves``), ``spec.repeat`` rounds of
+        every move in order (a gentle transition between two runs).
 
-        # the first round: every move with the session's own model
+        The result is the last run's, its record gains ``repetitions`` (one result record per
+        run, in order) and, when learning, ``learned`` (per run: its move and round, the values
+        it was prepared with, the update it tried, the fits, its score and whether its model was
+        kept: :mod:`hdrive_hil.loop.acceptance`), ``learned_kept`` (the kept values at the end),
+        ``learned_on`` (the set's move names) and ``learned_kept_round`` (the round, for one
+        move the repetition, whose update is the kept model; None: nothing learned was kept).
+        ``command`` names the command in a learned parameter file's provenance.
+
+        A run that does not complete (a safety stop) ends the series: its result is returned.
+        The identification between rounds, like the runs, uses one BLAS thread
+        (:func:`~hdrive_hil.model.numerics.single_threaded_blas`): the learned values must not
+        depend on the process's thread count either.
+        """
+        with single_threaded_blas():
+            result = self.first_round()
+            if self.spec.repeat == 1:
+                return result
+            result = self.later_rounds(result)
+            self.finish(result, command)
+            return result
+
+    def first_round(self) -> RunResult:
+        """Every move with the session's own model; the last run (or the failed one)."""
         result: RunResult | None = None
+        plans, params = self.plans, self.params
         for i, plan in enumerate(plans):
             if i:
-                result = travel(plans[i - 1], plan, params, 1)
+                result = self._travel(plans[i - 1], plan, params, 1)
                 if result is not None:
                     break
-            result = run_move(link, strategy, plan, params, options, move_hook(i, 1))
-            done(result)
+            result = self._run(self.strategy, plan, params, i, 1)
             if not result.completed:
                 break
         assert result is not None
-        if spec.repeat == 1:
-            return result
-        ok = result.completed and len(results) == len(plans)
+        return result
+
+    def later_rounds(self, result: RunResult) -> RunResult:
+        """Rounds 2 to ``spec.repeat`` after the first round's ``result``, learning between
+        them if asked; the last run, or the run or move that did not complete."""
+        spec, params, plans = self.spec, self.params, self.plans
+        ok = result.completed and len(self.results) == len(plans)
         margin = SET_MARGIN_COUNTS * params.drive.encoder_resolution_m / (2 * params.joint_offset_m)
-        accept = (
-            Acceptance(params, [r.record for r in results], names, margin)
-            if spec.learn and len(results) == len(plans)
+        complete = spec.learn and len(self.results) == len(plans)
+        self.accept = (
+            Acceptance(params, [r.record for r in self.results], self.names, margin)
+            if complete
             else None
         )
-        best = list(results)  # per move, the kept model's best run: a guarded trial's envelope
+        accept = self.accept
+        best = list(self.results)  # per move, the kept model's best run: a guarded trial's envelope
         joints = JointExcitation(plans[0]) if spec.learn else None
         rnd = 1
         while ok and rnd < spec.repeat:
             rnd += 1
             kept = accept.kept if accept is not None else Candidate(params)
-            failed = travel(plans[-1], plans[0], kept.params, rnd)
+            failed = self._travel(plans[-1], plans[0], kept.params, rnd)
             if failed is not None:
-                result = failed
-                break
+                return failed
             prepared = kept
             if joints is not None and accept is not None and not accept.closed:
-                ident = identify([r.rows for r in results], params, dt)
-                # the joint stiffnesses from an excitation dwell at the first move's start
-                # (not a repetition), under the kept model; the fit is linearised around the
-                # force balance's candidate
-                excited = joints.run(
-                    link, strategy, kept.params, options, hook(kind="excitation", repetition=rnd)
-                )
-                if not excited.completed:
-                    result = excited
-                    result.record["reason"] = f"joint excitation: {excited.record['reason']}"
-                    break
-                fit = joints.fit(ident.params, dt)
-                prepared = candidate_from_fits(ident, fit, kept)
-            this_round: dict[int, RunResult] = {}
-            for i, plan in enumerate(plans):
-                if i:
-                    # between two moves of a round: the kept model, in its mode
-                    if accept is not None:
-                        strategy.use_identified_model(accept.kept.identified)
-                    failed = travel(plans[i - 1], plan, kept.params, rnd)
-                    if failed is not None:
-                        result = failed
-                        ok = False
-                        break
-                runner: Strategy = strategy
-                if accept is not None:
-                    if not prepared.same_model(accept.kept):
-                        # the kept model's instance is made while the strategy is in its mode
-                        runner = _guarded(strategy, accept, best[i], params, options, i)
-                    strategy.use_identified_model(prepared.identified)
-                result = run_move(link, runner, plan, prepared.params, options, move_hook(i, rnd))
-                # the record's ``learned`` entry of the run says whether the kept model took over
-                guard = runner.report() if isinstance(runner, GuardedStrategy) else None
-                this_round[i] = result
-                done(result)
-                if accept is not None:
-                    before = list(accept.bests)
-                    if not accept.judge(prepared, result.record, guard, i):
-                        # rejected: the rest of the series (and the moves between) is the
-                        # kept model's
-                        strategy.use_identified_model(accept.kept.identified)
-                        prepared = accept.kept
-                    for j, (now, then) in enumerate(zip(accept.bests, before, strict=True)):
-                        if now < then:
-                            best[j] = this_round[j]
-                    kept = accept.kept
-                if not result.completed:
-                    ok = False
-                    break
-        result.record["repetitions"] = [dict(r.record) for r in results]
-        if accept is not None:
-            result.record["learned"] = accept.entries
-            result.record["learned_kept"] = accept.kept.values
-            result.record["learned_on"] = names
-            result.record["learned_kept_round"] = accept.kept_round
-            if spec.learned_out is not None:
-                write_learned(
-                    spec.learned_out, accept.kept, spec.params, names, command,
-                    kept_round=accept.kept_round,
-                )  # fmt: skip
+                fitted = self._identify(joints, kept, rnd)
+                if isinstance(fitted, RunResult):
+                    return fitted
+                prepared = fitted
+            result, ok = self._round(rnd, prepared, kept, best)
         return result
+
+    def _identify(
+        self, joints: JointExcitation, kept: Candidate, rnd: int
+    ) -> Candidate | RunResult:
+        """The candidate from the runs so far and an excitation dwell at the first move's start
+        (not a repetition) under the kept model, the fit linearised around the force balance's
+        candidate; the dwell's run if it did not complete."""
+        dt = self.link.cycle_s
+        ident = identify([r.rows for r in self.results], self.params, dt)
+        excited = joints.run(
+            self.link, self.strategy, kept.params, self.options,
+            self.hook(kind="excitation", repetition=rnd),
+        )  # fmt: skip
+        if not excited.completed:
+            excited.record["reason"] = f"joint excitation: {excited.record['reason']}"
+            return excited
+        return candidate_from_fits(ident, joints.fit(ident.params, dt), kept)
+
+    def _round(
+        self, rnd: int, prepared: Candidate, kept: Candidate, best: list[RunResult]
+    ) -> tuple[RunResult, bool]:
+        """Round ``rnd`` of every move on ``prepared`` (guarded by the kept model's ``best``
+        runs while it is a trial); its last run and whether the series goes on."""
+        strategy, accept, plans = self.strategy, self.accept, self.plans
+        this_round: dict[int, RunResult] = {}
+        result: RunResult | None = None
+        for i, plan in enumerate(plans):
+            if i:
+                # between two moves of a round: the kept model, in its mode
+                if accept is not None:
+                    strategy.use_identified_model(accept.kept.identified)
+                failed = self._travel(plans[i - 1], plan, kept.params, rnd)
+                if failed is not None:
+                    return failed, False
+            runner: Strategy = strategy
+            if accept is not None:
+                if not prepared.same_model(accept.kept):
+                    # the kept model's instance is made while the strategy is in its mode
+                    runner = _guarded(strategy, accept, best[i], self.params, self.options, i)
+                strategy.use_identified_model(prepared.identified)
+            result = self._run(runner, plan, prepared.params, i, rnd)
+            # the record's ``learned`` entry of the run says whether the kept model took over
+            guard = runner.report() if isinstance(runner, GuardedStrategy) else None
+            this_round[i] = result
+            if accept is not None:
+                before = list(accept.bests)
+                if not accept.judge(prepared, result.record, guard, i):
+                    # rejected: the rest of the series (and the moves between) is the kept
+                    # model's
+                    strategy.use_identified_model(accept.kept.identified)
+                    prepared = accept.kept
+                for j, (now, then) in enumerate(zip(accept.bests, before, strict=True)):
+                    if now < then:
+                        best[j] = this_round[j]
+                kept = accept.kept
+            if not result.completed:
+                return result, False
+        assert result is not None
+        return result, True
+
+    def finish(self, result: RunResult, command: str) -> None:
+        """The series' entries in ``result``'s record; the learned file, if asked."""
+        record = result.record
+        record["repetitions"] = [dict(r.record) for r in self.results]
+        accept = self.accept
+        if accept is None:
+            return
+        record["learned"] = accept.entries
+        record["learned_kept"] = accept.kept.values
+        record["learned_on"] = self.names
+        record["learned_kept_round"] = accept.kept_round
+        if self.spec.learned_out is not None:
+            write_learned(
+                self.spec.learned_out, accept.kept, self.spec.params, self.names, command,
+                kept_round=accept.kept_round,
+            )  # fmt: skip
 
 
 #: A guarded trial's envelope (:func:`_guarded`): the kept best run's running peak score plus
