@@ -64,7 +64,12 @@ from hdrive_hil.errors import ControlError
 from hdrive_hil.model.params import HDriveParams
 from hdrive_hil.observer import Observer
 
-__all__ = ["ObserverStrategy"]
+#: ``velocity_from_observer=None``: the drives' sampling jitter (rms) up to which the loops take
+#: the Kalman filter's velocity; above it the drives' (docs/sensing.md, the jitter table: the
+#: two are even at about 2-3 us).
+MAX_SYNC_JITTER_FOR_FILTER_VELOCITY_S = 2.5e-6
+
+__all__ = ["MAX_SYNC_JITTER_FOR_FILTER_VELOCITY_S", "ObserverStrategy"]
 
 
 class ObserverStrategy(Strategy):
@@ -98,7 +103,10 @@ class ObserverStrategy(Strategy):
         Take the axis loops' and the yaw damping's velocities from the Kalman filter's state
         instead of the drives' Encoder frames (``None``: when the controller's parameter file
         says the drives estimate their velocity from counts, ``sensing.estimator`` not
-        ``ideal``; docs/sensing.md).  With such drives the filter also reads positions only.
+        ``ideal``, and sample within :data:`MAX_SYNC_JITTER_FOR_FILTER_VELOCITY_S` rms of
+        their SYNC-locked grid, ``sensing.sync_jitter_s``: beyond that the filter's velocity,
+        differentiated from jittered positions, is noisier than the drives' own;
+        docs/sensing.md).  With such drives the filter also reads positions only.
     cogging : bool
         Compensate the model's cogging and thrust ripple in the feedforward.
     encoder_count_m : float, optional
@@ -226,8 +234,9 @@ class ObserverStrategy(Strategy):
             # positions only unless the sensing is the ideal comparison's (Observer's default)
             self.observer = Observer(params, dt_s)
             self.observer.prepare(plan)
+        sensing = params.sensing
         self._vel_from_obs = (
-            not params.sensing.ideal
+            not sensing.ideal and sensing.sync_jitter_s <= MAX_SYNC_JITTER_FOR_FILTER_VELOCITY_S
             if self.velocity_from_observer is None
             else self.velocity_from_observer
         ) and self.observer is not None

@@ -55,3 +55,16 @@ def test_a_file_without_the_key_takes_the_shipped_value(tmp_path: Path) -> None:
     )
     with pytest.raises(ParamsError, match="sync_jitter_s"):
         load_params(bad)
+
+
+def test_the_observer_takes_the_drives_velocity_when_they_jitter(tmp_path: Path) -> None:
+    """Drives whose samples jitter by 10 us rms: the observer's loops take the drives' velocity
+    (the host's file says so) and yaw less than on the Kalman filter's, differentiated from the
+    jittered positions."""
+    move = ROOT / "moves" / "y_x90.toml"
+    jittery = _plant_with_jitter(tmp_path, 10e-6)
+    yaw = {}
+    for host in (None, jittery):  # the host's file: the shipped one (no jitter), or the truth
+        spec = RunSpec(move, "observer", params=host, plant_params=jittery)
+        yaw[host is None] = simulate(spec).record["peak_yaw_rad"]
+    assert yaw[False] < 0.7 * yaw[True]
