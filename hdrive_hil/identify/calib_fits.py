@@ -154,22 +154,40 @@ def mass_fit(
 
 @dataclass(frozen=True)
 class FrictionLaw:
-    """One friction law fitted to the steady forces of constant-velocity sections.
+    """One axis's friction fitted to the steady forces of constant-velocity sections.
+
+    Two things are reported: the steady law that fits the sections best (``steady_model``,
+    with its static level and Stribeck velocity), and the law the controller is given
+    (``model``, with the Coulomb and viscous levels).  They differ when the sections show a
+    Stribeck excess: constant-velocity runs cannot tell a memoryless Stribeck curve from a
+    contact with presliding and frictional memory (LuGre), whose friction lags its steady law
+    while the speed is below the Stribeck velocity.  A move passes those speeds at every start
+    and stop within milliseconds, inside the presliding range, so a feedforward of the steady
+    static level there pushes harder than the friction does.  The controller therefore gets
+    ``coulomb_viscous`` with the levels of the sliding sections, the part of the steady law
+    a move meets whatever the contact's memory.
 
     Attributes
     ----------
     model : str
-        ``coulomb_viscous`` or ``stribeck``.
+        The law written for the controller: always ``coulomb_viscous``.
     coulomb_n, viscous_ns_per_m : float
-        Mean of the two directions.
+        Mean of the two directions (of the sliding sections when ``steady_model`` is
+        ``stribeck``, else of every section).
     coulomb_pos_n, coulomb_neg_n, viscous_pos_ns_per_m, viscous_neg_ns_per_m : float
         Each direction's own (the law fitted to that direction's sections).
+    steady_model : str
+        The best steady law of the sections: ``coulomb_viscous`` or ``stribeck``.
     static_n : float
-        Stribeck static level (``coulomb_n`` for coulomb_viscous).
+        The Stribeck fit's static level (``coulomb_n`` when ``steady_model`` is
+        coulomb_viscous): measured, not written for the controller.
     stribeck_v_mps : float
+        The Stribeck fit's velocity (NaN when ``steady_model`` is coulomb_viscous).
     residual_n : float
-        RMS of the section means' residual.
+        RMS of the section means' residual of the steady law.
     coulomb_ci95_n : (float, float)
+    sliding_sections : int
+        Sections the Coulomb and viscous levels are fitted to.
     """
 
     model: str
@@ -179,10 +197,12 @@ class FrictionLaw:
     coulomb_neg_n: float
     viscous_pos_ns_per_m: float
     viscous_neg_ns_per_m: float
+    steady_model: str
     static_n: float
     stribeck_v_mps: float
     residual_n: float
     coulomb_ci95_n: tuple[float, float]
+    sliding_sections: int
 
 
 def _law_columns(v: FloatArray, c: float, vs: float | None) -> FloatArray:
@@ -198,15 +218,24 @@ def friction_fit(
 ) -> tuple[FrictionLaw, dict[str, float]]:
     """Fit the steady friction of one axis from section means (signed speed, force).
 
-    Both laws are fitted to each direction on its own (``F = F_c sm + b v [+ (F_s - F_c) sm
-    exp(-(v/v_s)^2)]``, ``sm = (2/pi) atan(C v)``, ``v_s`` the best of a grid); the Stribeck
-    law is the better one when it removes at least half of the Coulomb-viscous residual and
-    its extra static level is positive and over three of its standard deviations.
+    Both steady laws are fitted to each direction on its own (``F = F_c sm + b v [+ (F_s -
+    F_c) sm exp(-(v/v_s)^2)]``, ``sm = (2/pi) atan(C v)``, ``v_s`` the best of a grid); the
+    Stribeck law is the better one when it removes at least half of the Coulomb-viscous
+    residual and its extra static level is positive and over three of its standard
+    deviations.
+
+    The law for the controller is Coulomb-viscous (:class:`FrictionLaw` says why).  With a
+    Stribeck excess its levels come from the sliding sections alone, those faster than the
+    grid's largest Stribeck velocity (at least two per direction, else every section): below
+    it the excess, and the Coulomb smoothing ``sm`` where the real contact switches more
+    sharply, would bend a Coulomb-viscous fit's levels.  The static level and the Stribeck
+    velocity are then a short run of low-speed sections' fit, weakly determined, and are only
+    reported.
 
     Returns
     -------
     FrictionLaw, dict
-        The best law, and the residual of each law (N RMS).
+        The fitted friction, and the residual of each steady law (N RMS).
     """
     v = np.asarray(speeds_mps, dtype=float)
     f = np.asarray(forces_n, dtype=float)
@@ -226,26 +255,36 @@ def friction_fit(
     stribeck = res_st <= 0.5 * res_cv and all(
         e > 0 and e > 3.0 * s for e, s in zip(extra, extra_sd, strict=True)
     )
+    pos, neg = fits["coulomb_viscous"]
+    n_used = len(v)
     if stribeck:
-        pos, neg = (x[0] for x in fits["stribeck"])
         vs = float(np.mean([x[1] for x in fits["stribeck"]]))
+        fast = np.abs(v) > max(float(x) for x in stribeck_grid_mps)
+        sliding = [fast & (v > 0), fast & (v < 0)]
+        if all(int(np.count_nonzero(sel)) >= 2 for sel in sliding):
+            pos, neg = (linear_fit(_law_columns(v[sel], c_s_per_m, None), f[sel])
+                        for sel in sliding)  # fmt: skip
+            n_used = int(np.count_nonzero(fast))
+        static = float(0.5 * (fits["stribeck"][0][0].theta[0] + fits["stribeck"][1][0].theta[0])
+                       + 0.5 * (extra[0] + extra[1]))  # fmt: skip
     else:
-        pos, neg = fits["coulomb_viscous"]
         vs = math.nan
     fc = 0.5 * (pos.theta[0] + neg.theta[0])
     sd = 0.5 * math.hypot(pos.std[0], neg.std[0])
     law = FrictionLaw(
-        model="stribeck" if stribeck else "coulomb_viscous",
+        model="coulomb_viscous",
         coulomb_n=float(fc),
         viscous_ns_per_m=float(0.5 * (pos.theta[1] + neg.theta[1])),
         coulomb_pos_n=float(pos.theta[0]),
         coulomb_neg_n=float(neg.theta[0]),
         viscous_pos_ns_per_m=float(pos.theta[1]),
         viscous_neg_ns_per_m=float(neg.theta[1]),
-        static_n=float(fc + 0.5 * (extra[0] + extra[1])) if stribeck else float(fc),
+        steady_model="stribeck" if stribeck else "coulomb_viscous",
+        static_n=static if stribeck else float(fc),
         stribeck_v_mps=vs,
         residual_n=res_st if stribeck else res_cv,
         coulomb_ci95_n=(float(fc - 1.96 * sd), float(fc + 1.96 * sd)),
+        sliding_sections=n_used,
     )
     return law, {"coulomb_viscous": res_cv, "stribeck": res_st}
 

@@ -699,10 +699,17 @@ def _sections(
 
 class Friction(Step):
     """Constant-velocity runs both ways at several speeds per axis: Coulomb and viscous per
-    direction, and which law fits best (the cogging regressed out with its sine and cosine)."""
+    direction, and which steady law fits best (the cogging regressed out with its sine and
+    cosine).
+
+    The file gets the law the controller's feedforward can use, Coulomb-viscous, at the
+    levels of the sliding sections when the sections show a Stribeck excess
+    (:func:`~hdrive_hil.identify.calib_fits.friction_fit`): a steady static level applied at
+    every start and stop overcompensates a contact whose friction lags its steady law there.
+    """
 
     name = "friction"
-    what = "Coulomb and viscous friction per axis and direction, and the best law"
+    what = "Coulomb and viscous friction per axis and direction, and the best steady law"
     stop = "the loop's planned stop; a fault: {quick_stop}, zero current and DISABLE"
     fastest_mps = max(FRICTION_SPEEDS_MPS)
 
@@ -765,13 +772,22 @@ class Friction(Step):
                                            p.friction(axis).atan_c_s_per_m,
                                            STRIBECK_GRID_MPS)  # fmt: skip
             laws[axis] = law
+            steady = (
+                f"law residuals coulomb_viscous {resid['coulomb_viscous']:.3g} N, stribeck "
+                f"{resid['stribeck']:.3g} N RMS"
+            )
+            if law.steady_model == "stribeck":
+                steady += (
+                    f"; steady law stribeck, static {law.static_n:.3f} N at "
+                    f"{law.stribeck_v_mps * 1e3:g} mm/s, not written: levels of the "
+                    f"{law.sliding_sections} sections above "
+                    f"{max(STRIBECK_GRID_MPS) * 1e3:g} mm/s"
+                )
             how = (
                 f"{n_sec} constant-velocity sections at {len(FRICTION_SPEEDS_MPS)} speeds both "
                 f"ways; + direction {law.coulomb_pos_n:.3f} N + {law.viscous_pos_ns_per_m:.2f} "
                 f"N s/m, - direction {law.coulomb_neg_n:.3f} N + "
-                f"{law.viscous_neg_ns_per_m:.2f} N s/m (the mean is written); law residuals "
-                f"coulomb_viscous {resid['coulomb_viscous']:.3g} N, stribeck "
-                f"{resid['stribeck']:.3g} N RMS"
+                f"{law.viscous_neg_ns_per_m:.2f} N s/m (the mean is written); {steady}"
             )
             lo, hi = law.coulomb_ci95_n
             res.put(
@@ -785,13 +801,17 @@ class Friction(Step):
                 _src("friction", ctx.date, how),
             )
             res.put(f"friction.{axis}.model", law.model, _src(
-                "friction", ctx.date, f"best steady-state law ({how}); LuGre has the "
-                "Stribeck steady state: telling them apart is not measured (it needs presliding "
-                "tests: the force at micrometre reversals)"))  # fmt: skip
-            if law.model == "stribeck":
-                res.put(f"friction.{axis}.static_n", law.static_n, _src("friction", ctx.date, how))
-                res.put(f"friction.{axis}.stribeck_v_mps", law.stribeck_v_mps,
-                        _src("friction", ctx.date, f"best of a grid, {how}"))  # fmt: skip
+                "friction", ctx.date, f"the law for the feedforward ({how}); a Stribeck "
+                "excess is measured but not written: constant-velocity runs cannot tell it "
+                "from LuGre's, whose friction lags its steady law below the Stribeck velocity, "
+                "where a move starts and stops within the presliding range (telling them apart "
+                "needs presliding tests: the force at micrometre reversals)"))  # fmt: skip
+            for key in ("static_n", "stribeck_v_mps"):
+                res.not_measured[f"friction.{axis}.{key}"] = (
+                    "not written by calibrate: the law for the feedforward is coulomb_viscous "
+                    "(the model's source says why and gives a Stribeck fit when there is one); "
+                    "a static level the controller could use needs presliding tests"
+                )
             for key in ("lugre_sigma0_n_per_m", "lugre_sigma1_ns_per_m"):
                 res.not_measured[f"friction.{axis}.{key}"] = (
                     "not measured by calibrate: the bristles act below micrometres of travel; "
@@ -805,8 +825,9 @@ class Friction(Step):
                 f"{axis}: {law.model}, Coulomb {law.coulomb_n:.3f} N (+ {law.coulomb_pos_n:.3f},"
                 f" - {law.coulomb_neg_n:.3f}), viscous {law.viscous_ns_per_m:.2f} N s/m"
                 + (
-                    f", static {law.static_n:.3f} N at {law.stribeck_v_mps * 1e3:g} mm/s"
-                    if law.model == "stribeck"
+                    f" (steady law stribeck, static {law.static_n:.3f} N at "
+                    f"{law.stribeck_v_mps * 1e3:g} mm/s: not written)"
+                    if law.steady_model == "stribeck"
                     else ""
                 )
             )
