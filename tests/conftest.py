@@ -12,6 +12,7 @@
   ``tools/uml-vcan``).
 * :func:`unique_channel` gives a fresh loopback bus name per test, :func:`open_bus` opens
   transports that are shut down after the test.
+* SIGINT is delivered even when the run was started with it ignored (:func:`_deliver_sigint`).
 """
 
 from __future__ import annotations
@@ -75,6 +76,19 @@ def pytest_configure(config: pytest.Config) -> None:
     )
     can.BusABC.__init__ = _tracking_bus_init  # type: ignore[method-assign]
     logging.getLogger("can.bus").addHandler(_UNCLOSED)
+    _deliver_sigint()
+
+
+def _deliver_sigint() -> None:
+    """SIGINT as a terminal delivers it, in this process and the children the tests start.
+
+    A test run started in the background of a non-interactive shell (``bash .ci/run &``, a CI
+    runner's job) inherits SIGINT ignored, exec keeps it ignored, and the tests that interrupt a
+    child with SIGINT (a run, ``can.logger``) would then wait for a child that never hears it.
+    A handled signal is reset to its default by exec, so handling it here is enough.  The
+    product keeps an inherited ``SIG_IGN`` on purpose (``hdrive_hil.loop.interrupt``)."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
