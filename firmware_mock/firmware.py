@@ -222,16 +222,17 @@ class Firmware:
         return self._rng_sync.gauss(0.0, jitter) if jitter > 0.0 else 0.0
 
     def latch_encoders(self, ahead_s: float) -> None:
-        """The drives latch their scales at the SYNC (the Setpoint's arrival), into
-        :attr:`pos_enc`: the plant's positions ``ahead_s`` after its present state (negative:
-        before), extrapolated with its velocities.
+        """The drives latch their scales for a SYNC (the Setpoint), into :attr:`pos_enc`: the
+        plant's positions ``ahead_s`` after its present state (negative: before), extrapolated
+        with its velocities.
 
         Real time only: the plant runs on the wall clock in steps and is caught up when the
         mock gets to run, so its present state is wherever the last pass left it.  A drive in
-        cyclic synchronous operation samples its inputs on the SYNC (CiA 402), so the answer's
-        position is that of the arrival instant, not of the mock's scheduling: the latest
-        sample of the drives' own grid would put up to a sample period of timing jitter into
-        the position, which no drive has (docs/sensing.md).  The extrapolation's error is
+        cyclic synchronous operation samples its inputs on its SYNC-locked clock (CiA 402), so
+        the answer's position is that of the instant the caller gives (the drives' SYNC PLL's:
+        :mod:`firmware_mock.sync_pll`), not of the mock's scheduling: the latest sample of the
+        drives' own grid would put up to a sample period of timing jitter into the position,
+        which no drive has (docs/sensing.md).  The extrapolation's error is
         ``a ahead_s^2 / 2``.  The velocity stays the drives' estimate on their own grid.
         """
         plant = self.plant

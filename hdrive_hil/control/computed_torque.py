@@ -144,7 +144,7 @@ def feedback_gains(params: HDriveParams, x_m: FloatArray, split: bool = True) ->
     ``u (K_f,1 + K_f,2)``; the rigid machine accelerates without yawing only if Y1 and Y2 carry
     the shares ``w1 = (1 - s) / 2`` and ``w2 = (1 + s) / 2`` of it (module docstring, with
     ``a_x = 0``), where ``s = ((m_c2 - m_c1) + m_x x / d) / M`` and ``M`` is everything Y moves.
-    So motor ``i`` gets ``2 w_i K̄ / K_f,i`` times ``u``, ``K̄`` the mean force constant.
+    So motor ``i`` gets ``2 w_i K_mean / K_f,i`` times ``u``, ``K_mean`` the mean force constant.
     ``split`` False: the equal split (zero gains).
     """
     x = np.asarray(x_m, dtype=float)
