@@ -11,10 +11,13 @@ on a machine with scheduling stalls longer than the drives' 5 ms watchdog that i
 fail-safe outcome, not a benchmark error.
 
 Just before the loop, cyclictest (rt-tests, :mod:`floor`) runs at the loop's SCHED_FIFO
-priority, on its CPU, at its period and for as long: the machine's own floor, printed beside
-the loop's lateness with the target ``p99.9 <= max(50 us, 2 x cyclictest's p99.9)``; the
-answers' round trip (setpoint sent to the last answer in, i.e. the mock's lateness seen from
-the host) is printed with it.
+priority and period and for as long, one thread on the loop's CPU and one on the mock's: the
+machine's own floor, printed beside the loop's lateness with the target ``p99.9 <= max(50 us,
+2 x cyclictest's p99.9)``; the answers' round trip (setpoint sent to the last answer in, i.e.
+the mock's lateness seen from the host) is printed with it, and beside the late answers the
+floor's wake-ups on either CPU later than the answers' slack (the answer window less the
+round trip's median): the answers a process woken that late could not have given in time.
+The kernel's preemption model is printed with the floor (:func:`floor.kernel_preemption`).
 
 Options: ``--seconds S`` (default 60), ``--rate HZ`` (default 1000), ``--no-rt`` (the loop on
 SCHED_OTHER; no floor then), ``--no-floor``, ``--plain-mock``, ``--mock-spin-us US``,
@@ -36,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from floor import Floor, loop_cpu, measure_floor
+from floor import Floor, kernel_preemption, loop_cpu, measure_floors
 
 from hdrive_hil.control.registry import make_strategy
 from hdrive_hil.control.trajectory import Plan
@@ -118,6 +121,7 @@ class HoldRun:
     t_start_s: float  # monotonic, just before run_move
     t_end_s: float
     floor: Floor | str  # cyclictest's figures just before the loop, or why there are none
+    mock_floor: Floor | None = None  # the same run's figures on the mock's CPU, if pinned
 
 
 def _loop_options(args: argparse.Namespace) -> LoopOptions:
@@ -138,15 +142,21 @@ def run_hold(
     lateness, not the mock's load).
     """
     floor: Floor | str = "not measured (--no-floor)"
+    mock_floor: Floor | None = None
+    mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
+    mock_cpu = int(mock_args[-1]) if "--cpu" in mock_args else None
     if args.no_rt:
         floor = "not measured (--no-rt: the loop is not on SCHED_FIFO)"
     elif not args.no_floor:
-        floor = measure_floor(
-            LOOP_FIFO_PRIORITY, loop_cpu(), max(1, round(1e6 / args.rate)), seconds
-        )
+        cpus = [loop_cpu()] + ([] if mock_cpu is None else [mock_cpu])
+        floors = measure_floors(LOOP_FIFO_PRIORITY, cpus, max(1, round(1e6 / args.rate)), seconds)
+        if isinstance(floors, str):
+            floor = floors
+        else:
+            floor = floors[loop_cpu()]
+            mock_floor = floors.get(mock_cpu) if mock_cpu is not None else None
     channel = args.channel or f"bench-loop-{uuid.uuid4().hex[:8]}"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
-    mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
     if args.mock_spin_us is not None:
         mock_args += ["--spin-us", str(args.mock_spin_us)]
     if args.watchdog_ms is not None:
@@ -180,7 +190,7 @@ def run_hold(
             )
             w1 = time.monotonic()
             cpu = (time.process_time() - t0) / (w1 - w0)
-            mock_cpu = (_cpu_s(mock.pid) - m0) / (w1 - w0)
+            mock_cpu_share = (_cpu_s(mock.pid) - m0) / (w1 - w0)
     finally:
         mock.terminate()
         try:
@@ -188,7 +198,29 @@ def run_hold(
         except subprocess.TimeoutExpired:
             mock.kill()
             _, err = mock.communicate()
-    return HoldRun(result, plan, mock_args, cpu, mock_cpu, err, mock.pid, w0, w1, floor)
+    return HoldRun(
+        result, plan, mock_args, cpu, mock_cpu_share, err, mock.pid, w0, w1, floor, mock_floor
+    )
+
+
+def answer_slack_us(run: HoldRun, rate_hz: float) -> float | None:
+    """How late a process may be woken before its cycle's answer misses the deadline: the
+    answer window (the loop's, a fraction of the period) less the round trip's median."""
+    if run.result.timing is None:
+        return None
+    p50 = run.result.timing.round_trip_us.get("p50")
+    if p50 is None:
+        return None
+    return LoopOptions().answer_window * 1e6 / rate_hz - p50
+
+
+def floor_late_answers(run: HoldRun, rate_hz: float) -> tuple[int, float] | None:
+    """The answers the floor alone would have made late (the wake-ups on the loop's and the
+    mock's CPU later than :func:`answer_slack_us`), and the slack; None without both floors."""
+    slack = answer_slack_us(run, rate_hz)
+    if not isinstance(run.floor, Floor) or run.mock_floor is None or slack is None:
+        return None
+    return run.floor.later_than(slack) + run.mock_floor.later_than(slack), slack
 
 
 def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") -> None:
@@ -206,7 +238,9 @@ def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") ->
         target = run.floor.lateness_target_us()
         p999 = lat["p999"]
         ok = "OK" if p999 is not None and p999 <= target else "MISS"
-        print(run.floor.line())
+        print(run.floor.line() + f"; kernel {kernel_preemption()}")
+        if run.mock_floor is not None:
+            print(run.mock_floor.line().replace("floor    :", "floor    : the mock's CPU:"))
         print(f"{name} vs floor: lateness p99.9 {p999} us (target <= {target:g} us = max(50, "
               f"2 x cyclictest p99.9)), max {lat['max']} us against cyclictest's "
               f"{run.floor.max_us:g} us {ok}")  # fmt: skip
@@ -221,6 +255,13 @@ def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") ->
         print(f"round trip: p50 {t['p50']} us, p99 {t['p99']} us, p99.9 {t['p999']} us, "
               f"max {t['max']} us (the mock's answers, seen from the host; {s['late']} "
               "after their cycle's deadline)")  # fmt: skip
+    beside = floor_late_answers(run, args.rate)
+    if beside is not None:
+        n, slack = beside
+        print(f"answers vs floor: {r['frames_lost']} answers after their deadline; the floor "
+              f"woke {n} times later than the answers' slack of {slack:.0f} us (window less "
+              "the round trip's p50) on the loop's or the mock's CPU, each a cycle's three "
+              f"answers: up to {3 * n}")  # fmt: skip
     print(f"compute  : p50 {comp['p50']} us (target < 50, aim 20), p99 {comp['p99']} us; "
           f"CPU of one core: host {run.cpu:.2f}, mock {run.mock_cpu:.2f}")  # fmt: skip
     for line in err.splitlines():

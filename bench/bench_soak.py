@@ -10,8 +10,11 @@ figure with its target: frames lost (setpoints the mock never received, answers 
 rejected, answers after their cycle's deadline), missed deadlines, lateness p50/p99/p99.9/max,
 resident memory at the start (``--warmup-s`` after the first cycle, once the record and the plan
 are allocated) and at the end, and the growth (target < 1 MB). cyclictest runs first for as long
-(``bench_loop``, :mod:`floor`): the missed deadlines may not exceed its own overruns, and the
-lateness p99.9 target is ``max(50 us, 2 x cyclictest's p99.9)``.
+(``bench_loop``, :mod:`floor`), on the loop's CPU and the mock's at once: the missed deadlines
+may not exceed its own overruns, the lateness p99.9 target is ``max(50 us, 2 x cyclictest's
+p99.9)``, and the answers after their deadline may not exceed three per wake-up of the floor
+later than the answers' slack on either CPU (``bench_loop``); the floor's wake-ups long enough to
+cost two answers in a row are printed beside how the run ended.
 
 A stall of the machine longer than the mock's 5 ms setpoint watchdog (``docs/reliability.md``,
 "Soak") ends the run in a safety stop, which is the fail-safe outcome, not a benchmark error:
@@ -32,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or from bench/
 
-from bench_loop import HoldRun, add_loop_options, print_figures, run_hold
+from bench_loop import HoldRun, add_loop_options, floor_late_answers, print_figures, run_hold
 from floor import Floor
 
 #: Source of the sampler process: ``monotonic_s rss_kB(pid) ...`` once per interval.
@@ -151,12 +154,28 @@ def main() -> int:
     ran_s = r["cycles"] * run.plan.dt_s
     print(f"soak{label}: {ran_s:.1f} s of {seconds:.0f} s at {args.rate:g} Hz; "
           f"ended: {r['reason']} {_ok(r['completed'])}")  # fmt: skip
+    beside = floor_late_answers(run, args.rate)
+    if beside is not None and isinstance(run.floor, Floor) and run.mock_floor is not None:
+        # two answers of one axis missing in a row: a stall of the slack plus one period
+        stall_us = beside[1] + 1e6 / args.rate
+        n = run.floor.later_than(stall_us) + run.mock_floor.later_than(stall_us)
+        print(f"soak{label} floor: {n} wake-ups later than {stall_us:.0f} us on the loop's or "
+              f"the mock's CPU (a stall that long costs two answers in a row, which the "
+              f"supervisor stops on); the floor's longest: {run.floor.max_us:g} us (loop's "
+              f"CPU), {run.mock_floor.max_us:g} us (mock's CPU) (no target)")  # fmt: skip
     answers = 3 * s["cycles"]
     unseen = _ok(s["lost"] == 0 and s["rejected"] == 0)
     print(f"soak{label} answers never seen: {s['lost']} of {answers}, {s['rejected']} rejected "
           f"by E2E (target 0) {unseen}")  # fmt: skip
-    print(f"soak{label} answers after their cycle's deadline: {lost} ({s['late']} arrived "
-          f"late; bridged {run.result.bridged}) (target 0) {_ok(lost == 0)}")  # fmt: skip
+    if beside is None:
+        print(f"soak{label} answers after their cycle's deadline: {lost} ({s['late']} arrived "
+              f"late; bridged {run.result.bridged}) (target 0) {_ok(lost == 0)}")  # fmt: skip
+    else:
+        allowed = 3 * beside[0]
+        print(f"soak{label} answers after their cycle's deadline: {lost} ({s['late']} arrived "
+              f"late; bridged {run.result.bridged}) (target <= {allowed}: three per wake-up of "
+              f"the floor later than the answers' slack of {beside[1]:.0f} us on either CPU) "
+              f"{_ok(lost <= allowed)}")  # fmt: skip
     bus = _setpoints_on_the_bus(run.mock_stderr, s["cycles"], label)
     if bus is not None:
         print(bus)

@@ -9,7 +9,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
 
-from floor import HISTOGRAM_US, parse_json
+from floor import HISTOGRAM_US, parse_json, parse_threads
 
 
 def _doc(hist: dict[int, int], cycles: int, max_us: int) -> dict:
@@ -36,3 +36,24 @@ def test_wakeups_beyond_the_histogram_are_overflows_and_overruns() -> None:
     assert f.overruns == 20
     assert f.lateness_target_us() == pytest.approx(float("inf"))
     assert f">{HISTOGRAM_US}" in f.line()
+
+
+def test_later_than_counts_the_histogram_tail_and_the_overflows() -> None:
+    # 1,000 wake-ups: 990 at 10 us, 6 at 700 us, 2 at 1,900 us, 2 beyond the histogram
+    doc = _doc({10: 990, 700: 6, 1900: 2}, 1000, HISTOGRAM_US + 1)
+    f = parse_json(doc, 50, 0, 1000, 1.0)
+    assert f.later_than(600.0) == 10
+    assert f.later_than(700.0) == 4  # later than, not at
+    assert f.later_than(1800.0) == 4
+    assert f.later_than(HISTOGRAM_US) == 2
+
+
+def test_one_floor_per_cpu_from_a_run_with_a_thread_on_each() -> None:
+    doc = {"thread": {
+        "0": {"cpu": 0, "cycles": 100, "max": 900, "histogram": {"20": 99, "900": 1}},
+        "1": {"cpu": 1, "cycles": 100, "max": 30, "histogram": {"30": 100}},
+    }}  # fmt: skip
+    floors = parse_threads(doc, 50, [1, 0], 1000, 0.1)
+    assert sorted(floors) == [0, 1]
+    assert floors[0].cpu == 0 and floors[0].max_us == 900.0 and floors[0].later_than(500) == 1
+    assert floors[1].cpu == 1 and floors[1].later_than(20) == 100
