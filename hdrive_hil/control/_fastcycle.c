@@ -55,6 +55,10 @@ typedef struct {
     BQ dlp;
     double h, hs, damp, lim, dist_scale;
     int vel_from_obs, yaw_from_obs;
+    /* the Y motors' feedforward adaptation (control/adaptation.py) */
+    int has_adapt;
+    double ad_k0[2], ad_v0, ad_lam, ad_nv, ad_clamp, ad_gate[2];
+    double ad_th[2][2], ad_p[2][4];
     double yaw_est_rad;
     /* the observer */
     int has_obs;
@@ -110,6 +114,36 @@ static double axis_update(Axis *a, double pos_ref, double vel_ref, double ff, do
 
 static inline double clampd(double v, double lim) {
     return v > lim ? lim : (v < -lim ? -lim : v);
+}
+
+/* FeedforwardAdaptation.step: the corrected feedforward current; *e the disturbance left */
+static inline double adapt_step(Core *s, int a, double d, double c, double ff, double vref,
+                                double *e) {
+    double *th = s->ad_th[a];
+    const double k0 = s->ad_k0[a];
+    const double phi0 = k0 * c;
+    const double phi1 = tanh(vref / s->ad_v0);
+    const double gate = s->ad_gate[a];
+    if (gate > 0.0 && fabs(ff) >= gate) {
+        double *p = s->ad_p[a];
+        const double lam = s->ad_lam;
+        const double pp0 = p[0] * phi0 + p[1] * phi1;
+        const double pp1 = p[2] * phi0 + p[3] * phi1;
+        const double den = s->ad_nv + phi0 * pp0 + phi1 * pp1;
+        const double g0 = pp0 / den;
+        const double g1 = pp1 / den;
+        *e = d - (th[0] * phi0 + th[1] * phi1);
+        const double lim = s->ad_clamp, t0 = th[0] + g0 * *e;
+        th[0] = t0 > lim ? lim : (t0 < -lim ? -lim : t0);
+        th[1] = th[1] + g1 * *e;
+        p[0] = (p[0] - g0 * pp0) / lam;
+        p[1] = (p[1] - g0 * pp1) / lam;
+        p[2] = (p[2] - g1 * pp0) / lam;
+        p[3] = (p[3] - g1 * pp1) / lam;
+    } else {
+        *e = d - (th[0] * phi0 + th[1] * phi1);
+    }
+    return (ff - th[1] * phi1 / k0) / (1.0 + th[0]);
 }
 
 /* KnownForces.axis */
@@ -304,6 +338,11 @@ static PyObject *Core_update(Core *self, PyObject *const *args, Py_ssize_t nargs
             pv[2] = self->z[11];
         }
     }
+    double e0 = 0.0, e1 = 0.0;
+    if (self->has_adapt && self->has_obs) {
+        f0 = adapt_step(self, 0, self->z[15], self->z[12], f0, vd0, &e0);
+        f1 = adapt_step(self, 1, self->z[16], self->z[13], f1, vd1, &e1);
+    }
     const double i1 = axis_update(&self->ax[0], r1, v0i, f0, p0, pv[0]);
     const double i2 = axis_update(&self->ax[1], r2, v1i, f1, p1, pv[1]);
     const double ix = axis_update(&self->ax[2], rx, vxi, fx, pm[2], pv[2]);
@@ -325,7 +364,8 @@ static PyObject *Core_update(Core *self, PyObject *const *args, Py_ssize_t nargs
     }
     if (self->has_dlp && self->has_obs) {
         /* the estimate's disturbance, as the Python strategy reads it back */
-        u += self->dist_scale * bq_update(&self->dlp, 0.5 * (self->z[16] - self->z[15]));
+        const double dd = self->has_adapt ? 0.5 * (e1 - e0) : 0.5 * (self->z[16] - self->z[15]);
+        u += self->dist_scale * bq_update(&self->dlp, dd);
     }
     const double lim = self->lim;
     return Py_BuildValue("(ddd)", clampd(i1 + u, lim), clampd(i2 - u, lim), ix);
@@ -449,10 +489,21 @@ static int parse_observer(Core *o, PyObject *t) {
 }
 
 /* ObserverCore(axes, dlp, (h, half_span, damp, lim, dist_scale, vel_from_obs, yaw_from_obs),
- *              observer) */
+ *              observer[, adaptation: ((k0_y1, k0_y2, v0, forgetting, noise_var, clamp,
+ *              gate_y1, gate_y2), state) or None]) */
 static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
-    PyObject *axes, *dlp, *consts, *obs;
-    if (!PyArg_ParseTuple(args, "OOOO", &axes, &dlp, &consts, &obs))
+    PyObject *axes, *dlp, *consts, *obs, *adapt = Py_None;
+    if (!PyArg_ParseTuple(args, "OOOO|O", &axes, &dlp, &consts, &obs, &adapt))
+        return -1;
+    self->has_adapt = adapt != Py_None;
+    if (self->has_adapt &&
+        !PyArg_ParseTuple(adapt, "(dddddddd)((dd)(dd)(dddd)(dddd))", &self->ad_k0[0],
+                          &self->ad_k0[1], &self->ad_v0, &self->ad_lam, &self->ad_nv,
+                          &self->ad_clamp, &self->ad_gate[0], &self->ad_gate[1],
+                          &self->ad_th[0][0], &self->ad_th[0][1], &self->ad_th[1][0],
+                          &self->ad_th[1][1], &self->ad_p[0][0], &self->ad_p[0][1],
+                          &self->ad_p[0][2], &self->ad_p[0][3], &self->ad_p[1][0],
+                          &self->ad_p[1][1], &self->ad_p[1][2], &self->ad_p[1][3]))
         return -1;
     if (!PyArg_ParseTuple(consts, "dddddpp", &self->h, &self->hs, &self->damp, &self->lim,
                           &self->dist_scale, &self->vel_from_obs, &self->yaw_from_obs))
@@ -493,7 +544,8 @@ static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
 static PyObject *bq_state(const BQ *b) { return Py_BuildValue("(dd)", b->z1, b->z2); }
 
 /* state(): ((integ, saturated, (z1, z2) of the velocity filter, ((z1, z2), ...) of the
- * stages) per axis, (z1, z2) of the disturbance low-pass or None) */
+ * stages) per axis, (z1, z2) of the disturbance low-pass or None, the adaptation's state
+ * (FeedforwardAdaptation.state) or None) */
 static PyObject *Core_state(Core *self, PyObject *Py_UNUSED(ignored)) {
     PyObject *axes = PyTuple_New(self->n_axes);
     if (axes == NULL)
@@ -511,7 +563,21 @@ static PyObject *Core_state(Core *self, PyObject *Py_UNUSED(ignored)) {
                          Py_BuildValue("(diNN)", x->integ, x->saturated, bq_state(&x->dfilt), st));
     }
     PyObject *d = self->has_dlp ? bq_state(&self->dlp) : Py_NewRef(Py_None);
-    return Py_BuildValue("(NN)", axes, d);
+    PyObject *ad = Py_NewRef(Py_None);
+    if (self->has_adapt) {
+        Py_DECREF(ad);
+        ad = Py_BuildValue("((dd)(dd)(dddd)(dddd))", self->ad_th[0][0], self->ad_th[0][1],
+                           self->ad_th[1][0], self->ad_th[1][1], self->ad_p[0][0],
+                           self->ad_p[0][1], self->ad_p[0][2], self->ad_p[0][3],
+                           self->ad_p[1][0], self->ad_p[1][1], self->ad_p[1][2],
+                           self->ad_p[1][3]);
+        if (ad == NULL) {
+            Py_DECREF(axes);
+            Py_DECREF(d);
+            return NULL;
+        }
+    }
+    return Py_BuildValue("(NNN)", axes, d, ad);
 }
 
 static void Core_dealloc(Core *self) {

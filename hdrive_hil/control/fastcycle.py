@@ -174,12 +174,19 @@ def build_core(s: ObserverStrategy) -> Any:
     dlp = None if s.dlp is None else _biquad(s.dlp)
     consts = (s.half_count_m, s.half_span, s.damp, s.lim, s.dist_scale,
               s._vel_from_obs, s.yaw_from_observer)  # fmt: skip
-    return _fastcycle.ObserverCore([_axis(c) for c in _axes(s)], dlp, consts, obs)
+    adapt = None
+    if s.adapt is not None:
+        a, t = s.adapt, s.adapt.tuning
+        adapt = ((a.k0[0], a.k0[1], t.v0_mps, t.forgetting, a.noise_var, t.clamp,
+                  a.gate_a[0], a.gate_a[1]), a.state())  # fmt: skip
+    return _fastcycle.ObserverCore([_axis(c) for c in _axes(s)], dlp, consts, obs, adapt)
 
 
 def store_state(core: Any, s: ObserverStrategy) -> None:
     """Write the core's controller and filter state back into ``s``'s Python controllers."""
-    axes, dlp = core.state()
+    axes, dlp, adapt = core.state()
+    if adapt is not None and s.adapt is not None:
+        s.adapt.set_state(adapt)
     for c, (integ, saturated, dfilt, stages) in zip(_axes(s), axes, strict=True):
         c.integ, c.saturated = integ, saturated
         c.dfilt.z1, c.dfilt.z2 = dfilt

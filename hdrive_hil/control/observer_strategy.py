@@ -4,14 +4,18 @@ differential disturbance as feedforward.
 
 Per cycle (plain floats: everything else is prepared by :func:`antitilt_feedforward`)::
 
-    i_y1 = C_y(ref_y1 - y1) + ff_y1          ref_yi = plan Y + joint deflection e_i
-    i_y2 = C_y(ref_y2 - y2) + ff_y2          ff: the inverse dynamics per motor, led
+    i_y1 = C_y(ref_y1 - y1) + ff_y1'         ref_yi = plan Y + joint deflection e_i
+    i_y2 = C_y(ref_y2 - y2) + ff_y2'         ff: the inverse dynamics per motor, led
     i_x  = C_x(ref_x - x)   + ff_x
     s    = (ref_y2 - y2 - (ref_y1 - y1)) / 2  deflection-corrected skew error
     u    = g kd_skew d yaw_rate               yaw damping, a differential current
          - (C_s(s) - C_y(s))                  skew axis instead of the pair's differential
          + LP((d_y2 - d_y1) / 2) / K_f        observer's differential disturbance
     (i_y1, i_y2) = clamp(i_y1 + u, i_y2 - u)
+
+``ff_yi'`` is ``ff_yi`` corrected by the online fit of each Y motor's gain and Coulomb error
+(:mod:`~hdrive_hil.control.adaptation`, ``adaptive_ff``), and ``d_yi`` is then what that fit
+leaves of the observer's disturbance.
 
 ``C_y``, ``C_x`` are the shared tuning's axes (:func:`tune`), unchanged, so the comparison with
 the baselines is fair; ``kd_skew`` is the derivative gain of the shared ``skew`` axis.  The
@@ -43,6 +47,7 @@ import math
 from typing import Any
 
 from hdrive_hil.control import fastcycle
+from hdrive_hil.control.adaptation import AdaptationTuning, FeedforwardAdaptation
 from hdrive_hil.control.antitilt import Feedforward, antitilt_feedforward, prepare_discretisations
 from hdrive_hil.control.axis import AxisController
 from hdrive_hil.control.filters import Biquad, first_order_lowpass
@@ -99,6 +104,10 @@ class ObserverStrategy(Strategy):
         Run the Kalman observer beside (its yaw is the recorded estimate).
     yaw_from_observer : bool
         Damp with the observer's yaw rate instead of the encoders'.
+    adaptive_ff : bool
+        Fit each Y motor's thrust-gain and Coulomb error during the run from the observer's
+        disturbance forces and correct the feedforward with them
+        (:mod:`~hdrive_hil.control.adaptation`); needs the observer and the anti-tilt term.
     velocity_from_observer : bool or None
         Take the axis loops' and the yaw damping's velocities from the Kalman filter's state
         instead of the drives' Encoder frames (``None``: when the controller's parameter file
@@ -150,8 +159,12 @@ class ObserverStrategy(Strategy):
         disturbance_ff: float = DEFAULT_DISTURBANCE_FF,
         disturbance_lp_hz: float = DEFAULT_DISTURBANCE_LP_HZ,
         velocity_from_observer: bool | None = None,
+        adaptive_ff: bool = True,
     ) -> None:
         super().__init__(bandwidth_hz, ff_lead_s)
+        self.adaptive_ff = adaptive_ff
+        #: the Y motors' feedforward adaptation (with the observer), or None
+        self.adapt: FeedforwardAdaptation | None = None
         self.velocity_from_observer = velocity_from_observer
         self._vel_from_obs = False
         if not (math.isfinite(yaw_damping) and yaw_damping >= 0):
@@ -194,15 +207,20 @@ class ObserverStrategy(Strategy):
         self._core: Any = None  # the C cycle (hdrive_hil.control.fastcycle), or None
 
     def use_identified_model(self, identified: bool = True) -> None:
-        """With identified parameters the disturbance feedforward is dropped: the model now
-        carries the forces it estimated, and what is left of it is its estimation noise and
-        lag, which sets a floor of its own (docs/control.md, "Learning over repetitions").
-        ``identified=False`` restores the gain the strategy was made with.  The gain in use is
-        also written into :attr:`options`, so a run's settings rebuild the strategy as it ran
-        (``replay``)."""
+        """Without the feedforward adaptation (``adaptive_ff=False``), identified parameters
+        drop the disturbance feedforward: the model now carries the forces it estimated, and
+        what is left of the disturbance is its estimation noise and lag, which sets a floor of
+        its own (docs/control.md, "Learning over repetitions").  With the adaptation nothing is
+        dropped: the disturbance feedforward then acts only on what the adaptation's fit
+        leaves, and the two together on an identified model went lower than the model alone
+        (y_x90, 10 % seed 1: 2.6 urad after 5 learned runs against 3.8), while dropping them
+        made the learned trials lose to the adapted first run early in the move and the guard
+        reject them.  ``identified=False`` restores the gain the strategy was made with.  The
+        gain in use is also written into :attr:`options`, so a run's settings rebuild the
+        strategy as it ran (``replay``)."""
         if self._made_options is None:
             self._made_options = dict(self.options)
-        if identified:
+        if identified and not self.adaptive_ff:
             self.disturbance_ff = 0.0
             self.options = {**self._made_options, "disturbance_ff": 0.0}
         else:
@@ -234,6 +252,15 @@ class ObserverStrategy(Strategy):
             # positions only unless the sensing is the ideal comparison's (Observer's default)
             self.observer = Observer(params, dt_s)
             self.observer.prepare(plan)
+        self.adapt = None
+        if self.adaptive_ff and self.antitilt and self.observer is not None:
+            tuning = AdaptationTuning()
+            gates = [tuning.gate * max((abs(x) for x in row), default=0.0) for row in self.ff_a[:2]]
+            self.adapt = FeedforwardAdaptation(
+                (params.motor_y1.k_f_n_per_a, params.motor_y2.k_f_n_per_a),
+                (gates[0], gates[1]),
+                tuning,
+            )
         sensing = params.sensing
         self._vel_from_obs = (
             not sensing.ideal and sensing.sync_jitter_s <= MAX_SYNC_JITTER_FOR_FILTER_VELOCITY_S
@@ -332,6 +359,8 @@ class ObserverStrategy(Strategy):
             self.skew[1].reset()
         if self.dlp is not None:
             self.dlp.reset()
+        if self.adapt is not None:
+            self.adapt.reset()
         self.yaw_est_rad = 0.0
         self._applied[:] = (0.0, 0.0, 0.0)
         self._last = (0.0, 0.0, 0.0)
@@ -382,10 +411,17 @@ class ObserverStrategy(Strategy):
             if self._vel_from_obs:
                 st = est.state
                 pv = [st.item(6), st.item(7), st.item(11)]
-        i1 = self.c1.update(r1, v[0][i], f[0][i], p0, pv[0])
-        i2 = self.c2.update(r2, v[1][i], f[1][i], p1, pv[1])
-        ix = self.cx.update(r[2][i], v[2][i], f[2][i], pm[2], pv[2])
         vd = self.vdef_mps
+        f0, f1 = f[0][i], f[1][i]
+        ad = self.adapt
+        e0 = e1 = 0.0
+        if ad is not None and est is not None:
+            dn, ca = est.disturbance_n, est.current_a
+            f0, e0 = ad.step(0, dn[0], ca[0], f0, vd[0][i])
+            f1, e1 = ad.step(1, dn[1], ca[1], f1, vd[1][i])
+        i1 = self.c1.update(r1, v[0][i], f0, p0, pv[0])
+        i2 = self.c2.update(r2, v[1][i], f1, p1, pv[1])
+        ix = self.cx.update(r[2][i], v[2][i], f[2][i], pm[2], pv[2])
         hs = self.half_span
         yaw_rate = ((pv[1] - vd[1][i]) - (pv[0] - vd[0][i])) * hs
         if est is not None:
@@ -401,8 +437,11 @@ class ObserverStrategy(Strategy):
             u += skew[1].update(sr, 0.5 * (v[1][i] - v[0][i]), 0.0, sm, svm)
         dlp = self.dlp
         if dlp is not None and obs is not None:
-            dn = obs.estimate.disturbance_n
-            u += self.dist_scale * dlp.update(0.5 * (dn[1] - dn[0]))
+            if ad is not None:
+                u += self.dist_scale * dlp.update(0.5 * (e1 - e0))
+            else:
+                dn = obs.estimate.disturbance_n
+                u += self.dist_scale * dlp.update(0.5 * (dn[1] - dn[0]))
         lim = self.lim
         out = (_clamp(i1 + u, lim), _clamp(i2 - u, lim), ix)
         self._applied[:] = self._last

@@ -92,6 +92,8 @@ def test_sync_state_writes_the_controllers_back() -> None:
             b.integ, b.saturated, b.dfilt.z1, b.dfilt.z2)  # fmt: skip
         assert [(s.z1, s.z2) for s in a.filters.stages] == [(s.z1, s.z2) for s in b.filters.stages]
     assert (sc.dlp.z1, sc.dlp.z2) == (sp.dlp.z1, sp.dlp.z2)
+    assert sc.adapt is not None and sp.adapt is not None
+    assert sc.adapt.state() == sp.adapt.state() and sc.adapt.theta != [[0.0, 0.0], [0.0, 0.0]]
     assert np.array_equal(sc.observer._z, sp.observer._z)
     assert sc.observer._prev_p == sp.observer._prev_p
 

@@ -121,13 +121,18 @@ def test_the_score_is_measured_not_true() -> None:
 
 
 def test_the_identified_mode_is_taken_back() -> None:
-    """The observer drops its disturbance feedforward in the identified mode and takes it
-    back when told; its options follow (a replay rebuilds it as it ran)."""
-    s = make_strategy("observer")
+    """Without the feedforward adaptation the observer drops its disturbance feedforward in
+    the identified mode and takes it back when told; its options follow (a replay rebuilds it
+    as it ran).  With the adaptation (the default) it keeps both."""
+    s = make_strategy("observer", adaptive_ff=False)
     s.use_identified_model(True)
-    assert s.disturbance_ff == 0.0 and s.options == {"disturbance_ff": 0.0}  # type: ignore[attr-defined]
+    assert s.disturbance_ff == 0.0  # type: ignore[attr-defined]
+    assert s.options == {"adaptive_ff": False, "disturbance_ff": 0.0}
     s.use_identified_model(False)
-    assert s.disturbance_ff == 1.0 and s.options == {}  # type: ignore[attr-defined]
+    assert s.disturbance_ff == 1.0 and s.options == {"adaptive_ff": False}  # type: ignore[attr-defined]
+    adaptive = make_strategy("observer")
+    adaptive.use_identified_model(True)
+    assert adaptive.disturbance_ff == 1.0 and adaptive.options == {}  # type: ignore[attr-defined]
 
 
 # --- the structural mismatch ----------------------------------------------------------------
@@ -159,10 +164,11 @@ def test_learning_on_x_only_never_makes_a_run_worse(series: Any) -> None:
 
 @pytest.mark.timeout(SERIES_TIMEOUT_S)
 def test_learning_on_y_x90_keeps_what_helps(series: Any) -> None:
-    """y_x90 on the same plant: the candidate's run is guarded (the kept model took over at
-    cycle 24) and rejected; no run, the candidate's included, yaws more than the first plus
-    the runs' scatter, and the last is lower than the first (measured 10.2, 10.0 handed
-    over, 10.2, 9.9, 9.9 urad; unguarded the candidate's run was 13.5)."""
+    """y_x90 on the same plant: a candidate is kept exactly when its run scored lower than
+    the kept best and the guard did not hand over; no run, the candidates' included, yaws more
+    than the first plus the runs' scatter, and the last is lower than the first (measured
+    with the feedforward adaptation 8.7, 7.2, 5.7, 7.2 rejected, 6.7 urad; before it 10.2,
+    10.0 handed over by the guard at cycle 24, 10.2, 9.9, 9.9)."""
     res = series("y_x90:learn")
     yaws = _yaws(res)
     entries = res.record["learned"]
@@ -171,10 +177,7 @@ def test_learning_on_y_x90_keeps_what_helps(series: Any) -> None:
         if e["prepared_with"] == "candidate":
             handed_over = e["guard"]["switched_at_cycle"] is not None
             assert e["kept"] is (e["score_rad"] < e["best_kept_score_rad"] and not handed_over)
-    assert any(
-        e["prepared_with"] == "candidate" and e["guard"]["switched_at_cycle"] is not None
-        for e in entries
-    )
+    assert any(e["prepared_with"] == "candidate" and e["kept"] for e in entries)
     assert all(y <= yaws[0] + COUNT_RAD for y in yaws)
     assert yaws[-1] < yaws[0]
 
