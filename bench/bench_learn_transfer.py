@@ -71,6 +71,7 @@ class Case:
     set_first_urad: float
     set_last_urad: float
     wall_s: float
+    refused: str = ""  # why a file refused the hold-out (its first run is NaN then)
 
     @property
     def ratio(self) -> float:
@@ -90,13 +91,20 @@ def learning_set(holdout: Path) -> list[Path]:
     return [p for p in sorted(STANDARD_MOVES_DIR.glob("*.toml")) if p.stem != holdout.stem]
 
 
-def _first_run_urad(move: Path, params: Path | None, plant: Plant) -> float:
+def _first_run_urad(move: Path, params: Path | None, plant: Plant) -> tuple[float, str]:
+    """The move's first run on ``params``: peak true yaw (urad; inf if stopped) and, for a
+    move the file refuses (its limits follow the file's motor constants and masses: a move
+    near the acceleration limit may not fit a learned file's), NaN and the refusal."""
+    from hdrive_hil.errors import HdriveError
     from hdrive_hil.loop.session import RunSpec, simulate
 
     # the plant is named always: without it, it would be built from ``params``
     spec = RunSpec(move, "observer", params=params, plant_params=plant.file)
-    rec = simulate(spec, perturb=plant.perturb, seed=plant.seed).record
-    return rec["peak_yaw_rad"] * 1e6 if rec["completed"] else math.inf
+    try:
+        rec = simulate(spec, perturb=plant.perturb, seed=plant.seed).record
+    except HdriveError as err:
+        return math.nan, str(err)
+    return (rec["peak_yaw_rad"] * 1e6 if rec["completed"] else math.inf), ""
 
 
 def _calibrate(plant: Plant, out: Path) -> None:
@@ -130,17 +138,20 @@ def run_plant(plant: Plant, rounds: int, calibrated: bool, names: Sequence[str] 
                 rec = simulate(spec, perturb=plant.perturb, seed=plant.seed).record
                 yaws = [r["peak_yaw_rad"] * 1e6 for r in rec["repetitions"]]
                 n = len(moves)
+                base_urad, why_base = _first_run_urad(holdout, base_file, plant)
+                learned_urad, why_learned = _first_run_urad(holdout, out, plant)
                 cases.append(
                     Case(
                         plant.label,
                         holdout.stem,
                         base,
-                        _first_run_urad(holdout, base_file, plant),
-                        _first_run_urad(holdout, out, plant),
+                        base_urad,
+                        learned_urad,
                         rec.get("learned_kept_round"),
                         max(yaws[:n]),
                         max(yaws[-n:]),
                         time.monotonic() - t0,
+                        why_base or why_learned,
                     )
                 )
     return cases
@@ -148,6 +159,11 @@ def run_plant(plant: Plant, rounds: int, calibrated: bool, names: Sequence[str] 
 
 def _line(c: Case) -> str:
     target = TRANSFER_TARGET if c.base == "nominal" else CALIBRATED_TARGET
+    if c.refused:
+        return (
+            f"{c.plant:<22} {c.holdout:<10} {c.base:<10} not run: {c.refused} (kept round "
+            f"{'-' if c.kept_round is None else c.kept_round}; {c.wall_s:.0f} s) REFUSED"
+        )
     verdict = "ok" if c.ratio >= target else "MISSED"
     kept = "-" if c.kept_round is None else str(c.kept_round)
     learned = "learned" if c.base == "nominal" else "cal+learned"
@@ -160,7 +176,10 @@ def _line(c: Case) -> str:
 
 
 def _summary(cases: list[Case], base: str, target: float, what: str) -> str:
-    chosen = [c for c in cases if c.base == base]
+    refused = [c for c in cases if c.base == base and c.refused]
+    chosen = [c for c in cases if c.base == base and not c.refused]
+    if refused and not chosen:
+        return f"learn transfer: {what}: every hold-out refused by its file MISS"
     if not chosen:
         return f"learn transfer: {what}: not measured (--no-calibrated)"
     ratios = sorted(c.ratio for c in chosen)
@@ -171,6 +190,8 @@ def _summary(cases: list[Case], base: str, target: float, what: str) -> str:
         f"worst {worst.ratio:.2f}x ({worst.plant}, {worst.holdout})",
         f"median {ratios[len(ratios) // 2]:.2f}x {'OK' if met == len(chosen) else 'MISS'}",
     ]
+    if refused:
+        parts.append(f"{len(refused)} refused by their file (not counted) MISS")
     return ", ".join(parts)
 
 
