@@ -1,10 +1,8 @@
 """Online adaptation of the Y motors' feedforward: each motor's thrust-gain error and Coulomb
 friction error, estimated during the run from the Kalman observer's disturbance forces.
 
-Why: on a plant the model does not know, the motor constants dominate the first run's yaw.
-Scaling only the plant's motor constants by the ``--perturb 0.1`` draws (everything else
-nominal) leaves most of the observer's peak yaw of the fully perturbed plants; perturbing
-everything but them leaves the nominal figure (docs/control.md, "Adaptive feedforward").  The
+Why: on a plant the model does not know, the motor constants dominate the first run's yaw
+(docs/control.md, "Adaptive feedforward", measures it).  The
 observer's disturbance force ``d`` on a Y motor is what the model does not explain, and a
 thrust-gain error ``g`` (the plant's constant over the model's, less one) makes it
 ``g K0 i`` for the current ``i`` the motor carries.  Learning over repetitions
@@ -38,15 +36,15 @@ __all__ = ["AdaptationTuning", "FeedforwardAdaptation"]
 
 @dataclass(frozen=True)
 class AdaptationTuning:
-    """The fit's settings (chosen on 10 plants at 10 % and 20 %, docs/control.md).
+    """The fit's settings (chosen on perturbed plants: docs/control.md).
 
     Attributes
     ----------
     forgetting : float
-        Per-cycle forgetting factor (0.9995: a memory of about 2 s at 1 kHz).
+        Per-cycle forgetting factor (the memory is ``1 / (1 - forgetting)`` cycles).
     noise_n : float
         Assumed standard deviation of the disturbance estimate's fit error, N: sets how fast
-        the estimate moves (1-2 N followed the observer's lag and was worse; 32 N too slow).
+        the estimate moves (a fast fit follows the observer's lag; the sweep is in the docs).
     prior_gain : float
         Prior standard deviation of the gain error (5 %).
     prior_coulomb_n : float

@@ -212,10 +212,10 @@ class ObserverStrategy(Strategy):
         what is left of the disturbance is its estimation noise and lag, which sets a floor of
         its own (docs/control.md, "Learning over repetitions").  With the adaptation nothing is
         dropped: the disturbance feedforward then acts only on what the adaptation's fit
-        leaves, and the two together on an identified model went lower than the model alone
-        (y_x90, 10 % seed 1: 2.6 urad after 5 learned runs against 3.8), while dropping them
-        made the learned trials lose to the adapted first run early in the move and the guard
-        reject them.  ``identified=False`` restores the gain the strategy was made with.  The
+        leaves, and the two together on an identified model went lower than the model alone,
+        while dropping them made the learned trials lose to the adapted first run early in
+        the move and the guard reject them (docs/control.md, "Adaptive feedforward").
+        ``identified=False`` restores the gain the strategy was made with.  The
         gain in use is also written into :attr:`options`, so a run's settings rebuild the
         strategy as it ran (``replay``)."""
         if self._made_options is None:
