@@ -83,10 +83,10 @@ def _wait_for_mock(
     link.poll(settle_s)
 
 
-def _other_cpu() -> list[str]:
-    """``--cpu N`` for the mock: the first CPU, when the loop (on the last one) has another."""
+def _other_cpu() -> int | None:
+    """The mock's CPU: the first one, when the loop (on the last one) has another."""
     allowed = sorted(os.sched_getaffinity(0))
-    return ["--cpu", str(allowed[0])] if len(allowed) > 1 else []
+    return allowed[0] if len(allowed) > 1 else None
 
 
 def add_loop_options(ap: argparse.ArgumentParser) -> None:
@@ -143,8 +143,10 @@ def run_hold(
     """
     floor: Floor | str = "not measured (--no-floor)"
     mock_floor: Floor | None = None
-    mock_args = [] if args.plain_mock else ["--rt", *_other_cpu()]
-    mock_cpu = int(mock_args[-1]) if "--cpu" in mock_args else None
+    mock_cpu = None if args.plain_mock else _other_cpu()
+    mock_args = [] if args.plain_mock else ["--rt"]
+    if mock_cpu is not None:
+        mock_args += ["--cpu", str(mock_cpu)]
     if args.no_rt:
         floor = "not measured (--no-rt: the loop is not on SCHED_FIFO)"
     elif not args.no_floor:
@@ -154,7 +156,7 @@ def run_hold(
             floor = floors
         else:
             floor = floors[loop_cpu()]
-            mock_floor = floors.get(mock_cpu) if mock_cpu is not None else None
+            mock_floor = None if mock_cpu is None else floors[mock_cpu]
     channel = args.channel or f"bench-loop-{uuid.uuid4().hex[:8]}"
     env = dict(os.environ, PYTHONPATH=f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
     if args.mock_spin_us is not None:
@@ -214,13 +216,20 @@ def answer_slack_us(run: HoldRun, rate_hz: float) -> float | None:
     return LoopOptions().answer_window * 1e6 / rate_hz - p50
 
 
+def floor_wakeups_later_than(run: HoldRun, us: float) -> int | None:
+    """The floor's wake-ups on the loop's and the mock's CPU later than ``us``; None without
+    both floors."""
+    if not isinstance(run.floor, Floor) or run.mock_floor is None:
+        return None
+    return run.floor.later_than(us) + run.mock_floor.later_than(us)
+
+
 def floor_late_answers(run: HoldRun, rate_hz: float) -> tuple[int, float] | None:
     """The answers the floor alone would have made late (the wake-ups on the loop's and the
     mock's CPU later than :func:`answer_slack_us`), and the slack; None without both floors."""
     slack = answer_slack_us(run, rate_hz)
-    if not isinstance(run.floor, Floor) or run.mock_floor is None or slack is None:
-        return None
-    return run.floor.later_than(slack) + run.mock_floor.later_than(slack), slack
+    n = None if slack is None else floor_wakeups_later_than(run, slack)
+    return None if n is None or slack is None else (n, slack)
 
 
 def print_figures(args: argparse.Namespace, run: HoldRun, name: str = "loop") -> None:

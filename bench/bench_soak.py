@@ -35,7 +35,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script or from bench/
 
-from bench_loop import HoldRun, add_loop_options, floor_late_answers, print_figures, run_hold
+from bench_loop import (
+    HoldRun,
+    add_loop_options,
+    floor_late_answers,
+    floor_wakeups_later_than,
+    print_figures,
+    run_hold,
+)
 from floor import Floor
 
 #: Source of the sampler process: ``monotonic_s rss_kB(pid) ...`` once per interval.
@@ -158,7 +165,7 @@ def main() -> int:
     if beside is not None and isinstance(run.floor, Floor) and run.mock_floor is not None:
         # two answers of one axis missing in a row: a stall of the slack plus one period
         stall_us = beside[1] + 1e6 / args.rate
-        n = run.floor.later_than(stall_us) + run.mock_floor.later_than(stall_us)
+        n = floor_wakeups_later_than(run, stall_us)
         print(f"soak{label} floor: {n} wake-ups later than {stall_us:.0f} us on the loop's or "
               f"the mock's CPU (a stall that long costs two answers in a row, which the "
               f"supervisor stops on); the floor's longest: {run.floor.max_us:g} us (loop's "

@@ -58,8 +58,7 @@ class Floor:
 
     def later_than(self, us: float) -> int:
         """Wake-ups later than ``us`` (the overflows beyond the histogram included)."""
-        overflow = max(0, self.cycles - sum(self.histogram.values()))
-        return overflow + sum(n for lat, n in self.histogram.items() if lat > us)
+        return _later_than(self.histogram, self.cycles, us)
 
     def lateness_target_us(self) -> float:
         """The loop's lateness p99.9 target beside this floor: ``max(50, 2 x p99.9)`` us."""
@@ -78,6 +77,12 @@ class Floor:
             f"(> {self.interval_us} us) in {self.cycles} wake-ups (SCHED_FIFO {self.priority}, "
             f"CPU {self.cpu}, every {self.interval_us} us, {self.seconds:g} s)"
         )
+
+
+def _later_than(hist: dict[int, int], total: int, us: float) -> int:
+    """Wake-ups of a per-us histogram of ``total`` later than ``us``, its overflows included."""
+    overflow = max(0, total - sum(hist.values()))
+    return overflow + sum(n for lat, n in hist.items() if lat > us)
 
 
 def _percentile(hist: dict[int, int], overflow: int, total: int, q: float) -> float | None:
@@ -100,7 +105,7 @@ def parse_json(
     hist = {int(k): int(v) for k, v in thread.get("histogram", {}).items()}
     total = int(thread["cycles"])
     overflow = max(0, total - sum(hist.values()))
-    overruns = overflow + sum(n for us, n in hist.items() if us > interval_us)
+    overruns = _later_than(hist, total, interval_us)
     return Floor(
         priority=priority,
         cpu=cpu,

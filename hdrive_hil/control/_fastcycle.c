@@ -124,6 +124,7 @@ static inline double adapt_step(Core *s, int a, double d, double c, double ff, d
     const double phi0 = k0 * c;
     const double phi1 = tanh(vref / s->ad_v0);
     const double gate = s->ad_gate[a];
+    *e = d - (th[0] * phi0 + th[1] * phi1);
     if (gate > 0.0 && fabs(ff) >= gate) {
         double *p = s->ad_p[a];
         const double lam = s->ad_lam;
@@ -132,16 +133,12 @@ static inline double adapt_step(Core *s, int a, double d, double c, double ff, d
         const double den = s->ad_nv + phi0 * pp0 + phi1 * pp1;
         const double g0 = pp0 / den;
         const double g1 = pp1 / den;
-        *e = d - (th[0] * phi0 + th[1] * phi1);
-        const double lim = s->ad_clamp, t0 = th[0] + g0 * *e;
-        th[0] = t0 > lim ? lim : (t0 < -lim ? -lim : t0);
+        th[0] = clampd(th[0] + g0 * *e, s->ad_clamp);
         th[1] = th[1] + g1 * *e;
         p[0] = (p[0] - g0 * pp0) / lam;
         p[1] = (p[1] - g0 * pp1) / lam;
         p[2] = (p[2] - g1 * pp0) / lam;
         p[3] = (p[3] - g1 * pp1) / lam;
-    } else {
-        *e = d - (th[0] * phi0 + th[1] * phi1);
     }
     return (ff - th[1] * phi1 / k0) / (1.0 + th[0]);
 }

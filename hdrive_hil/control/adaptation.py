@@ -31,6 +31,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from hdrive_hil.control.strategies import _clamp
+
 __all__ = ["AdaptationTuning", "FeedforwardAdaptation"]
 
 
@@ -87,6 +89,7 @@ class FeedforwardAdaptation:
         self.k0 = k0_n_per_a
         self.gate_a = gate_a
         self.tuning = tuning
+        #: the update's denominator term: the fit error's variance times the forgetting factor
         self.noise_var = tuning.forgetting * tuning.noise_n * tuning.noise_n
         self.reset()
 
@@ -109,6 +112,7 @@ class FeedforwardAdaptation:
         phi0 = k0 * c_a
         phi1 = math.tanh(vref_mps / t.v0_mps)
         gate = self.gate_a[a]
+        e = d_n - (th[0] * phi0 + th[1] * phi1)
         if gate > 0.0 and abs(ff_a) >= gate:
             p = self.cov[a]
             lam = t.forgetting
@@ -117,26 +121,19 @@ class FeedforwardAdaptation:
             den = self.noise_var + phi0 * pp0 + phi1 * pp1
             g0 = pp0 / den
             g1 = pp1 / den
-            e = d_n - (th[0] * phi0 + th[1] * phi1)
             th[0] = _clamp(th[0] + g0 * e, t.clamp)
             th[1] = th[1] + g1 * e
             p[0] = (p[0] - g0 * pp0) / lam
             p[1] = (p[1] - g0 * pp1) / lam
             p[2] = (p[2] - g1 * pp0) / lam
             p[3] = (p[3] - g1 * pp1) / lam
-        else:
-            e = d_n - (th[0] * phi0 + th[1] * phi1)
         return (ff_a - th[1] * phi1 / k0) / (1.0 + th[0]), e
 
     def state(self) -> tuple[tuple[float, ...], ...]:
-        """``(g, F)`` and the covariance per motor (for the compiled cycle and the record)."""
+        """``(g, F)`` per motor, then the covariance per motor (the compiled cycle's form)."""
         return (*(tuple(th) for th in self.theta), *(tuple(p) for p in self.cov))
 
     def set_state(self, state: tuple[tuple[float, ...], ...]) -> None:
         """The inverse of :meth:`state`."""
         self.theta = [list(state[0]), list(state[1])]
         self.cov = [list(state[2]), list(state[3])]
-
-
-def _clamp(x: float, lim: float) -> float:
-    return lim if x > lim else (-lim if x < -lim else x)
