@@ -25,7 +25,9 @@ its rates zero, the equations of motion ``M(q) q'' = Q(q, q') + Q_applied`` of
 
       F_i = m_ci y_i'' + f_i + friction_i(y_i')       F_x = M_x,x x'' + M_x,ub ub'' + friction_x(x')
 
-  and each current from the motor's own thrust law, cogging and ripple included:
+  with each friction the file's law along the planned path (a LuGre contact's force built up
+  by its bristles from rest: :func:`~hdrive_hil.model.dynamics.friction_along`), and each
+  current from the motor's own thrust law, cogging and ripple included:
   ``i = (F - A_cog sin(2 pi pos / tau + p_c)) / (K_f (1 + r6 cos 6 theta_e))``.
 
 "Integrated exactly": the input is linear between the fine grid's points, as
@@ -59,7 +61,7 @@ from scipy import linalg, signal
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
-from hdrive_hil.model.dynamics import friction_force
+from hdrive_hil.model.dynamics import friction_along
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
 __all__ = ["Feedforward", "antitilt_feedforward", "prepare_discretisations"]
@@ -313,9 +315,11 @@ def antitilt_feedforward(
     ydd = np.gradient(yd, h, axis=1)
     currents = np.empty((3, n_fine))
     for row, f, axis in ((0, f1, "y1"), (1, f2, "y2")):
-        force = float(m[row][row]) * ydd[row] + f + friction_force(yd[row], params.friction(axis))
+        fric = friction_along(yd[row], params.friction(axis), h)
+        force = float(m[row][row]) * ydd[row] + f + fric
         currents[row] = _current(force, y[row], params.motor(axis), cogging)
-    force_x = m[5][5] * xdd + m[5][4] * ubdd + friction_force(xd, params.friction("x"))
+    xd_fine = np.broadcast_to(xd, (n_fine,))
+    force_x = m[5][5] * xdd + m[5][4] * ubdd + friction_along(xd_fine, params.friction("x"), h)
     currents[2] = _current(np.broadcast_to(force_x, (n_fine,)), x, params.motor_x, cogging)
     at = slice(0, n * oversample, oversample)
     cur = _window_mean(currents, oversample, n, lead_s, dt)

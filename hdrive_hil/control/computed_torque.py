@@ -55,6 +55,7 @@ from hdrive_hil.control.strategies import (
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, DEFAULT_SKEW_BANDWIDTH_HZ
 from hdrive_hil.errors import ControlError
+from hdrive_hil.model.dynamics import friction_along
 from hdrive_hil.model.params import FrictionParams, HDriveParams
 
 __all__ = [
@@ -85,10 +86,17 @@ class RigidForces:
     joint_y2_n: FloatArray
 
 
-def friction_feedforward(vel_mps: FloatArray, fp: FrictionParams, v_eps_mps: float) -> FloatArray:
+def friction_feedforward(
+    vel_mps: FloatArray, fp: FrictionParams, v_eps_mps: float, dt_s: float | None = None
+) -> FloatArray:
     """Coulomb and viscous friction ``F_c tanh(v / v_eps) + b_v v`` (N) that a move at
-    ``vel_mps`` has to overcome; the tanh keeps the feedforward continuous through rest."""
+    ``vel_mps`` has to overcome; the tanh keeps the feedforward continuous through rest.  For a
+    LuGre contact and a path sampled every ``dt_s``, the law along the path with its bristles
+    (:func:`~hdrive_hil.model.dynamics.friction_along`, what the observer's feedforward uses:
+    the same care for both)."""
     v = np.asarray(vel_mps, dtype=float)
+    if dt_s is not None and fp.model == "lugre":
+        return friction_along(v, fp, dt_s)
     return np.asarray(fp.coulomb_n * np.tanh(v / v_eps_mps) + fp.viscous_ns_per_m * v)
 
 
@@ -102,6 +110,7 @@ def rigid_forces(
     *,
     friction: bool = True,
     v_eps_mps: float = 1e-3,
+    dt_s: float | None = None,
 ) -> RigidForces:
     """Motor forces of the rigid machine along a planned motion (see the module docstring).
 
@@ -115,6 +124,9 @@ def rigid_forces(
         Add the friction feedforward.
     v_eps_mps : float
         Velocity scale of the smooth sign of the Coulomb term.
+    dt_s : float, optional
+        The samples' spacing, when they are a path in time: a LuGre contact's friction then
+        follows its bristles along it (:func:`friction_feedforward`).
     """
     x = np.asarray(x_m, dtype=float)
     ay = np.asarray(acc_y_mps2, dtype=float)
@@ -129,9 +141,9 @@ def rigid_forces(
     y2 = params.y2_carriage_kg * ay + f2
     fx = m_x * ax
     if friction:
-        y1 = y1 + friction_feedforward(vel_y_mps, params.friction_y1, v_eps_mps)
-        y2 = y2 + friction_feedforward(vel_y_mps, params.friction_y2, v_eps_mps)
-        fx = fx + friction_feedforward(vel_x_mps, params.friction_x, v_eps_mps)
+        y1 = y1 + friction_feedforward(vel_y_mps, params.friction_y1, v_eps_mps, dt_s)
+        y2 = y2 + friction_feedforward(vel_y_mps, params.friction_y2, v_eps_mps, dt_s)
+        fx = fx + friction_feedforward(vel_x_mps, params.friction_x, v_eps_mps, dt_s)
     shape = np.broadcast(x, ay, ax, np.asarray(vel_y_mps), np.asarray(vel_x_mps)).shape
     return RigidForces(*(np.broadcast_to(np.asarray(a, dtype=float), shape)
                          for a in (y1, y2, fx, f1, f2)))  # fmt: skip
@@ -254,6 +266,7 @@ class ComputedTorque(Decoupled):
             led(vel[2]),
             friction=self.friction,
             v_eps_mps=self.friction_v_eps_mps,
+            dt_s=plan.dt_s,
         )
         if not self.load_split:
             half = 0.5 * (f.joint_y1_n + f.joint_y2_n)

@@ -152,6 +152,68 @@ def friction_force(vel_mps: Any, fp: FrictionParams) -> Any:
     return float(f) if np.ndim(f) == 0 else f
 
 
+#: The largest bristle decay ``sum sigma0 |v| h / g`` :func:`friction_along` solves in one
+#: block (a block's cumulative product of decays stays far above the smallest double).
+_BLOCK_DECAY = 30.0
+
+
+def friction_along(vel_mps: Any, fp: FrictionParams, h_s: float, z0_m: float = 0.0) -> FloatArray:
+    """The friction force (N) along a velocity path sampled every ``h_s``, with the law's state.
+
+    A feedforward evaluates friction on the planned path, not at one velocity: the LuGre law's
+    bristles (``z' = v - sigma0 |v| z / g(v)``, ``F = sigma0 z + sigma1 z' + b_v v``) carry the
+    force from the path before, so a move that starts from rest builds its friction over the
+    presliding travel ``~ g / sigma0`` instead of reaching the Coulomb level in the first
+    micrometres the way the smoothed steady law does.  The bristles follow the plant's own
+    update (:class:`_Fric`: each sample's velocity held over ``h_s``, solved exactly, the force
+    from the sample's mean deflection), a linear recurrence ``z+ = e z + (1 - e) z_ss`` that
+    is solved here with cumulative products, in blocks of at most :data:`_BLOCK_DECAY` of decay
+    so that the products stay representable.  The other laws have no state: their value is
+    :func:`friction_force`'s.
+
+    Parameters
+    ----------
+    vel_mps : array_like, shape (n,)
+        The path's velocity.
+    fp : FrictionParams
+    h_s : float
+        The sample spacing, s.
+    z0_m : float
+        The bristle deflection at the first sample (0: relaxed, as after power-on).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    v = np.asarray(vel_mps, dtype=float)
+    if fp.model != "lugre":
+        return np.asarray(friction_force(v, fp), dtype=float).reshape(v.shape)
+    s0 = fp.lugre_sigma0_n_per_m
+    g = fp.coulomb_n + (fp.static_n - fp.coulomb_n) * np.exp(-((v / fp.stribeck_v_mps) ** 2))
+    g = np.maximum(g, 1e-12)
+    decay = s0 * np.abs(v) * h_s / g
+    e = np.exp(-decay)
+    zss = np.sign(v) * g / s0
+    drive = -np.expm1(-decay) * zss  # (1 - e) z_ss
+    z = np.empty(v.size + 1)  # z[k]: at the start of sample k
+    z[0] = z0_m
+    total = np.cumsum(decay)
+    start = 0
+    while start < v.size:
+        base = total[start - 1] if start else 0.0
+        stop = int(np.searchsorted(total, base + _BLOCK_DECAY, side="right")) + 1
+        stop = min(max(stop, start + 1), v.size)
+        ee, dd = e[start:stop], drive[start:stop]
+        prod = np.cumprod(ee)  # prod[j] = e[start] ... e[start + j]
+        z[start + 1 : stop + 1] = prod * (z[start] + np.cumsum(dd / prod))
+        start = stop
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(decay > 1e-12, -np.expm1(-decay) / decay, 1.0)
+    z_avg = zss + (z[:-1] - zss) * mean
+    zd = np.diff(z) / h_s
+    return np.asarray(s0 * z_avg + fp.lugre_sigma1_ns_per_m * zd + fp.viscous_ns_per_m * v)
+
+
 def _level(v: Any, fp: FrictionParams) -> Any:
     if fp.model == "coulomb_viscous":
         return fp.coulomb_n
