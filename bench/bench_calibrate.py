@@ -60,6 +60,12 @@ def rows(true: HDriveParams, cal: HDriveParams) -> list[tuple[str, float, float,
         out.append((f"viscous {a} N s/m", true.friction(a).viscous_ns_per_m,
                     cal.friction(a).viscous_ns_per_m, math.nan))  # fmt: skip
         out.append((f"cogging {a} N", true.motor(a).cogging_n, cal.motor(a).cogging_n, math.nan))
+    for a in ("y1", "y2", "x"):
+        t, c = true.friction(a), cal.friction(a)
+        if t.model == "lugre" and c.model == "lugre":
+            out.append((f"bristles {a} N/m", t.lugre_sigma0_n_per_m, c.lugre_sigma0_n_per_m,
+                        math.nan))  # fmt: skip
+            out.append((f"static {a} N", t.static_n, c.static_n, math.nan))
     return out
 
 

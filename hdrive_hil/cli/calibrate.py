@@ -26,7 +26,8 @@ from hdrive_hil.cli._outputs import check_output_file
 from hdrive_hil.cli._runs import EXIT_INTERRUPTED
 
 #: The steps' names (kept here so that --help needs no import of the library).
-STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com", "cogging")
+STEP_NAMES = ("home", "directions", "kemf", "masses", "friction", "joints", "com", "cogging",
+              "presliding")  # fmt: skip
 
 
 @click.command(

@@ -37,6 +37,7 @@ __all__ = [
     "linear_fit",
     "lowpassed",
     "mass_fit",
+    "presliding_fit",
     "thrust_n",
 ]
 
@@ -400,3 +401,112 @@ def com_offset_fit(
             break
     assert fit is not None
     return e, fit
+
+
+@dataclass(frozen=True)
+class PreslidingFit:
+    """The LuGre bristles of one contact from a force-displacement hysteresis
+    (:func:`presliding_fit`).
+
+    Attributes
+    ----------
+    sigma0_n_per_m : float
+        Bristle stiffness.
+    static_n : float
+        The bristles' saturation force at rest, ``g(0)`` (LuGre's static level).
+    start_n : float
+        The bristle force at the first sample (the state the motion before left).
+    offset_n : float
+        A constant force beside the bristles' (what the applied force's model left out where
+        the test stands: a cogging error, a cable carrier's drag).
+    ci95 : tuple of (float, float) pairs
+        95 % intervals of ``sigma0`` and ``static_n`` (white residual: a lower bound).
+    residual_n : float
+        RMS of the force residual.
+    travel_m : float
+        The displacement's range over the record.
+    samples : int
+    """
+
+    sigma0_n_per_m: float
+    static_n: float
+    start_n: float
+    offset_n: float
+    ci95: tuple[tuple[float, float], tuple[float, float]]
+    residual_n: float
+    travel_m: float
+    samples: int
+
+
+def bristle_force(pos_m: Any, sigma0: float, static_n: float, start_n: float) -> FloatArray:
+    """The LuGre bristle force ``sigma0 z`` along a quasi-static path of positions.
+
+    At presliding speeds ``g(v) = g(0)`` and the bristle law in the travel ``s`` is
+    ``dz/ds = sgn - sigma0 z / g``: each step of the positions moves ``z`` exactly toward its
+    saturation ``sgn g / sigma0`` by ``exp(-sigma0 |dx| / g)``.  The bristles' damping and the
+    viscous term are left out: at the micrometres per second of a presliding test they are
+    below the encoders' count noise.
+    """
+    x = np.asarray(pos_m, dtype=float)
+    out = np.empty(x.size)
+    z = start_n / sigma0
+    out[0] = start_n
+    steps = np.diff(x)
+    moved = np.flatnonzero(steps)
+    last = 0
+    for k in moved.tolist():
+        out[last + 1 : k + 1] = sigma0 * z
+        dx = float(steps[k])
+        zss = math.copysign(static_n / sigma0, dx)
+        z = zss + (z - zss) * math.exp(-sigma0 * abs(dx) / static_n)
+        last = k
+    out[last + 1 :] = sigma0 * z
+    return out
+
+
+def presliding_fit(pos_m: Any, force_n: Any, guess_n: float) -> PreslidingFit:
+    """LuGre bristle stiffness and static level of one contact from a slow force reversal test.
+
+    Below the breakaway force a bristle contact does not slide: it deflects, elastically at
+    first (slope ``sigma0``) and saturating toward ``g(0)``, with hysteresis at each reversal
+    (:func:`bristle_force`).  With the force the motor applies known (its constant from the
+    back-EMF, the cogging from the slow runs) and the quasi-static balance ``friction =
+    applied force + offset``, a nonlinear least-squares fit of :func:`bristle_force` to the
+    record gives ``sigma0``, ``g(0)``, the state the motion before left and the offset (a
+    force the applied force's model does not have, constant over the test's micrometres).
+
+    Parameters
+    ----------
+    pos_m : array_like
+        Encoder positions per cycle.
+    force_n : array_like
+        The force the motor applied per cycle (thrust and cogging), N.
+    guess_n : float
+        A first guess of the static level (the Coulomb level of the sliding runs).
+    """
+    from scipy import optimize
+
+    x = np.asarray(pos_m, dtype=float)
+    f = np.asarray(force_n, dtype=float)
+    peak = float(np.max(np.abs(f)))
+
+    def resid(q: FloatArray) -> FloatArray:
+        s0, g = math.exp(q[0]), math.exp(q[1])
+        return bristle_force(x, s0, g, g * math.tanh(q[2])) - (f + q[3])
+
+    q0 = np.array([math.log(1e5), math.log(max(guess_n, 1.05 * peak)), 0.0, 0.0])
+    sol = optimize.least_squares(resid, q0, x_scale=np.array([1.0, 0.3, 1.0, 1.0]), method="lm")
+    r = sol.fun
+    dof = max(1, r.size - 4)
+    sigma2 = float(r @ r) / dof
+    cov = np.linalg.pinv(sol.jac.T @ sol.jac) * sigma2
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    s0, g = math.exp(sol.x[0]), math.exp(sol.x[1])
+    ci = (
+        (s0 * math.exp(-1.96 * sd[0]), s0 * math.exp(1.96 * sd[0])),
+        (g * math.exp(-1.96 * sd[1]), g * math.exp(1.96 * sd[1])),
+    )
+    return PreslidingFit(
+        s0, g, g * math.tanh(sol.x[2]), float(sol.x[3]), ci, float(math.sqrt(float(np.mean(r**2)))),
+        float(np.ptp(x)), int(x.size),
+    )  # fmt: skip

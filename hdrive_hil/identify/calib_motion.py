@@ -14,7 +14,9 @@ stop, zero current and DISABLE on every way out).  This module has what its step
 * :class:`Scripted`: open-loop currents from a table (the direction pulses), other axes at
   zero current;
 * :class:`Coast`: the standard loops, and from one cycle on zero current on X (the X carriage
-  coasting in back-EMF mode while the gantry holds).
+  coasting in back-EMF mode while the gantry holds);
+* :class:`OpenLoopForce`: the standard loops, and on some axes for a while open-loop
+  currents, blended in from the current the loop held them with (the presliding test).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ __all__ = [
     "CalibrationStopError",
     "Coast",
     "OneSided",
+    "OpenLoopForce",
     "Scripted",
     "Travel",
     "read_positions",
@@ -299,6 +302,89 @@ class Coast(Independent):
         """Independent loops; X released from ``release`` on."""
         i1, i2, ix = super().update(k, meas)
         return (i1, i2, 0.0 if k >= self.release else ix)
+
+
+class OpenLoopForce(Independent):
+    """The standard loops, and on ``axes`` from move cycle ``start`` on, for the table's
+    length, open-loop currents ``table[j]``, blended over its first ``blend`` rows from the
+    current each loop held its axis with in the cycle before (no step for the contact to ring
+    on).  An axis that moves more than ``guard_m`` from where the table started makes every
+    tested axis keep its current from then on (a contact that creeps instead of presliding:
+    :attr:`tripped`).  After the table the axes' loops are reset and hold the plan again.
+
+    Parameters
+    ----------
+    axes : sequence of int
+        The axes under open loop (0 Y1, 1 Y2, 2 X).
+    table_a : array_like, shape (m, 3)
+        Current per cycle and axis (the other axes' columns are ignored), A.
+    start : int
+        The move cycle of the table's first row.
+    guard_m : float
+        Travel from the table's start that ends the open loop on every tested axis.
+    blend : int
+        Rows over which the current goes linearly from the held one to the table's.
+    """
+
+    name = "open-loop-force"
+
+    def __init__(
+        self, axes: Sequence[int], table_a: Any, start: int, guard_m: float, blend: int = 0
+    ) -> None:
+        super().__init__()
+        self.blend = int(blend)
+        self.axes = tuple(int(a) for a in axes)
+        self.table = np.asarray(table_a, dtype=float)
+        self.start = int(start)
+        self.guard_m = float(guard_m)
+        #: The cycle (row of the table) whose travel ended the open loop, or None.
+        self.tripped: int | None = None
+        self._held: list[float] = [0.0, 0.0, 0.0]
+        self._last: list[float] = [0.0, 0.0, 0.0]
+        self._origin: tuple[float, ...] | None = None
+        self._closed_again = False
+
+    def reset(self) -> None:
+        """Every controller and the open loop's own state."""
+        super().reset()
+        self.tripped = None
+        self._origin = None
+        self._closed_again = False
+
+    def update(self, k: int, meas: Measurement) -> Currents:
+        """The loops; the table on the tested axes while it lasts."""
+        j = k - self.start
+        ctrl = (self.c1, self.c2, self.cx)
+        if j < 0 or (j >= len(self.table) and self._closed_again):
+            out = list(super().update(k, meas))
+            self._held = list(out)
+            return (out[0], out[1], out[2])
+        if j >= len(self.table):
+            for a in self.axes:
+                ctrl[a].reset()
+            self._closed_again = True
+            return self.update(k, meas)
+        if self._origin is None:
+            self._origin = tuple(meas.pos_m)
+        if self.tripped is None and any(
+            abs(meas.pos_m[a] - self._origin[a]) > self.guard_m for a in self.axes
+        ):
+            self.tripped = j
+        i = self._index(k)
+        r, v, acc = self.ref_m, self.vref_mps, self.acc_ff_mps2
+        p, pv = meas.pos_m, meas.vel_mps
+        ff = (self.ff_y, self.ff_y, self.ff_x)
+        out = [0.0, 0.0, 0.0]
+        w = max(0.0, 1.0 - j / self.blend) if self.blend > 0 else 0.0
+        for a in range(3):
+            if a in self.axes:
+                if self.tripped is None:
+                    self._last[a] = w * self._held[a] + (1.0 - w) * float(self.table[j, a])
+                out[a] = self._last[a]
+            else:
+                out[a] = ctrl[a].update(r[a][i], v[a][i], ff[a] * acc[a][i], p[a], pv[a])
+                self._held[a] = out[a]
+        return (out[0], out[1], out[2])
 
 
 def speed_for_stop(distance_m: float, decel_mps2: float, cap_mps: float) -> float:

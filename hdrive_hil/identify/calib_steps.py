@@ -28,6 +28,7 @@ from hdrive_hil.identify.calib_motion import (
     CalibrationError,
     Coast,
     OneSided,
+    OpenLoopForce,
     Scripted,
     Travel,
     machine_plan,
@@ -804,18 +805,20 @@ class Friction(Step):
                 "friction", ctx.date, f"the law for the feedforward ({how}); a Stribeck "
                 "excess is measured but not written: constant-velocity runs cannot tell it "
                 "from LuGre's, whose friction lags its steady law below the Stribeck velocity, "
-                "where a move starts and stops within the presliding range (telling them apart "
-                "needs presliding tests: the force at micrometre reversals)"))  # fmt: skip
+                "where a move starts and stops within the presliding range (the presliding "
+                "step tells them apart: the force at micrometre reversals)"))  # fmt: skip
             for key in ("static_n", "stribeck_v_mps"):
                 res.not_measured[f"friction.{axis}.{key}"] = (
                     "not written by calibrate: the law for the feedforward is coulomb_viscous "
                     "(the model's source says why and gives a Stribeck fit when there is one); "
-                    "a static level the controller could use needs presliding tests"
+                    "a static level the controller could use needs presliding tests (the "
+                    "presliding step)"
                 )
             for key in ("lugre_sigma0_n_per_m", "lugre_sigma1_ns_per_m"):
                 res.not_measured[f"friction.{axis}.{key}"] = (
-                    "not measured by calibrate: the bristles act below micrometres of travel; "
-                    "it would take presliding tests (force against displacement at reversals)"
+                    "not measured by the friction step: the bristles act below micrometres of "
+                    "travel; it takes presliding tests (force against displacement at "
+                    "reversals: the presliding step)"
                 )
             res.not_measured[f"friction.{axis}.atan_c_s_per_m"] = (
                 "not measured by calibrate: the smoothing of the Coulomb step below 1 mm/s; "
@@ -1145,6 +1148,167 @@ class Cogging(Step):
         return res
 
 
+# -- presliding -------------------------------------------------------------------------------
+#: The open-loop force of the presliding test, as a fraction of each axis's Coulomb level (the
+#: friction step's): high enough that the bristles' saturation shows, below the breakaway.
+PRESLIDING_FRACTION = 0.8
+#: One leg of the force's reversals (0 -> +F, +F -> -F, -F -> +F, +F -> 0 take 1, 2, 2, 1
+#: legs), s: slow enough to be quasi-static (micrometres per second).
+PRESLIDING_LEG_S = 0.4
+#: The loops hold before the open loop and after it, s.
+PRESLIDING_HOLD_S = 0.3
+#: Travel from where the open loop started that ends it: a contact that creeps this far under
+#: the force is no bristle contact (it slides on a steady law at a low speed), m.
+PRESLIDING_GUARD_M = 0.5e-3
+#: A bristle fit whose RMS residual exceeds this fraction of the applied force's peak does
+#: not describe the contact: the law is not changed.
+PRESLIDING_MAX_RESIDUAL = 0.1
+
+
+def presliding_shape(leg: int) -> Any:
+    """The force's reversals as a fraction of its peak, one sample per cycle."""
+    return np.concatenate(
+        [
+            np.linspace(0.0, 1.0, leg, endpoint=False),
+            np.linspace(1.0, -1.0, 2 * leg, endpoint=False),
+            np.linspace(-1.0, 1.0, 2 * leg, endpoint=False),
+            np.linspace(1.0, 0.0, leg + 1),
+        ]
+    )
+
+
+class Presliding(Step):
+    """Slow open-loop force reversals below the Coulomb level at rest, per axis: a contact
+    that creeps under them slides on a steady law (the friction step's stays), one that only
+    deflects, with hysteresis, is a bristle (LuGre) contact, and the deflection against the
+    force gives its bristle stiffness and static level
+    (:func:`~hdrive_hil.identify.calib_fits.presliding_fit`).
+
+    Constant-velocity runs cannot tell the two apart (LuGre's steady state is a Stribeck
+    curve); where a move starts and stops they differ most, and a feedforward that follows
+    the bristles there (:func:`~hdrive_hil.model.dynamics.friction_along`) needs the law and
+    its stiffness.  Runs after the cogging step: the applied force counts the cogging at the
+    position of the test.
+    """
+
+    name = "presliding"
+    what = "presliding or creep per axis, and the bristles' stiffness and static level"
+    stop = (
+        "the tested axes open loop within "
+        f"{PRESLIDING_GUARD_M * 1e3:g} mm of where they stand (their loops take over after "
+        "it, the other axes' loops hold throughout); a fault: {quick_stop}, zero current and "
+        "DISABLE"
+    )
+
+    def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
+        """Both tests at the middle of the Y travel, X at 0."""
+        span = 6 * PRESLIDING_LEG_S
+        return [
+            f"gantry at (y {_mid_y(travel):+.3f}, x 0) m: Y1 and Y2 open loop, force reversals "
+            f"to +-{PRESLIDING_FRACTION:g} of each's Coulomb level over {span:g} s, at most "
+            f"{PRESLIDING_GUARD_M * 1e3:g} mm of travel, X held",
+            "X at 0 the same, the gantry held",
+        ]
+
+    def run(self, ctx: Context) -> StepResult:
+        """The two tests, one fit per axis."""
+        res = StepResult()
+        p = ctx.params
+        y = _mid_y(ctx.travel)
+        leg = max(2, round(PRESLIDING_LEG_S / ctx.dt_s))
+        shape = presliding_shape(leg)
+        pre = round(PRESLIDING_HOLD_S / ctx.dt_s)
+        for group, axes in (("gantry", (0, 1)), ("X", (2,))):
+            ctx.goto((y, y, 0.0))
+            here = ctx.positions()
+            table = np.zeros((shape.size, 3))
+            peak = {}
+            for a in axes:
+                axis = AXES3[a]
+                motor = p.motor(axis)
+                peak[a] = PRESLIDING_FRACTION * p.friction(axis).coulomb_n
+                # the net force follows the shape: the cogging where the axis stands cancelled
+                cog = float(fits.cogging_n(here[a], motor))
+                table[:, a] = (peak[a] * shape - cog) / motor.k_f_n_per_a
+            strategy = OpenLoopForce(axes, table, pre, PRESLIDING_GUARD_M, blend=leg // 2)
+            run = ctx.run(
+                f"{group} presliding: force reversals to {PRESLIDING_FRACTION:g} of Coulomb",
+                [(here, 0.1)],
+                strategy,
+                hold=0,
+                dwell_s=(2 * pre + shape.size) * ctx.dt_s,
+            )
+            kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
+            sl = slice(pre, min(pre + shape.size, len(kin.pos_m)))
+            for a in axes:
+                self._axis(ctx, res, a, kin, sl, peak[a], strategy.tripped)
+        return res
+
+    @staticmethod
+    def _axis(
+        ctx: Context, res: StepResult, a: int, kin: Any, sl: slice, peak_n: float,
+        tripped: int | None,
+    ) -> None:  # fmt: skip
+        """One axis's verdict and, for a bristle contact, its values."""
+        axis = AXES3[a]
+        p = ctx.params
+        motor = p.motor(axis)
+        fr = p.friction(axis)
+        test = (f"open-loop force reversals to +-{peak_n:.2f} N ({PRESLIDING_FRACTION:g} of "
+                f"the Coulomb level) at rest over {6 * PRESLIDING_LEG_S:g} s")  # fmt: skip
+        if tripped is not None:
+            why = (
+                f"not measured by calibrate: the contact creeps ({test}: "
+                f"{PRESLIDING_GUARD_M * 1e3:g} mm of travel after {tripped * ctx.dt_s:.2f} s), "
+                f"so it slides on its steady law ({fr.model}); there are no bristles to measure"
+            )
+            for key in ("lugre_sigma0_n_per_m", "lugre_sigma1_ns_per_m"):
+                res.not_measured[f"friction.{axis}.{key}"] = why
+            res.summary.append(f"{axis}: creeps under {peak_n:.2f} N: the law stays {fr.model}")
+            res.data[axis] = {"creeps": True, "after_s": tripped * ctx.dt_s}
+            return
+        pos = kin.pos_m[sl, a]
+        force = fits.thrust_n(kin.current_a[sl, a], pos, motor) + fits.cogging_n(
+            pos + ctx.travel.offset_m[a], motor
+        )
+        fit = fits.presliding_fit(pos, force, fr.coulomb_n)
+        res.data[axis] = {"creeps": False, **dataclasses.asdict(fit)}
+        if not fit.residual_n <= PRESLIDING_MAX_RESIDUAL * peak_n:
+            res.summary.append(
+                f"{axis}: no creep, but no bristle law fits (residual {fit.residual_n:.3f} N "
+                f"RMS): the law stays {fr.model}"
+            )
+            return
+        (s_lo, s_hi), (g_lo, g_hi) = fit.ci95
+        how = (
+            f"{test}: {fit.travel_m * 1e6:.0f} um of hysteresis, bristle fit residual "
+            f"{fit.residual_n:.3f} N RMS over {fit.samples} samples"
+        )
+        res.put(f"friction.{axis}.model", "lugre", _src("presliding", ctx.date, (
+            f"{how}: the contact deflects and does not creep, a bristle (LuGre) contact; its "
+            "steady state is the Stribeck curve of the Coulomb and static levels")))  # fmt: skip
+        res.put(f"friction.{axis}.lugre_sigma0_n_per_m", fit.sigma0_n_per_m, _src(
+            "presliding", ctx.date,
+            f"{how}, 95 % CI [{s_lo:.4g}, {s_hi:.4g}] N/m"))  # fmt: skip
+        at_rest = f"the bristles' saturation at rest, 95 % CI [{g_lo:.3f}, {g_hi:.3f}] N"
+        res.put(f"friction.{axis}.static_n", fit.static_n,
+                _src("presliding", ctx.date, f"{how}: {at_rest}"))  # fmt: skip
+        res.not_measured[f"friction.{axis}.lugre_sigma1_ns_per_m"] = (
+            "not measured by calibrate: the bristles' damping acts at the presliding test's "
+            "micrometres per second below the encoders' count noise; it would take fast "
+            "micrometre reversals"
+        )
+        res.not_measured[f"friction.{axis}.stribeck_v_mps"] = (
+            "not measured by calibrate: the presliding test gives the level at rest, the "
+            "sliding runs the Coulomb level; the speed between is where a bristle contact's "
+            "lag and its steady law cannot be told apart at constant velocity"
+        )
+        res.summary.append(
+            f"{axis}: presliding, bristle stiffness {fit.sigma0_n_per_m:.4g} N/m, static "
+            f"{fit.static_n:.3f} N, {fit.travel_m * 1e6:.0f} um of hysteresis"
+        )
+
+
 #: Every step, in the order the calibration runs them.
 STEPS: tuple[Step, ...] = (
     Home(),
@@ -1155,6 +1319,7 @@ STEPS: tuple[Step, ...] = (
     Joints(),
     Com(),
     Cogging(),
+    Presliding(),
 )
 
 

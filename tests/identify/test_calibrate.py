@@ -68,9 +68,11 @@ def test_dry_run_prints_every_envelope_and_enables_nothing() -> None:
         while (msg := bus.recv(timeout=0.05)) is not None:
             frames.append(msg)
     assert result.exit_code == 0, result.output
-    for step in ("home", "directions", "kemf", "masses", "friction", "joints", "com", "cogging"):
+    steps = ("home", "directions", "kemf", "masses", "friction", "joints", "com", "cogging",
+             "presliding")  # fmt: skip
+    for step in steps:
         assert f"] {step}: " in result.output
-    assert result.output.count("    moves: ") >= 8 and result.output.count("    stop:  ") == 8
+    assert result.output.count("    moves: ") >= 9 and result.output.count("    stop:  ") == 9
     assert "margin 30 mm" in result.output
     enables = [
         m
@@ -288,6 +290,12 @@ def test_calibrate_a_structurally_different_plant_resumed_after_a_stop(tmp_path:
         assert abs(c.cogging_n - t.cogging_n) < 0.15
         d = (c.cogging_phase_rad - t.cogging_phase_rad + math.pi) % (2 * math.pi) - math.pi
         assert abs(d) < 0.15
+    for a in ("y1", "y2", "x"):
+        # the presliding step: a bristle contact, its stiffness and static level
+        c, t = cal.friction(a), true.friction(a)
+        assert c.model == "lugre", a
+        assert _rel(c.lugre_sigma0_n_per_m, t.lugre_sigma0_n_per_m) < 0.03, (a, c)
+        assert _rel(c.static_n, t.static_n) < 0.08, (a, c)
     text = out.read_text()
     assert "not measured by calibrate" in text
     sim = CliRunner().invoke(
