@@ -61,7 +61,7 @@ from scipy import linalg, signal
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
-from hdrive_hil.model.dynamics import friction_along
+from hdrive_hil.model.dynamics import friction_path
 from hdrive_hil.model.params import HDriveParams, MotorParams
 
 __all__ = ["Feedforward", "antitilt_feedforward", "prepare_discretisations"]
@@ -85,6 +85,9 @@ class Feedforward:
         Force of the Y1 and Y2 joints on the beam at the measurement instants.
     deflection_m : ndarray, shape (2, n)
         Joint deflections ``y_i - yb`` at the measurement instants.
+    bristles_end_m : tuple of three float
+        Each axis's friction bristle deflection at the plan's end (0 without a LuGre law): the
+        next plan's start state.
     """
 
     ref_m: FloatArray
@@ -92,6 +95,7 @@ class Feedforward:
     current_a: FloatArray
     joint_force_n: FloatArray
     deflection_m: FloatArray
+    bristles_end_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _fine_trajectory(
@@ -260,6 +264,7 @@ def antitilt_feedforward(
     oversample: int = 20,
     antitilt: bool = True,
     cogging: bool = True,
+    bristles_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Feedforward:
     """The anti-tilt inverse dynamics of ``plan`` (see the module docstring).
 
@@ -276,6 +281,9 @@ def antitilt_feedforward(
     antitilt : bool
         False: equal joint forces (rigid load split in half), the reference without the
         anti-tilt term.
+    bristles_m : tuple of three float
+        Each axis's LuGre bristle deflection when the plan starts (the previous plan's
+        :attr:`Feedforward.bristles_end_m`; 0: relaxed).
 
     Raises
     ------
@@ -314,12 +322,14 @@ def antitilt_feedforward(
     yd = np.stack([ybd + e1d, ybd + e2d])
     ydd = np.gradient(yd, h, axis=1)
     currents = np.empty((3, n_fine))
+    ends = [0.0, 0.0, 0.0]
     for row, f, axis in ((0, f1, "y1"), (1, f2, "y2")):
-        fric = friction_along(yd[row], params.friction(axis), h)
+        fric, ends[row] = friction_path(yd[row], params.friction(axis), h, bristles_m[row])
         force = float(m[row][row]) * ydd[row] + f + fric
         currents[row] = _current(force, y[row], params.motor(axis), cogging)
     xd_fine = np.broadcast_to(xd, (n_fine,))
-    force_x = m[5][5] * xdd + m[5][4] * ubdd + friction_along(xd_fine, params.friction("x"), h)
+    fric_x, ends[2] = friction_path(xd_fine, params.friction("x"), h, bristles_m[2])
+    force_x = m[5][5] * xdd + m[5][4] * ubdd + fric_x
     currents[2] = _current(np.broadcast_to(force_x, (n_fine,)), x, params.motor_x, cogging)
     at = slice(0, n * oversample, oversample)
     cur = _window_mean(currents, oversample, n, lead_s, dt)
@@ -329,4 +339,5 @@ def antitilt_feedforward(
         current_a=cur,
         joint_force_n=np.stack([f1[at], f2[at]]),
         deflection_m=np.stack([e1[at], e2[at]]),
+        bristles_end_m=(ends[0], ends[1], ends[2]),
     )

@@ -55,7 +55,7 @@ from hdrive_hil.control.strategies import (
 from hdrive_hil.control.trajectory import FloatArray, Plan
 from hdrive_hil.control.tuning import DEFAULT_BANDWIDTH_HZ, DEFAULT_SKEW_BANDWIDTH_HZ
 from hdrive_hil.errors import ControlError
-from hdrive_hil.model.dynamics import friction_along
+from hdrive_hil.model.dynamics import friction_path
 from hdrive_hil.model.params import FrictionParams, HDriveParams
 
 __all__ = [
@@ -77,6 +77,8 @@ class RigidForces:
         Motor forces, friction included.
     joint_y1_n, joint_y2_n : ndarray
         Forces of the two joints on the beam (the load split, no friction).
+    bristles_end_m : tuple of three float
+        Each axis's LuGre bristle deflection at the samples' end (0 without bristles).
     """
 
     y1_n: FloatArray
@@ -84,20 +86,26 @@ class RigidForces:
     x_n: FloatArray
     joint_y1_n: FloatArray
     joint_y2_n: FloatArray
+    bristles_end_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def friction_feedforward(
-    vel_mps: FloatArray, fp: FrictionParams, v_eps_mps: float, dt_s: float | None = None
-) -> FloatArray:
+    vel_mps: FloatArray,
+    fp: FrictionParams,
+    v_eps_mps: float,
+    dt_s: float | None = None,
+    z0_m: float = 0.0,
+) -> tuple[FloatArray, float]:
     """Coulomb and viscous friction ``F_c tanh(v / v_eps) + b_v v`` (N) that a move at
     ``vel_mps`` has to overcome; the tanh keeps the feedforward continuous through rest.  For a
     LuGre contact and a path sampled every ``dt_s``, the law along the path with its bristles
-    (:func:`~hdrive_hil.model.dynamics.friction_along`, what the observer's feedforward uses:
-    the same care for both)."""
+    from ``z0_m`` (:func:`~hdrive_hil.model.dynamics.friction_path`, what the observer's
+    feedforward uses: the same care for both).  Returns the force and the bristle deflection
+    the path ends with (0 without bristles)."""
     v = np.asarray(vel_mps, dtype=float)
     if dt_s is not None and fp.model == "lugre":
-        return friction_along(v, fp, dt_s)
-    return np.asarray(fp.coulomb_n * np.tanh(v / v_eps_mps) + fp.viscous_ns_per_m * v)
+        return friction_path(v, fp, dt_s, z0_m)
+    return np.asarray(fp.coulomb_n * np.tanh(v / v_eps_mps) + fp.viscous_ns_per_m * v), 0.0
 
 
 def rigid_forces(
@@ -111,6 +119,7 @@ def rigid_forces(
     friction: bool = True,
     v_eps_mps: float = 1e-3,
     dt_s: float | None = None,
+    bristles_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> RigidForces:
     """Motor forces of the rigid machine along a planned motion (see the module docstring).
 
@@ -126,7 +135,8 @@ def rigid_forces(
         Velocity scale of the smooth sign of the Coulomb term.
     dt_s : float, optional
         The samples' spacing, when they are a path in time: a LuGre contact's friction then
-        follows its bristles along it (:func:`friction_feedforward`).
+        follows its bristles along it (:func:`friction_feedforward`), from ``bristles_m``
+        (Y1, Y2, X; the previous path's :attr:`RigidForces.bristles_end_m`).
     """
     x = np.asarray(x_m, dtype=float)
     ay = np.asarray(acc_y_mps2, dtype=float)
@@ -140,13 +150,20 @@ def rigid_forces(
     y1 = params.y1_carriage_kg * ay + f1
     y2 = params.y2_carriage_kg * ay + f2
     fx = m_x * ax
+    ends = (0.0, 0.0, 0.0)
     if friction:
-        y1 = y1 + friction_feedforward(vel_y_mps, params.friction_y1, v_eps_mps, dt_s)
-        y2 = y2 + friction_feedforward(vel_y_mps, params.friction_y2, v_eps_mps, dt_s)
-        fx = fx + friction_feedforward(vel_x_mps, params.friction_x, v_eps_mps, dt_s)
+        fy1, e1 = friction_feedforward(
+            vel_y_mps, params.friction_y1, v_eps_mps, dt_s, bristles_m[0]
+        )
+        fy2, e2 = friction_feedforward(
+            vel_y_mps, params.friction_y2, v_eps_mps, dt_s, bristles_m[1]
+        )
+        ffx, ex = friction_feedforward(vel_x_mps, params.friction_x, v_eps_mps, dt_s, bristles_m[2])
+        y1, y2, fx, ends = y1 + fy1, y2 + fy2, fx + ffx, (e1, e2, ex)
     shape = np.broadcast(x, ay, ax, np.asarray(vel_y_mps), np.asarray(vel_x_mps)).shape
-    return RigidForces(*(np.broadcast_to(np.asarray(a, dtype=float), shape)
-                         for a in (y1, y2, fx, f1, f2)))  # fmt: skip
+    y1_n, y2_n, x_n, j1_n, j2_n = (np.broadcast_to(np.asarray(a, dtype=float), shape)
+                                   for a in (y1, y2, fx, f1, f2))  # fmt: skip
+    return RigidForces(y1_n, y2_n, x_n, j1_n, j2_n, ends)
 
 
 def feedback_gains(params: HDriveParams, x_m: FloatArray, split: bool = True) -> list[list[float]]:
@@ -235,11 +252,16 @@ class ComputedTorque(Decoupled):
         self.x_ref: list[list[float]] = []
         # per cycle: the Y1 and Y2 gains of the mean feedback, less one (zero: equal split)
         self.fb_gain: list[list[float]] = []
+        #: LuGre bristle deflections (Y1, Y2, X) where the current plan starts and where the
+        #: last computed one ends (the next plan's start; 0 at first)
+        self.bristles_start_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.bristles_end_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def prepare(self, plan: Plan, params: HDriveParams, dt_s: float) -> None:
         """The shared tuning, the rigid inverse dynamics of ``plan``, the mean/skew/X rows."""
         super().prepare(plan, params, dt_s)
         self.half_count_m = 0.5 * params.drive.encoder_resolution_m if self.half_count else 0.0
+        self.bristles_start_m = self.bristles_end_m
         self._rows(plan, params)
         self.reset()
 
@@ -267,7 +289,9 @@ class ComputedTorque(Decoupled):
             friction=self.friction,
             v_eps_mps=self.friction_v_eps_mps,
             dt_s=plan.dt_s,
+            bristles_m=self.bristles_start_m,
         )
+        self.bristles_end_m = f.bristles_end_m
         if not self.load_split:
             half = 0.5 * (f.joint_y1_n + f.joint_y2_n)
             f = dataclasses.replace(

@@ -205,6 +205,9 @@ class ObserverStrategy(Strategy):
         self._last: Currents = (0.0, 0.0, 0.0)  # what update(k - 1) returned
         self._started = False
         self._core: Any = None  # the C cycle (hdrive_hil.control.fastcycle), or None
+        #: Each axis's LuGre bristle deflection where the last prepared plan ends: the next
+        #: plan's start (the contact remembers the direction it last moved in; 0 at first)
+        self.bristles_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def use_identified_model(self, identified: bool = True) -> None:
         """Without the feedforward adaptation (``adaptive_ff=False``), identified parameters
@@ -240,7 +243,9 @@ class ObserverStrategy(Strategy):
             oversample=self.oversample,
             antitilt=self.antitilt,
             cogging=self.cogging,
+            bristles_m=self.bristles_m,
         )
+        self.bristles_m = ff.bristles_end_m
         prepare_discretisations(params, dt_s / self.RETARGET_OVERSAMPLE)  # a stop's, ahead
         self.ff = ff
         self.ref_m = ff.ref_m.tolist()
@@ -322,7 +327,8 @@ class ObserverStrategy(Strategy):
             oversample=self.RETARGET_OVERSAMPLE,
             antitilt=self.antitilt,
             cogging=self.cogging,
-        )
+        )  # from relaxed bristles: in motion at the window's start, they settle within it
+        self.bristles_m = ff.bristles_end_m
         cut = j - w0
         self.ref_m = [a[:j] + b for a, b in zip(old_ref, ff.ref_m[:, cut:].tolist(), strict=True)]
         self.vdef_mps = [

@@ -158,7 +158,16 @@ _BLOCK_DECAY = 30.0
 
 
 def friction_along(vel_mps: Any, fp: FrictionParams, h_s: float, z0_m: float = 0.0) -> FloatArray:
-    """The friction force (N) along a velocity path sampled every ``h_s``, with the law's state.
+    """The friction force (N) along a velocity path sampled every ``h_s``, with the law's state
+    (:func:`friction_path` without the end state)."""
+    return friction_path(vel_mps, fp, h_s, z0_m)[0]
+
+
+def friction_path(
+    vel_mps: Any, fp: FrictionParams, h_s: float, z0_m: float = 0.0
+) -> tuple[FloatArray, float]:
+    """The friction force (N) along a velocity path sampled every ``h_s``, with the law's state,
+    and the bristle deflection the path ends with (m; 0 for a law without bristles).
 
     A feedforward evaluates friction on the planned path, not at one velocity: the LuGre law's
     bristles (``z' = v - sigma0 |v| z / g(v)``, ``F = sigma0 z + sigma1 z' + b_v v``) carry the
@@ -183,11 +192,13 @@ def friction_along(vel_mps: Any, fp: FrictionParams, h_s: float, z0_m: float = 0
 
     Returns
     -------
-    ndarray, shape (n,)
+    force_n : ndarray, shape (n,)
+    z_end_m : float
+        The deflection after the last sample (the next path's ``z0_m``).
     """
     v = np.asarray(vel_mps, dtype=float)
     if fp.model != "lugre":
-        return np.asarray(friction_force(v, fp), dtype=float).reshape(v.shape)
+        return np.asarray(friction_force(v, fp), dtype=float).reshape(v.shape), 0.0
     s0 = fp.lugre_sigma0_n_per_m
     g = fp.coulomb_n + (fp.static_n - fp.coulomb_n) * np.exp(-((v / fp.stribeck_v_mps) ** 2))
     g = np.maximum(g, 1e-12)
@@ -211,7 +222,8 @@ def friction_along(vel_mps: Any, fp: FrictionParams, h_s: float, z0_m: float = 0
         mean = np.where(decay > 1e-12, -np.expm1(-decay) / decay, 1.0)
     z_avg = zss + (z[:-1] - zss) * mean
     zd = np.diff(z) / h_s
-    return np.asarray(s0 * z_avg + fp.lugre_sigma1_ns_per_m * zd + fp.viscous_ns_per_m * v)
+    force = np.asarray(s0 * z_avg + fp.lugre_sigma1_ns_per_m * zd + fp.viscous_ns_per_m * v)
+    return force, float(z[-1])
 
 
 def _level(v: Any, fp: FrictionParams) -> Any:

@@ -86,3 +86,28 @@ def test_feedforward_of_a_standard_move_equals_the_lsim_one(monkeypatch) -> None
         scale = np.max(np.abs(w), axis=1, keepdims=True)
         assert np.all(np.abs(g - w) <= REL * scale + 1e-15), name
     assert float(np.max(np.abs(want.current_a))) > 1.0  # a real move: amperes of feedforward
+
+
+def test_lugre_friction_follows_the_bristles_from_the_plan_before() -> None:
+    """With a LuGre file the feedforward's friction starts from the bristles the previous plan
+    left: a Y move ends them saturated in its direction (``g(0) / sigma0``), and the next
+    move's first cycles then carry a different friction than from relaxed bristles, while a
+    smoothed-Coulomb file has no such state."""
+    from pathlib import Path
+
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "lugre.toml"
+    params = load_params(plant)
+    plan = load_move(STANDARD_MOVES_DIR / "y_x90.toml", params).plan(1e-3, 0.2)
+    first = antitilt_feedforward(plan, params, lead_s=2e-3)
+    fp = params.friction("y1")
+    z_sat = fp.static_n / fp.lugre_sigma0_n_per_m
+    # y_x90 ends moving up: the bristles rest near saturation in +Y (g(0) / sigma0)
+    assert 0.8 * z_sat < first.bristles_end_m[0] <= z_sat * (1 + 1e-9)
+    second = antitilt_feedforward(plan, params, lead_s=2e-3, bristles_m=first.bristles_end_m)
+    moving = int(np.argmax(np.abs(plan.vel_mps[0]) > 1e-4))
+    early = slice(moving, moving + 30)
+    # bristles already deflected along the motion: more friction at once than from relaxed
+    assert np.max(second.current_a[0, early] - first.current_a[0, early]) > 0.01
+    cv = load_params()
+    plain = antitilt_feedforward(plan, cv, lead_s=2e-3)
+    assert plain.bristles_end_m == (0.0, 0.0, 0.0)

@@ -115,7 +115,8 @@ def test_mean_feedback_split_accelerates_without_yawing(params: HDriveParams) ->
 def test_friction_feedforward_follows_the_velocity(params: HDriveParams) -> None:
     fp = params.friction_y1
     v = np.array([-0.5, -1e-3, 0.0, 1e-3, 0.5])
-    fr = friction_feedforward(v, fp, 1e-3)
+    fr, z_end = friction_feedforward(v, fp, 1e-3)
+    assert z_end == 0.0  # no bristles
     assert np.array_equal(np.sign(fr), np.sign(v))
     assert fr[2] == 0.0  # continuous through rest
     assert fr[-1] == pytest.approx(fp.coulomb_n * math.tanh(500.0) + fp.viscous_ns_per_m * 0.5)
