@@ -35,7 +35,15 @@ from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.runner import LoopOptions
 from hdrive_hil.loop.settings import file_digest, write_json
 from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, HDriveParams, load_params
-from hdrive_hil.model.params_writer import Key, base_sources, entry_keys, value_of, write_params
+from hdrive_hil.model.params_writer import (
+    Key,
+    base_sources,
+    entry_keys,
+    key_of,
+    text_of,
+    value_of,
+    write_params,
+)
 
 __all__ = [
     "STATE_VERSION",
@@ -51,20 +59,6 @@ __all__ = [
 
 #: Layout version of a state file.
 STATE_VERSION = 1
-
-
-def key_of(text: str) -> Key:
-    """``"motor.y1.k_phase_n_per_a"`` -> ``("motor", "y1", "k_phase_n_per_a")``."""
-    parts = text.split(".")
-    if len(parts) == 3:
-        return (parts[0], parts[1], parts[2])
-    return (parts[0], None, parts[1])
-
-
-def text_of(key: Key) -> str:
-    """The inverse of :func:`key_of`."""
-    section, axis, name = key
-    return f"{section}.{axis}.{name}" if axis else f"{section}.{name}"
 
 
 def _set(params: HDriveParams, key: Key, value: Any) -> HDriveParams:

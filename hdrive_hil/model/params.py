@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import math
 import tomllib
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -163,6 +164,52 @@ class HomingParams:
         return (self.y1_index_m, self.y2_index_m, self.x_index_m)[axis]
 
 
+class Uncertainty(Mapping[str, float]):
+    """The standard deviations a parameter file states (its entries' ``sd``), immutable.
+
+    Keyed by the entry's dotted name with the axis always spelled out in the per-axis
+    sections (``"motor.y1.k_phase_n_per_a"``, ``"masses.x_carriage_kg"``): a ``[motor]``
+    entry's ``sd`` is every axis's that does not override the entry.  One standard deviation
+    in the entry's unit.  Immutable and hashable, compared by content.
+    """
+
+    __slots__ = ("_items", "_map")
+
+    def __init__(self, items: Mapping[str, float] | Iterable[tuple[str, float]] = ()) -> None:
+        pairs = dict(items)
+        self._items = tuple(sorted((str(k), float(v)) for k, v in pairs.items()))
+        self._map = dict(self._items)
+
+    def __getitem__(self, key: str) -> float:
+        return self._map[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._map)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __hash__(self) -> int:
+        return hash(self._items)
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, Uncertainty):
+            return self._items == other._items
+        return super().__eq__(other)
+
+    def __repr__(self) -> str:
+        return f"Uncertainty({self._map!r})"
+
+    def replaced(
+        self, set_sd: Mapping[str, float] | None = None, drop: Iterable[str] = ()
+    ) -> Uncertainty:
+        """A copy with the entries of ``set_sd`` set and those of ``drop`` removed."""
+        gone = set(drop)
+        out = {k: v for k, v in self._items if k not in gone}
+        out.update(set_sd or {})
+        return Uncertainty(out)
+
+
 #: Where a home mark may lie above its switch edge, in index pitches: a mark too close to the
 #: edge could be taken for the one before it when the switch's edge repeats less well.
 HOME_MARK_WINDOW = (0.1, 0.9)
@@ -200,6 +247,12 @@ class HDriveParams:
     sensing: SensingParams = field(default_factory=lambda: _nominal_sensing())
     #: Home switches and index marks (``[homing]``; a file without it takes the shipped one's).
     homing: HomingParams = field(default_factory=lambda: _nominal_homing())
+    #: The file's stated standard deviations (its entries' ``sd``; none: the file states
+    #: none).  Only what the file says: a caller that changes a value (a calibration, the
+    #: learning) replaces or drops its ``sd`` itself.  Not compared, as ``source`` is not: two
+    #: parameter sets with the same values are the same model (``Candidate.same_model``, the
+    #: observer's design cache), whatever their files said of them.
+    uncertainty: Uncertainty = field(default_factory=Uncertainty, compare=False)
     source: str = field(default="", compare=False)
 
     @property
@@ -304,6 +357,8 @@ class HDriveParams:
             friction_y1=fric(self.friction_y1),
             friction_y2=fric(self.friction_y2),
             friction_x=fric(self.friction_x),
+            # the draws are another machine's values: the file's stated sd are not theirs
+            uncertainty=self.uncertainty if fraction == 0.0 else Uncertainty(),
             source=f"{self.source} perturbed({fraction}, seed={seed}"
             f"{', friction_law=True' if friction_law else ''})",
         )
@@ -525,6 +580,41 @@ def _value(table: dict[str, Any], section: str, key: str, where: str) -> Any:
     return v
 
 
+def _sd(entry: Any, section: str, key: str, where: str) -> float | None:
+    """The validated ``sd`` of one entry (None: it states none)."""
+    if not isinstance(entry, dict) or "sd" not in entry:
+        return None
+    if _SPEC[section][key][1] in _CHOICES or _SPEC[section][key][1] in _OPTION_CODES:
+        raise ParamsError(f"params: {where} is a choice, it takes no sd")
+    sd = entry["sd"]
+    if isinstance(sd, bool) or not isinstance(sd, int | float):
+        raise ParamsError(f"params: {where}.sd must be a number, got {sd!r}")
+    if not math.isfinite(sd) or sd < 0:
+        raise ParamsError(f"params: {where}.sd must be finite and not negative, got {sd}")
+    return float(sd)
+
+
+def _uncertainty(doc: dict[str, Any]) -> Uncertainty:
+    """Every entry's stated ``sd``, per axis in the per-axis sections (an axis without its own
+    entry has its section's)."""
+    out: dict[str, float] = {}
+    for section, keys in _SPEC.items():
+        table = doc.get(section)
+        if not isinstance(table, dict):
+            continue
+        for axis in _SUBTABLES.get(section, (None,)):
+            over = table.get(axis, {}) if axis is not None else {}
+            for key in keys:
+                name = f"{section}.{axis}.{key}" if axis else f"{section}.{key}"
+                if isinstance(over, dict) and key in over:
+                    sd = _sd(over[key], section, key, name)
+                else:
+                    sd = _sd(table.get(key), section, key, f"{section}.{key}")
+                if sd is not None:
+                    out[name] = sd
+    return Uncertainty(out)
+
+
 def _section(doc: dict[str, Any], section: str, sub: str | None = None) -> dict[str, Any]:
     """All keys of a section, with the per-axis override table ``sub`` applied."""
     table = doc.get(section)
@@ -605,6 +695,7 @@ def params_from_dict(doc: dict[str, Any], source: str = "<dict>") -> HDriveParam
         drive=_drive(doc),
         sensing=_sensing(doc),
         homing=_homing(doc, g, lim["max_skew_m"]),
+        uncertainty=_uncertainty(doc),
         source=source,
     )
 

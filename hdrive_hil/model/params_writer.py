@@ -3,9 +3,11 @@
 The file has the layout :func:`~hdrive_hil.model.params.load_params` reads (``schema``, the
 sections, every entry ``{value, unit, source}``), so it can be passed to ``--params`` as it
 is.  Values are written as the shortest repr that reads back to the same float, so loading
-the file gives the same parameters bit for bit.  A per-axis section (``joints``, ``motor``,
-``friction``) holds the first axis's entries; each other axis gets an override table with the
-entries whose value or source differ.
+the file gives the same parameters bit for bit.  An entry with a stated standard deviation
+(:attr:`HDriveParams.uncertainty <hdrive_hil.model.params.HDriveParams.uncertainty>`) gets its
+``sd`` the same way.  A per-axis section (``joints``, ``motor``, ``friction``) holds the first
+axis's entries; each other axis gets an override table with the entries whose value, sd or
+source differ.
 """
 
 from __future__ import annotations
@@ -18,10 +20,33 @@ from typing import Any
 from hdrive_hil.errors import ParamsError
 from hdrive_hil.model.params import _SPEC, _SUBTABLES, PARAMS_SCHEMA, HDriveParams, Limits
 
-__all__ = ["Key", "base_sources", "entry_keys", "params_toml", "value_of", "write_params"]
+__all__ = [
+    "Key",
+    "base_sources",
+    "entry_keys",
+    "key_of",
+    "params_toml",
+    "text_of",
+    "value_of",
+    "write_params",
+]
 
 #: A key of a parameter file: (section, axis or None, key).
 Key = tuple[str, str | None, str]
+
+
+def key_of(text: str) -> Key:
+    """``"motor.y1.k_phase_n_per_a"`` -> ``("motor", "y1", "k_phase_n_per_a")``."""
+    parts = text.split(".")
+    if len(parts) == 3:
+        return (parts[0], parts[1], parts[2])
+    return (parts[0], None, parts[1])
+
+
+def text_of(key: Key) -> str:
+    """The inverse of :func:`key_of` (the key of :attr:`HDriveParams.uncertainty`)."""
+    section, axis, name = key
+    return f"{section}.{axis}.{name}" if axis else f"{section}.{name}"
 
 
 def entry_keys() -> list[Key]:
@@ -84,12 +109,20 @@ def _literal(v: Any) -> str:
     return repr(float(v))
 
 
-def _line(section: str, key: str, value: Any, source: str) -> str:
+def _line(section: str, key: str, value: Any, sd: float | None, source: str) -> str:
     unit = _SPEC[section][key][0]
+    spread = "" if sd is None else f"sd = {_literal(sd)}, "
     return (
-        f"{key} = {{ value = {_literal(value)}, unit = {json.dumps(unit)}, "
+        f"{key} = {{ value = {_literal(value)}, {spread}unit = {json.dumps(unit)}, "
         f"source = {json.dumps(source)} }}"
     )
+
+
+def _entry(
+    params: HDriveParams, sources: Mapping[Key, str], key: Key
+) -> tuple[Any, float | None, str]:
+    """Value, sd (None: none stated) and source of the entry ``key``."""
+    return value_of(params, *key), params.uncertainty.get(text_of(key)), sources.get(key, "")
 
 
 def params_toml(params: HDriveParams, sources: Mapping[Key, str], header: str = "") -> str:
@@ -100,6 +133,8 @@ def params_toml(params: HDriveParams, sources: Mapping[Key, str], header: str = 
     params : HDriveParams
     sources : mapping
         The ``source`` of each entry (:data:`Key`); an entry without one says "unknown".
+        The ``sd`` of an entry is its :attr:`HDriveParams.uncertainty` (none there: none
+        written).
     header : str
         Comment lines put at the top (each prefixed with ``# ``).
     """
@@ -109,19 +144,15 @@ def params_toml(params: HDriveParams, sources: Mapping[Key, str], header: str = 
         axes = _SUBTABLES.get(section, (None,))
         lines += ["", f"[{section}]"]
         first = axes[0]
-        shared = {
-            key: (value_of(params, section, first, key), sources.get((section, first, key), ""))
-            for key in keys
-        }
-        for key, (value, source) in shared.items():
-            lines.append(_line(section, key, value, source or "unknown"))
+        shared = {key: _entry(params, sources, (section, first, key)) for key in keys}
+        for key, (value, spread, source) in shared.items():
+            lines.append(_line(section, key, value, spread, source or "unknown"))
         for axis in axes[1:]:
             own = []
             for key in keys:
-                value = value_of(params, section, axis, key)
-                entry = (value, sources.get((section, axis, key), ""))
-                if entry != shared[key]:
-                    own.append(_line(section, key, entry[0], entry[1] or "unknown"))
+                value, spread, source = _entry(params, sources, (section, axis, key))
+                if (value, spread, source) != shared[key]:
+                    own.append(_line(section, key, value, spread, source or "unknown"))
             if own:
                 lines += ["", f"[{section}.{axis}]", *own]
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -252,3 +252,62 @@ def test_homing_positions_are_checked_against_the_travel_and_the_pitch() -> None
     outside["homing"]["x_switch_m"]["value"] = -0.35
     with pytest.raises(ParamsError, match=r"homing\.x_switch_m = -0\.35 m is outside"):
         params_from_dict(outside)
+
+
+def test_an_entrys_sd_is_read_per_axis() -> None:
+    """A ``[motor]`` entry's sd is every axis's that does not override the entry; an override
+    without an sd states none; a file without sd states none (the shipped one)."""
+    assert len(load_params(None).uncertainty) == 0
+    doc = _doc()
+    doc["motor"]["k_phase_n_per_a"]["sd"] = 0.004
+    doc["masses"]["x_carriage_kg"]["sd"] = 0
+    doc["motor"]["x"] = {"k_phase_n_per_a": {"value": 48.8, "unit": "N/A", "source": "t"}}
+    doc["motor"]["y2"] = {
+        "k_phase_n_per_a": {"value": 51.2, "unit": "N/A", "source": "t", "sd": 0.007}
+    }
+    p = params_from_dict(doc)
+    assert dict(p.uncertainty) == {
+        "motor.y1.k_phase_n_per_a": 0.004,
+        "motor.y2.k_phase_n_per_a": 0.007,
+        "masses.x_carriage_kg": 0.0,
+    }
+    # kept by dataclasses.replace; like the source, not part of the model's identity: the
+    # same values are the same model (==, hash) whatever their file said of them
+    assert dataclasses.replace(p, beam_kg=1.0).uncertainty == p.uncertainty
+    bare = dataclasses.replace(p, uncertainty=type(p.uncertainty)())
+    assert p == bare and hash(p) == hash(bare) and p.uncertainty != bare.uncertainty
+    assert hash(p.uncertainty) == hash(params_from_dict(doc).uncertainty)
+
+
+@pytest.mark.parametrize(
+    ("sd", "message"),
+    [
+        (-0.1, "params: motor.k_phase_n_per_a.sd must be finite and not negative, got -0.1"),
+        (math.nan, "params: motor.k_phase_n_per_a.sd must be finite and not negative, got nan"),
+        (math.inf, "params: motor.k_phase_n_per_a.sd must be finite and not negative, got inf"),
+        ("0.1", "params: motor.k_phase_n_per_a.sd must be a number, got '0.1'"),
+        (True, "params: motor.k_phase_n_per_a.sd must be a number, got True"),
+    ],
+)
+def test_a_bad_sd_names_the_entry(sd: object, message: str) -> None:
+    doc = _doc()
+    doc["motor"]["k_phase_n_per_a"]["sd"] = sd
+    with pytest.raises(ParamsError) as exc:
+        params_from_dict(doc)
+    assert str(exc.value) == message
+
+
+def test_a_choice_takes_no_sd() -> None:
+    doc = _doc()
+    doc["friction"]["model"]["sd"] = 0.1
+    with pytest.raises(ParamsError, match=r"^params: friction\.model is a choice, it takes no sd$"):
+        params_from_dict(doc)
+
+
+def test_a_perturbed_plant_states_no_sd() -> None:
+    """The file's sd are not the drawn machine's (nothing drawn at 0: kept)."""
+    doc = _doc()
+    doc["motor"]["k_phase_n_per_a"]["sd"] = 0.004
+    p = params_from_dict(doc)
+    assert len(p.perturbed(0.1, 1).uncertainty) == 0
+    assert p.perturbed(0.0, 1).uncertainty == p.uncertainty

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from hdrive_hil.errors import ParamsError
-from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, Uncertainty, load_params
 from hdrive_hil.model.params_writer import base_sources, entry_keys, value_of, write_params
 
 PLANTS = Path(__file__).parents[1] / "data" / "plants"
@@ -51,6 +51,37 @@ def test_round_trip(tmp_path: Path, source: Path) -> None:
         for k in written
     )
     assert path.read_text(encoding="utf-8").startswith("# a header\n# of two lines\n")
+
+
+def test_sd_round_trips_bit_for_bit(tmp_path: Path) -> None:
+    """An entry's sd is written back as it was (shortest repr), in the shared entry or an
+    axis's override (an axis whose sd alone differs gets an override), and an entry without
+    one gets none."""
+    p = load_params(None)
+    sd = {
+        "motor.y1.k_phase_n_per_a": 0.1 + 0.2,
+        "motor.y2.k_phase_n_per_a": 0.1 + 0.2,
+        "motor.x.k_phase_n_per_a": 1.0 / 3.0,
+        "masses.x_carriage_kg": 2.5e-4,
+        "friction.y2.coulomb_n": 0.0,
+        "geometry.x_carriage_com_offset_m": 1e-5 / 7.0,
+    }
+    odd = dataclasses.replace(p, uncertainty=Uncertainty(sd))
+    path = write_params(tmp_path / "out.toml", odd, {})
+    back = load_params(path)
+    assert back == odd and dict(back.uncertainty) == sd
+    assert all(
+        struct.pack("<d", back.uncertainty[k]) == struct.pack("<d", v) for k, v in sd.items()
+    )
+    doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    assert doc["motor"]["k_phase_n_per_a"]["sd"] == 0.1 + 0.2
+    assert doc["motor"]["x"]["k_phase_n_per_a"]["sd"] == 1.0 / 3.0
+    assert (
+        "sd" not in doc["friction"]["coulomb_n"] and doc["friction"]["y2"]["coulomb_n"]["sd"] == 0
+    )
+    assert "sd" not in doc["masses"]["beam_kg"]
+    # written twice: the same text
+    assert write_params(tmp_path / "again.toml", back, {}).read_text() == path.read_text()
 
 
 def test_unwritable(tmp_path: Path) -> None:
