@@ -59,6 +59,17 @@ class Kinematics:
     dt_s: float
 
 
+#: The normal quantile of a two-sided 95 % interval.
+Z95 = 1.96
+
+
+def sd_of_ci95(ci: Any) -> float:
+    """The standard deviation a symmetric 95 % interval ``(lo, hi)`` states: its half-width
+    over :data:`Z95` (what a parameter file's ``sd`` holds)."""
+    lo, hi = (float(v) for v in ci)
+    return (hi - lo) / (2.0 * Z95)
+
+
 @dataclass(frozen=True)
 class LinearFit:
     """A least-squares fit: estimate, standard deviation (white residual), residual RMS."""
@@ -185,7 +196,9 @@ class FrictionLaw:
         The Stribeck fit's velocity (NaN when ``steady_model`` is coulomb_viscous).
     residual_n : float
         RMS of the section means' residual of the steady law.
-    coulomb_ci95_n : (float, float)
+    coulomb_ci95_n, viscous_ci95_ns_per_m : (float, float)
+        95 % intervals of ``coulomb_n`` and ``viscous_ns_per_m`` (the two directions' fits
+        independent, white residuals of the section means).
     sliding_sections : int
         Sections the Coulomb and viscous levels are fitted to.
     """
@@ -202,6 +215,7 @@ class FrictionLaw:
     stribeck_v_mps: float
     residual_n: float
     coulomb_ci95_n: tuple[float, float]
+    viscous_ci95_ns_per_m: tuple[float, float]
     sliding_sections: int
 
 
@@ -271,10 +285,12 @@ def friction_fit(
         vs = math.nan
     fc = 0.5 * (pos.theta[0] + neg.theta[0])
     sd = 0.5 * math.hypot(pos.std[0], neg.std[0])
+    bv = 0.5 * (pos.theta[1] + neg.theta[1])
+    sd_v = 0.5 * math.hypot(pos.std[1], neg.std[1])
     law = FrictionLaw(
         model="coulomb_viscous",
         coulomb_n=float(fc),
-        viscous_ns_per_m=float(0.5 * (pos.theta[1] + neg.theta[1])),
+        viscous_ns_per_m=float(bv),
         coulomb_pos_n=float(pos.theta[0]),
         coulomb_neg_n=float(neg.theta[0]),
         viscous_pos_ns_per_m=float(pos.theta[1]),
@@ -284,6 +300,7 @@ def friction_fit(
         stribeck_v_mps=vs,
         residual_n=res_st if stribeck else res_cv,
         coulomb_ci95_n=(float(fc - 1.96 * sd), float(fc + 1.96 * sd)),
+        viscous_ci95_ns_per_m=(float(bv - 1.96 * sd_v), float(bv + 1.96 * sd_v)),
         sliding_sections=n_used,
     )
     return law, {"coulomb_viscous": res_cv, "stribeck": res_st}

@@ -121,6 +121,9 @@ class StepResult:
     ----------
     values : dict
         ``"section.axis.key"`` (or ``"section.key"``) -> ``[value, source]``.
+    sd : dict
+        Key -> the value's standard deviation, for the values measured with an interval or a
+        spread (the parameter file's ``sd``; a state file written before it has none).
     not_measured : dict
         Key -> why it was not measured and what it would take.
     summary : list of str
@@ -133,10 +136,15 @@ class StepResult:
     not_measured: dict[str, str] = field(default_factory=dict)
     summary: list[str] = field(default_factory=list)
     data: dict[str, Any] = field(default_factory=dict)
+    sd: dict[str, float] = field(default_factory=dict)
 
-    def put(self, key: str, value: Any, source: str) -> None:
-        """Record an identified value."""
+    def put(self, key: str, value: Any, source: str, *, sd: float | None = None) -> None:
+        """Record an identified value (``sd``: its standard deviation, when measured)."""
         self.values[key] = [value, source]
+        if sd is not None and math.isfinite(sd) and sd >= 0.0:
+            self.sd[key] = float(sd)
+        else:
+            self.sd.pop(key, None)
 
     def to_json(self) -> dict[str, Any]:
         """The state file's entry."""
@@ -426,7 +434,8 @@ class Kemf(Step):
             r = self._fit(t, x, u, axis)
             res.put(f"motor.{axis.lower()}.k_phase_n_per_a", r.k_phase_n_per_a,
                     _kemf_source(ctx.date, r, f"{axis} moved by its partner at "
-                                 f"{KEMF_Y_MPS:g} m/s"))  # fmt: skip
+                                 f"{KEMF_Y_MPS:g} m/s"),
+                    sd=fits.sd_of_ci95(r.k_phase_ci95_n_per_a))  # fmt: skip
             res.data[axis] = r.to_dict()
             res.summary.append(
                 f"{axis}: K_phase {r.k_phase_n_per_a:.4f} N/A (95 % "
@@ -487,7 +496,8 @@ class Kemf(Step):
             t, x, u = t[:last], x[:last], u[:last]
         r = self._fit(t, x, u, "X")
         res.put("motor.x.k_phase_n_per_a", r.k_phase_n_per_a,
-                _kemf_source(ctx.date, r, f"X coasting from {KEMF_X_MPS:g} m/s"))  # fmt: skip
+                _kemf_source(ctx.date, r, f"X coasting from {KEMF_X_MPS:g} m/s"),
+                sd=fits.sd_of_ci95(r.k_phase_ci95_n_per_a))  # fmt: skip
         res.data["X"] = r.to_dict()
         coast = float(x[-1] - x[0]) if len(x) else 0.0
         res.summary.append(
@@ -533,7 +543,8 @@ class Kemf(Step):
             )
         r = self._fit(t, x, u, "X")
         how = f"X pushed by hand over {moved * 1e3:.0f} mm"
-        res.put("motor.x.k_phase_n_per_a", r.k_phase_n_per_a, _kemf_source(ctx.date, r, how))
+        res.put("motor.x.k_phase_n_per_a", r.k_phase_n_per_a, _kemf_source(ctx.date, r, how),
+                sd=fits.sd_of_ci95(r.k_phase_ci95_n_per_a))  # fmt: skip
         res.data["X"] = r.to_dict()
         res.summary.append(
             f"X: K_phase {r.k_phase_n_per_a:.4f} N/A (95 % [{r.k_phase_ci95_n_per_a[0]:.4f}, "
@@ -635,7 +646,8 @@ class Masses(Step):
         lo, hi = fx.ci95(0)
         res.put("masses.x_carriage_kg", m_x, _src(
             "masses", ctx.date, f"X force balance over 2 round trips ({ky}), 95 % CI "
-            f"[{lo:.3f}, {hi:.3f}] kg, residual {fx.residual_rms:.3g} N RMS"))  # fmt: skip
+            f"[{lo:.3f}, {hi:.3f}] kg, residual {fx.residual_rms:.3g} N RMS"),
+            sd=float(fx.std[0]))  # fmt: skip
         lo, hi = fy.ci95(0)
         res.put("masses.beam_kg", beam, _src(
             "masses", ctx.date, f"Y total {m_y:.3f} kg (95 % CI [{lo:.3f}, {hi:.3f}], residual "
@@ -794,11 +806,14 @@ class Friction(Step):
                 f"friction.{axis}.coulomb_n",
                 law.coulomb_n,
                 _src("friction", ctx.date, f"{how}; 95 % CI [{lo:.3f}, {hi:.3f}] N"),
+                sd=fits.sd_of_ci95(law.coulomb_ci95_n),
             )
+            lo, hi = law.viscous_ci95_ns_per_m
             res.put(
                 f"friction.{axis}.viscous_ns_per_m",
                 law.viscous_ns_per_m,
-                _src("friction", ctx.date, how),
+                _src("friction", ctx.date, f"{how}; 95 % CI [{lo:.2f}, {hi:.2f}] N s/m"),
+                sd=fits.sd_of_ci95(law.viscous_ci95_ns_per_m),
             )
             res.put(f"friction.{axis}.model", law.model, _src(
                 "friction", ctx.date, f"the law for the feedforward ({how}); a Stribeck "
@@ -911,6 +926,12 @@ class Joints(Step):
         logs = np.log(np.asarray(factors))
         mean = np.exp(logs.mean(axis=0))
         lows, highs = np.exp(logs.min(axis=0)), np.exp(logs.max(axis=0))
+        # the geometric mean's relative sd, from the dwells' scatter (none from one dwell)
+        rel_sd = (
+            logs.std(axis=0, ddof=1) / math.sqrt(len(factors))
+            if len(factors) > 1
+            else np.full(logs.shape[1], math.nan)
+        )
         how = (f"2x2 FRF fit of {len(factors)} excitation dwells at X "
                + ", ".join(f"{d['x_m']:+.2f}" for d in per_x) + " m, the stiffnesses, the Y "
                "carriages' masses and the beam's yaw inertia together (geometric mean; "
@@ -920,7 +941,8 @@ class Joints(Step):
             k0 = getattr(base, f"joint_{j}").k_y_n_per_m
             value, lo, hi = (float(k0 * v) for v in (mean[k], lows[k], highs[k]))
             res.put(f"joints.{j}.k_y_n_per_m", value, _src(
-                "joints", ctx.date, f"{how}; dwells [{lo:.4g}, {hi:.4g}] N/m"))  # fmt: skip
+                "joints", ctx.date, f"{how}; dwells [{lo:.4g}, {hi:.4g}] N/m"),
+                sd=value * float(rel_sd[k]))  # fmt: skip
             res.summary.append(f"joint {j}: k_y {value:.4g} N/m (dwells {lo:.4g} .. {hi:.4g})")
         nk = len(JOINT_FITTED)
         fitted = with_inertias(base, mean[nk:])
@@ -929,7 +951,8 @@ class Joints(Step):
             b0 = getattr(base, name)
             lo, hi = b0 * lows[nk + i], b0 * highs[nk + i]
             res.put(key, getattr(fitted, name), _src(
-                "joints", ctx.date, f"{how}; dwells [{lo:.4g}, {hi:.4g}]"))  # fmt: skip
+                "joints", ctx.date, f"{how}; dwells [{lo:.4g}, {hi:.4g}]"),
+                sd=getattr(fitted, name) * float(rel_sd[nk + i]))  # fmt: skip
         res.put("masses.beam_kg", fitted.beam_kg, _src(
             "joints", ctx.date, f"the Y total {base.y_total_kg:.3f} kg less the X carriage and "
             f"the Y carriages of the {how}"))  # fmt: skip
@@ -1061,7 +1084,7 @@ class Com(Step):
             "com", ctx.date, f"yaw moment of {2 * COM_TRIPS} X round trips at {COM_X_ACCEL:g} "
             f"m/s^2 on the Y currents, the gantry sliding at {COM_Y_MPS * 1e3:g} mm/s both "
             f"ways, 95 % CI [{e - 1.96 * sd:.5f}, {e + 1.96 * sd:.5f}] m, residual "
-            f"{fit.residual_rms:.3g} N m RMS"))  # fmt: skip
+            f"{fit.residual_rms:.3g} N m RMS"), sd=sd)  # fmt: skip
         res.not_measured["geometry.x_thrust_offset_m"] = (
             "not measured by calibrate: the thrust line's offset drops out of the planar model "
             "(the guide takes the moment); it would take a model with the carriage's own yaw"
@@ -1133,8 +1156,12 @@ class Cogging(Step):
                 how = (f"slow runs at {COGGING_MPS * 1e3:g} mm/s both ways over "
                        f"{COGGING_PITCHES:g} pitches, amplitude 95 % +-{1.96 * sd:.3f} N, "
                        f"residual {fit.residual_rms:.3g} N RMS")  # fmt: skip
-                res.put(f"motor.{axis}.cogging_n", amp, _src("cogging", ctx.date, how))
-                res.put(f"motor.{axis}.cogging_phase_rad", phase, _src("cogging", ctx.date, how))
+                res.put(f"motor.{axis}.cogging_n", amp, _src("cogging", ctx.date, how), sd=sd)
+                # the phase's: the components' spread across the amplitude (none for an
+                # amplitude within its own spread, whose phase the fit does not know)
+                phase_sd = sd / amp if amp > sd else None
+                res.put(f"motor.{axis}.cogging_phase_rad", phase, _src("cogging", ctx.date, how),
+                        sd=phase_sd)  # fmt: skip
                 res.summary.append(f"{axis}: cogging {amp:.3f} N at phase {phase:+.3f} rad")
         for axis in AXES3:
             res.not_measured[f"motor.{axis}.ripple_6th"] = (

@@ -76,13 +76,24 @@ def _set(params: HDriveParams, key: Key, value: Any) -> HDriveParams:
 
 
 def apply_values(params: HDriveParams, steps: dict[str, Any]) -> HDriveParams:
-    """``params`` with every value of the finished ``steps`` (state-file entries)."""
+    """``params`` with every value of the finished ``steps`` (state-file entries).
+
+    A value's standard deviation (its ``uncertainty``) becomes the step's, or none when the
+    step stated none (``params``'s was that of the value replaced); a state file written
+    before the steps stated one (no ``sd``) gives none.
+    """
     out = params
+    sd = params.uncertainty
     for entry in steps.values():
+        stated = entry.get("sd") or {}
         for text, (value, _source) in entry.get("values", {}).items():
             out = _set(out, key_of(text), value)
+            if text in stated:
+                sd = sd.replaced({text: float(stated[text])})
+            else:
+                sd = sd.replaced(drop=(text,))
     if steps:
-        out = dataclasses.replace(out, source=f"{params.source} calibrated")
+        out = dataclasses.replace(out, uncertainty=sd, source=f"{params.source} calibrated")
     return out
 
 
@@ -260,8 +271,8 @@ def write_calibrated(path: Path, base_file: Path | None, state: dict[str, Any]) 
     header = (
         f"Parameter file written by hdrive-hil calibrate: {base} with the values of the steps\n"
         f"{names} (each source says the step, the method, the date and the interval or\n"
-        "residual; 'not measured by calibrate' says why and what it would take); read it\n"
-        "with --params."
+        "residual, sd the standard deviation of a value measured with one; 'not measured by\n"
+        "calibrate' says why and what it would take); read it with --params."
     )
     write_params(path, params, sources, header)
     return params

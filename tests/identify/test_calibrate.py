@@ -14,8 +14,11 @@ friction 25 %.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +27,10 @@ import pytest
 from click.testing import CliRunner
 
 from hdrive_hil.cli import cli
+from hdrive_hil.identify.calib_steps import StepResult
+from hdrive_hil.identify.calibrate import apply_values
 from hdrive_hil.loop.machines import open_machine
-from hdrive_hil.model.params import load_params
+from hdrive_hil.model.params import Uncertainty, load_params
 from hdrive_hil.protocol import load_protocol
 from hdrive_hil.protocol.enums import Control
 
@@ -156,6 +161,51 @@ def test_kemf_measures_each_motor_constant_within_target(tmp_path: Path) -> None
     text = out.read_text()
     assert "calibrated by hdrive-hil calibrate (kemf)" in text and "95 % CI" in text
     assert "motor.y1.k_phase_n_per_a" in result.output  # the diff against --params
+    # each constant states its sd: the source's 95 % interval's half-width over 1.96
+    doc = tomllib.loads(text)
+    for axis in ("y1", "y2", "x"):
+        sd = cal.uncertainty[f"motor.{axis}.k_phase_n_per_a"]
+        entry = doc["motor"].get(axis, {}).get("k_phase_n_per_a", doc["motor"]["k_phase_n_per_a"])
+        lo, hi = (
+            float(v) for v in re.findall(r"95 % CI \[([-\d.]+), ([-\d.]+)\]", entry["source"])[0]
+        )
+        assert 0 < sd < 0.002 * cal.motor(axis).k_phase_n_per_a
+        assert sd == pytest.approx((hi - lo) / 3.92, abs=1e-4)  # the source rounds to 1e-4
+    assert "masses.x_carriage_kg" not in cal.uncertainty  # not calibrated: none stated
+
+
+def test_a_state_without_sd_resumes_and_a_measured_value_replaces_the_files_sd() -> None:
+    """A state file written before the steps stated sd gives the values without one; a
+    value measured with an sd states it; a value measured without one drops the base file's
+    (it was the replaced value's); every other entry keeps the base file's."""
+    base = dataclasses.replace(
+        load_params(None),
+        uncertainty=Uncertainty(
+            {"masses.beam_kg": 0.5, "motor.y1.cogging_n": 0.2, "joints.y1.k_y_n_per_m": 1e4}
+        ),
+    )
+    old = {"kemf": {"values": {"motor.y1.k_phase_n_per_a": [49.0, "old state"]}}}
+    assert apply_values(base, old).uncertainty == base.uncertainty
+    new = {
+        "masses": {
+            "values": {"masses.x_carriage_kg": [9.0, "s"], "masses.beam_kg": [30.0, "s"]},
+            "sd": {"masses.x_carriage_kg": 0.01},
+        },
+        "cogging": {
+            "values": {"motor.y1.cogging_n": [1.2, "s"]},
+            "sd": {"motor.y1.cogging_n": 0.02},
+        },
+    }
+    p = apply_values(base, new)
+    assert dict(p.uncertainty) == {
+        "masses.x_carriage_kg": 0.01,
+        "motor.y1.cogging_n": 0.02,
+        "joints.y1.k_y_n_per_m": 1e4,
+    }
+    result = StepResult()
+    result.put("friction.x.coulomb_n", 4.0, "s", sd=0.05)
+    result.put("friction.x.model", "coulomb_viscous", "s")
+    assert json.loads(json.dumps(result.to_json()))["sd"] == {"friction.x.coulomb_n": 0.05}
 
 
 def test_joints_measure_the_stiffnesses_and_the_carriages(tmp_path: Path) -> None:
