@@ -25,11 +25,16 @@ beam's masses and inertias are therefore kept at their nominal values and fix th
 error there is absorbed into the motor constants, which is exactly what the feedforward
 needs: ``i = F_model / K``).  On a Y move at constant X the currents are proportional to the
 acceleration, so ``K_y1``, ``K_y2`` and ``m_x`` are not separable from each other (only two
-combinations are seen); a Gaussian prior around the nominal values (10 % on the constants and
-the mass, 50 % on friction, 2 N on each cogging component) keeps such directions where the
-nominal model puts them, and the data decide everything they see.  The residual noise (1 um
-encoders differentiated twice) is white and uncorrelated with the regressors, so the
-estimate is unbiased; a zero-phase low-pass on both sides keeps the joint modes out.
+combinations are seen); a Gaussian prior around the file's values keeps such directions where
+the file puts them, and the data update everything they see, weighed by their covariance: the
+white residual's and the model's own error (:func:`_model_error`), which more cycles do not
+average out.  The prior's width is the file's own stated uncertainty (an entry's ``sd``, e.g. a
+calibration's interval), never below what the physics allows (:data:`SD_FLOOR`), and the
+default widths of :data:`DEFAULT_SD` where the file states none: the calibration is the prior,
+the runs the likelihood, so on a calibrated file the data move a value only as far as they know
+it better than the calibration did.  The encoders' noise (1 um differentiated twice) is white
+and uncorrelated with the regressors, so it biases nothing; a zero-phase low-pass on both
+sides keeps the joint modes out.
 """
 
 from __future__ import annotations
@@ -46,9 +51,18 @@ from scipy import linalg, signal
 
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
-from hdrive_hil.model.params import HDriveParams, MotorParams
+from hdrive_hil.model.params import AXES, HDriveParams, MotorParams
 
-__all__ = ["PARAMETERS", "Identification", "RecordedRun", "applied_current", "identify"]
+__all__ = [
+    "DEFAULT_SD",
+    "PARAMETERS",
+    "SD_FLOOR",
+    "Identification",
+    "PriorWidths",
+    "RecordedRun",
+    "applied_current",
+    "identify",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -108,7 +122,8 @@ class Identification:
         model: ``strategy.prepare(plan, params, dt)``).
     values, std : dict
         Estimate and posterior standard deviation per name of :data:`PARAMETERS` (motor
-        constants K_f in N/A, mass kg, friction N s/m and N, cogging components N).
+        constants K_f in N/A, mass kg, friction N s/m and N, cogging components N; the
+        prior's spread in the directions the data do not see).
     residual_n : float
         RMS of the fit's residual force (after the low-pass), N.
     samples : int
@@ -126,23 +141,107 @@ class Identification:
     rejected_fit: dict[str, float] | None = None
 
 
+@dataclass(frozen=True)
+class PriorWidths:
+    """Relative and absolute widths of the prior of one group of :data:`PARAMETERS`.
+
+    Attributes
+    ----------
+    relative : float
+        Standard deviation as a fraction of the value.
+    absolute : float
+        Least standard deviation, in the parameters' unit (a value near zero is not known to
+        a fraction of itself).
+    """
+
+    relative: float
+    absolute: float = 0.0
+
+    def of(self, value: float) -> float:
+        """The standard deviation for ``value``."""
+        return max(self.relative * abs(value), self.absolute)
+
+
+#: The prior's widths where the parameter file states no ``sd``: the nominal model is a
+#: machine within tens of per cent (motor constants and the X carriage's mass 10 %, friction
+#: 50 % with at least 1 N s/m and 0.5 N, each cogging component 2 N).
+DEFAULT_SD: dict[str, PriorWidths] = {
+    "k_f": PriorWidths(0.1),
+    "mass": PriorWidths(0.1),
+    "viscous": PriorWidths(0.5, 1.0),
+    "coulomb": PriorWidths(0.5, 0.5),
+    "cogging": PriorWidths(0.0, 2.0),
+}
+#: The least prior width a file's ``sd`` may give: what a measurement's interval cannot claim
+#: about the machine the learning runs on later.  Motor constants: the NdFeB magnets' flux
+#: falls by about 0.1 % per kelvin, so a constant measured at one temperature is off by 0.5 %
+#: after a 5 K change of the motors' temperature (a warm-up, the hall's day); a calibration's
+#: interval of hundredths of a per cent holds at its own temperature only.  The X carriage's
+#: mass: the same 0.5 % (cables, the drag chain's share and a tool moved or changed are
+#: grams on kilograms, and the learned mass carries the model's scale with the constants).
+#: Friction: 10 % (the lubricant's viscosity and the seals' drag change by more than that
+#: between a cold and a warm guide).  Cogging components: 0.05 N (the cogging is not one
+#: sinusoid: its higher harmonics, which the model leaves out, and the magnets' temperature
+#: make the fundamental's components uncertain by that much whatever a slow run found).
+SD_FLOOR: dict[str, PriorWidths] = {
+    "k_f": PriorWidths(0.005),
+    "mass": PriorWidths(0.005),
+    "viscous": PriorWidths(0.1),
+    "coulomb": PriorWidths(0.1),
+    "cogging": PriorWidths(0.0, 0.05),
+}
+
+
+def _width(p: HDriveParams, group: str, value: float, stated: float | None) -> float:
+    """The prior's standard deviation of one parameter: the file's ``stated`` sd (converted
+    to the parameter's unit) floored by :data:`SD_FLOOR`, or :data:`DEFAULT_SD`."""
+    if stated is None:
+        return DEFAULT_SD[group].of(value)
+    return max(stated, SD_FLOOR[group].of(value))
+
+
+def _cogging_sd(p: HDriveParams, axis: str) -> tuple[float | None, float | None]:
+    """The file's sd of the cogging's sine and cosine components of motor ``axis``: the
+    amplitude's and the phase's propagated to first order (the amplitude's for both when the
+    file states no phase sd; none without an amplitude sd)."""
+    m = p.motor(axis)
+    sd_a = p.uncertainty.get(f"motor.{axis}.cogging_n")
+    if sd_a is None:
+        return None, None
+    sd_p = p.uncertainty.get(f"motor.{axis}.cogging_phase_rad")
+    if sd_p is None:
+        return sd_a, sd_a
+    c, s = math.cos(m.cogging_phase_rad), math.sin(m.cogging_phase_rad)
+    along = m.cogging_n * sd_p
+    return math.hypot(c * sd_a, s * along), math.hypot(s * sd_a, c * along)
+
+
 def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
+    """Mean and standard deviation of the prior, in the order of :data:`PARAMETERS`: the
+    file's values, the widths of :func:`_width` (K_f = 1.5 K_phase: its sd 1.5 K_phase's)."""
+    sd_of = p.uncertainty.get
     mean, sd = [], []
-    for m in (p.motor_y1, p.motor_y2, p.motor_x):
-        mean.append(m.k_f_n_per_a)
-        sd.append(0.1 * m.k_f_n_per_a)
+    for axis in AXES:
+        k = p.motor(axis).k_f_n_per_a
+        stated = sd_of(f"motor.{axis}.k_phase_n_per_a")
+        mean.append(k)
+        sd.append(_width(p, "k_f", k, None if stated is None else 1.5 * stated))
     mean.append(p.x_carriage_kg)
-    sd.append(0.1 * p.x_carriage_kg)
-    for axis in ("y1", "y2", "x"):
+    sd.append(_width(p, "mass", p.x_carriage_kg, sd_of("masses.x_carriage_kg")))
+    for axis in AXES:
         f = p.friction(axis)
         mean += [f.viscous_ns_per_m, f.coulomb_n]
-        sd += [max(0.5 * f.viscous_ns_per_m, 1.0), max(0.5 * f.coulomb_n, 0.5)]
-    for m in (p.motor_y1, p.motor_y2, p.motor_x):
-        mean += [
-            m.cogging_n * math.cos(m.cogging_phase_rad),
-            m.cogging_n * math.sin(m.cogging_phase_rad),
+        sd += [
+            _width(p, "viscous", f.viscous_ns_per_m, sd_of(f"friction.{axis}.viscous_ns_per_m")),
+            _width(p, "coulomb", f.coulomb_n, sd_of(f"friction.{axis}.coulomb_n")),
         ]
-        sd += [2.0, 2.0]
+    for axis in AXES:
+        m = p.motor(axis)
+        sin_c = m.cogging_n * math.cos(m.cogging_phase_rad)
+        cos_c = m.cogging_n * math.sin(m.cogging_phase_rad)
+        sd_s, sd_c = _cogging_sd(p, axis)
+        mean += [sin_c, cos_c]
+        sd += [_width(p, "cogging", sin_c, sd_s), _width(p, "cogging", cos_c, sd_c)]
     return np.array(mean), np.array(sd)
 
 
@@ -243,7 +342,8 @@ def identify(
     runs : sequence of RecordedRun
         Recorded runs on the same machine (any moves; more runs, more data).
     params : HDriveParams
-        The nominal model: the prior's mean and every parameter that is not identified.
+        The session's model: the prior's mean (its widths the file's ``sd``, :func:`_prior`) and
+        every parameter that is not identified.
     dt_s : float
         Cycle period of the records.
 
@@ -258,18 +358,25 @@ def identify(
     a = np.vstack([e[0] for e in eqs])
     b = np.concatenate([e[1] for e in eqs])
     mean, sd = _prior(params)
-    # whitened by the prior: theta = mean + sd z; components of z the data see at less than
-    # RCOND of their strongest direction stay at the prior (truncated SVD)
+    # whitened by the prior: theta = mean + sd z, z ~ N(0, I); components of z the data see at
+    # less than RCOND of their strongest direction stay at the prior (truncated SVD)
     aw = a * sd
     u, s, vt = linalg.svd(aw, full_matrices=False)
     keep = s >= rcond * s[0]
+    v = vt[keep]
     r = b - a @ mean
-    z = vt[keep].T @ ((u[:, keep].T @ r) / s[keep])
+    seen = (u[:, keep].T @ r) / s[keep]  # the data's own estimate along the kept directions
+    sigma = float(np.sqrt(np.mean((r - aw @ (v.T @ seen)) ** 2)))
+    # the data's covariance there: the white residual's, and the model's own error, which no
+    # number of samples averages out (:func:`_model_error`)
+    data_cov = np.diag(sigma**2 / s[keep] ** 2) + (v * _model_error(sigma, b, mean, sd)) @ v.T
+    # the Bayesian update of N(0, I) by N(seen, data_cov) in those directions
+    gain = np.linalg.solve(data_cov + np.eye(v.shape[0]), np.eye(v.shape[0]))
+    z = v.T @ (gain @ seen)
     accepted = bool(np.all(np.abs(z[:_BOUNDED]) <= BOUND_SD))
     theta = mean + sd * z
-    sigma = float(np.sqrt(np.mean((a @ theta - b) ** 2)))
-    # posterior spread of the kept directions (white residual assumed: a lower bound)
-    cov_z = (vt[keep].T / s[keep] ** 2) @ vt[keep] * sigma**2
+    # posterior spread: the update's in the kept directions, the prior's in the others
+    cov_z = v.T @ (data_cov @ gain) @ v + (np.eye(sd.size) - v.T @ v)
     cov = cov_z * np.outer(sd, sd)
     values = dict(zip(PARAMETERS, (float(v) for v in theta), strict=True))
     std = dict(zip(PARAMETERS, (float(math.sqrt(max(c, 0.0))) for c in np.diag(cov)), strict=True))
@@ -278,6 +385,23 @@ def identify(
         spread = dict(zip(PARAMETERS, (float(v) for v in sd), strict=True))
         return Identification(params, prior, spread, sigma, int(b.size), values)
     return Identification(_updated(params, values), values, std, sigma, int(b.size))
+
+
+def _model_error(sigma: float, b: FloatArray, mean: FloatArray, sd: FloatArray) -> FloatArray:
+    """Variance, in prior-whitened coordinates, of the error the model's structure puts into
+    each parameter: the fraction of the force the fit leaves unexplained (residual RMS over
+    the target's) of the parameter's prior value.
+
+    The residual is mostly not noise but what the model does not have (the drives' true
+    current-loop bandwidth, the Y carriages' and beam's masses held at the file's, a friction
+    law's shape); it is common to every run, so a parameter it biases is known no better than
+    to about that fraction of itself, however many cycles are fitted.  Without this the
+    update would weigh the runs as white noise and move a calibrated value on evidence that
+    only looks stronger than the calibration's.
+    """
+    scale = float(np.sqrt(np.mean(b**2)))
+    rel = sigma / scale if scale > 0 else 0.0
+    return np.asarray((rel * mean / sd) ** 2)
 
 
 def _updated(p: HDriveParams, v: dict[str, float]) -> HDriveParams:
@@ -300,12 +424,25 @@ def _updated(p: HDriveParams, v: dict[str, float]) -> HDriveParams:
         )
         for axis in ("y1", "y2", "x")
     }
+    # a learned value replaces the file's, and with it the file's sd
+    learned = ["masses.x_carriage_kg"] + [
+        f"{section}.{axis}.{key}"
+        for axis in AXES
+        for section, key in (
+            ("motor", "k_phase_n_per_a"),
+            ("motor", "cogging_n"),
+            ("motor", "cogging_phase_rad"),
+            ("friction", "viscous_ns_per_m"),
+            ("friction", "coulomb_n"),
+        )
+    ]
     return dataclasses.replace(
         p,
         x_carriage_kg=v["x_carriage_kg"],
         motor_y1=motor(p.motor_y1, "y1"),
         motor_y2=motor(p.motor_y2, "y2"),
         motor_x=motor(p.motor_x, "x"),
+        uncertainty=p.uncertainty.replaced(drop=learned),
         source=f"{p.source} learned",
         **fric,  # type: ignore[arg-type]
     )

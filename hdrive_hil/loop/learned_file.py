@@ -3,14 +3,15 @@
 The file is the session's own parameter file (``--params``, default the shipped one) with the
 kept learned values substituted, written in full
 (:func:`~hdrive_hil.model.params_writer.write_params`), so ``--params FILE`` reads it as any
-other; every value that was not learned keeps its value (bit for bit) and its source, every
-learned one says in its source by which command, on which date, from which move (or set of
-moves) and with which fit residual it was learned; the header names the moves and the run (or
-round of a set) whose update was kept.
+other; every value that was not learned keeps its value (bit for bit), its source and its
+``sd``, every learned one says in its source by which command, on which date, from which move
+(or set of moves) and with which fit residual it was learned (and states no ``sd``); the header
+names the moves and the run (or round of a set) whose update was kept.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import os
 import tomllib
@@ -20,8 +21,15 @@ from typing import Any
 
 from hdrive_hil.errors import HdriveError
 from hdrive_hil.loop.acceptance import Candidate
-from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, load_params
-from hdrive_hil.model.params_writer import Key, base_sources, entry_keys, value_of, write_params
+from hdrive_hil.model.params import DEFAULT_PARAMS_PATH, Uncertainty, load_params
+from hdrive_hil.model.params_writer import (
+    Key,
+    base_sources,
+    entry_keys,
+    text_of,
+    value_of,
+    write_params,
+)
 
 __all__ = ["check_learned_out", "learned_sources", "write_learned"]
 
@@ -130,4 +138,14 @@ def write_learned(
         f"on {_moves_note(move)} ({kept_note}; their source says how they were learned);\n"
         "read it with --params."
     )
-    return write_params(path, kept.params, sources, header)
+    # the base file's sd of every value kept as it was; a learned value states none (the
+    # fit's own spread assumes a white residual, a lower bound only)
+    base = load_params(base_file)
+    stated = {
+        text_of(key): sd
+        for key in entry_keys()
+        if (sd := base.uncertainty.get(text_of(key))) is not None
+        and value_of(kept.params, *key) == value_of(base, *key)
+    }
+    params = dataclasses.replace(kept.params, uncertainty=Uncertainty(stated))
+    return write_params(path, params, sources, header)

@@ -1,0 +1,159 @@
+"""The learning's prior is the parameter file's own stated uncertainty (``sd``), floored.
+
+A calibrated file states its values' standard deviations; :func:`identify` then moves a value
+only where the runs see it better than the calibration did, and falls back to the fixed
+default widths where the file states none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdrive_hil.control import learning
+from hdrive_hil.control.learning import DEFAULT_SD, PARAMETERS, SD_FLOOR, identify
+from hdrive_hil.control.moves import STANDARD_MOVES_DIR
+from hdrive_hil.loop.acceptance import Candidate
+from hdrive_hil.loop.learned_file import write_learned
+from hdrive_hil.loop.session import RunSpec, simulate
+from hdrive_hil.model.params import AXES, HDriveParams, Uncertainty, load_params
+from hdrive_hil.model.params_writer import write_params
+
+NOMINAL = load_params(None)
+PERTURB, SEED = 0.1, 0
+
+
+def _sd(p: HDriveParams) -> dict[str, float]:
+    return dict(zip(PARAMETERS, learning._prior(p)[1], strict=True))
+
+
+def _with_sd(p: HDriveParams, sd: dict[str, float]) -> HDriveParams:
+    return dataclasses.replace(p, uncertainty=Uncertainty(sd))
+
+
+def test_a_file_without_sd_has_the_default_prior() -> None:
+    sd = _sd(NOMINAL)
+    assert sd["k_f_y1"] == pytest.approx(0.1 * NOMINAL.motor_y1.k_f_n_per_a)
+    assert sd["x_carriage_kg"] == pytest.approx(0.1 * NOMINAL.x_carriage_kg)
+    assert sd["coulomb_x"] == pytest.approx(0.5 * NOMINAL.friction_x.coulomb_n)
+    assert sd["cog_sin_y2"] == sd["cog_cos_y2"] == DEFAULT_SD["cogging"].absolute
+
+
+def test_the_prior_takes_a_files_sd_above_its_floor() -> None:
+    """K_f = 1.5 K_phase (its sd scaled), each value's own sd where the file states one, the
+    floor where the stated sd claims more than the physics allows, the default elsewhere."""
+    k_x = NOMINAL.motor_x.k_phase_n_per_a
+    sd = _sd(
+        _with_sd(
+            NOMINAL,
+            {
+                "motor.y1.k_phase_n_per_a": 1.0,  # 2 %: above the floor
+                "motor.x.k_phase_n_per_a": 1e-4 * k_x,  # 0.01 %: floored
+                "masses.x_carriage_kg": 0.0,
+                "friction.y2.coulomb_n": 2.0,
+                "friction.y2.viscous_ns_per_m": 0.0,
+            },
+        )
+    )
+    assert sd["k_f_y1"] == pytest.approx(1.5)
+    assert sd["k_f_x"] == pytest.approx(SD_FLOOR["k_f"].relative * 1.5 * k_x)
+    assert sd["x_carriage_kg"] == pytest.approx(SD_FLOOR["mass"].relative * NOMINAL.x_carriage_kg)
+    assert sd["coulomb_y2"] == pytest.approx(2.0)
+    assert sd["viscous_y2"] == pytest.approx(
+        SD_FLOOR["viscous"].relative * NOMINAL.friction_y2.viscous_ns_per_m
+    )
+    # the rest: the defaults
+    assert sd["k_f_y2"] == pytest.approx(0.1 * NOMINAL.motor_y2.k_f_n_per_a)
+    assert sd["coulomb_y1"] == _sd(NOMINAL)["coulomb_y1"]
+    # the floors are below the defaults: a calibration can only narrow the prior
+    for group, floor in SD_FLOOR.items():
+        assert floor.of(10.0) < DEFAULT_SD[group].of(10.0)
+
+
+def test_the_cogging_components_take_the_amplitudes_and_the_phases_sd() -> None:
+    """First-order propagation: along the phasor the amplitude's sd, across it the amplitude
+    times the phase's; the amplitude's for both without a phase sd."""
+    motor = dataclasses.replace(NOMINAL.motor_y1, cogging_n=2.0, cogging_phase_rad=math.pi / 2)
+    p = dataclasses.replace(NOMINAL, motor_y1=motor)
+    both = _sd(_with_sd(p, {"motor.y1.cogging_n": 0.1, "motor.y1.cogging_phase_rad": 0.2}))
+    # phase pi/2: the sine component (A cos p) is across the phasor, the cosine along it
+    assert both["cog_sin_y1"] == pytest.approx(2.0 * 0.2)
+    assert both["cog_cos_y1"] == pytest.approx(0.1)
+    alone = _sd(_with_sd(p, {"motor.y1.cogging_n": 0.1}))
+    assert alone["cog_sin_y1"] == alone["cog_cos_y1"] == pytest.approx(0.1)
+    tiny = _sd(_with_sd(p, {"motor.y1.cogging_n": 1e-4, "motor.y1.cogging_phase_rad": 1e-5}))
+    assert tiny["cog_sin_y1"] == tiny["cog_cos_y1"] == SD_FLOOR["cogging"].absolute
+
+
+def _calibrated_like(truth: HDriveParams) -> tuple[HDriveParams, HDriveParams]:
+    """The nominal file with a calibration's values (the plant's constants, masses, friction
+    and cogging), without and with the sd a calibration states."""
+    cal = dataclasses.replace(
+        NOMINAL,
+        **{
+            name: getattr(truth, name)
+            for name in ("y1_carriage_kg", "y2_carriage_kg", "beam_kg", "x_carriage_kg")
+        },
+        **{f"motor_{a}": truth.motor(a) for a in AXES},
+        **{f"friction_{a}": truth.friction(a) for a in AXES},
+    )
+    sd = {"masses.x_carriage_kg": 1e-3 * cal.x_carriage_kg}
+    for a in AXES:
+        sd[f"motor.{a}.k_phase_n_per_a"] = 1e-4 * cal.motor(a).k_phase_n_per_a
+        sd[f"motor.{a}.cogging_n"] = 0.01
+        sd[f"motor.{a}.cogging_phase_rad"] = 0.01
+        sd[f"friction.{a}.coulomb_n"] = 0.02 * cal.friction(a).coulomb_n
+        sd[f"friction.{a}.viscous_ns_per_m"] = 0.05 * cal.friction(a).viscous_ns_per_m
+    return cal, _with_sd(cal, sd)
+
+
+def test_a_calibrated_file_moves_its_constants_much_less() -> None:
+    """One observer run of y_x90 on the perturbed plant, identified on a calibrated-like file
+    without and with its sd: with them, the constants and the X carriage's mass (which a Y
+    move sees only in combinations) move less than a fifth as far, and the fit is accepted."""
+    truth = NOMINAL.perturbed(PERTURB, SEED)
+    run = simulate(RunSpec(STANDARD_MOVES_DIR / "y_x90.toml", "observer"), perturb=PERTURB,
+                   seed=SEED)  # fmt: skip
+    loose, tight = _calibrated_like(truth)
+    shifts = []
+    for p in (loose, tight):
+        ident = identify([run.rows], p, 1e-3)
+        assert ident.rejected_fit is None
+        mean = learning._prior(p)[0][:4]
+        found = np.array([ident.values[k] for k in PARAMETERS[:4]])
+        shifts.append(np.abs(found / mean - 1.0))
+    assert shifts[0].max() > 0.01  # the default prior lets them wander: the test means something
+    assert shifts[1].max() < 0.2 * shifts[0].max()
+    # the learned values state no sd (the file's was that of the value replaced)
+    learned = identify([run.rows], tight, 1e-3).params
+    assert "motor.y1.k_phase_n_per_a" not in learned.uncertainty
+    assert "masses.x_carriage_kg" not in learned.uncertainty
+
+
+def test_the_learned_file_keeps_the_sd_of_the_values_it_kept(tmp_path: Path) -> None:
+    """Written from a base file with sd: an unchanged value keeps its sd, a learned one (here
+    K_phase of Y1 and a joint stiffness) states none."""
+    base_sd = {
+        "motor.y1.k_phase_n_per_a": 0.004,
+        "motor.y2.k_phase_n_per_a": 0.005,
+        "joints.y1.k_y_n_per_m": 900.0,
+        "masses.x_carriage_kg": 2e-4,
+    }
+    base = write_params(tmp_path / "cal.toml", _with_sd(NOMINAL, base_sd), {})
+    loaded = load_params(base)
+    learned = dataclasses.replace(
+        loaded,
+        motor_y1=dataclasses.replace(loaded.motor_y1, k_phase_n_per_a=49.0),
+        joint_y1=dataclasses.replace(loaded.joint_y1, k_y_n_per_m=2.0e6),
+    )
+    out = write_learned(tmp_path / "learned.toml", Candidate(learned, {}), base, "y_x90",
+                        "simulate", datetime.date(2026, 12, 24))  # fmt: skip
+    assert dict(load_params(out).uncertainty) == {
+        "motor.y2.k_phase_n_per_a": 0.005,
+        "masses.x_carriage_kg": 2e-4,
+    }
