@@ -371,11 +371,14 @@ def test_bus_down_and_burst_drop_lose_frames_then_recover(mock_host) -> None:
     answered = []
     for _ in range(40):
         counter, _ = host.send(currents=(0.1, 0.1, 0.1))
-        got = {
-            f[1]
-            for f in host.drain(0.02)
-            if f[1].startswith("Encoder_") and f[2]["Counter"] == counter
-        }
+        # lockstep: the faults are in plant time, so waiting longer for an answer changes
+        # nothing but a loaded machine's scheduling (a lost cycle waits the whole 0.3 s)
+        got: set[str] = set()
+        deadline = time.monotonic() + 0.3
+        while len(got) < 3 and (remaining := deadline - time.monotonic()) > 0:
+            f = host.recv(remaining)
+            if f is not None and f[1].startswith("Encoder_") and f[2]["Counter"] == counter:
+                got.add(f[1])
         answered.append(len(got) == 3)
     # cycles 10..14 lost to the bus being down (plant time went on), the first one after it
     # is rejected by E2E (counter jump > 3: stale) and, failing E2E, does not advance the
