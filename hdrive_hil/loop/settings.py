@@ -25,7 +25,7 @@ import numpy as np
 
 from hdrive_hil.control.trajectory import Plan
 from hdrive_hil.errors import HdriveError
-from hdrive_hil.model.params import HDriveParams
+from hdrive_hil.model.params import HDriveParams, Uncertainty
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -63,8 +63,11 @@ def plan_digest(plan: Plan) -> str:
 
 
 def params_record(params: HDriveParams) -> dict[str, Any]:
-    """Every field of ``params`` as plain JSON values (nested sections as objects)."""
-    return dataclasses.asdict(params)
+    """Every field of ``params`` as plain JSON values (nested sections as objects, the stated
+    uncertainties as an object of standard deviations)."""
+    record = dataclasses.asdict(params)
+    record["uncertainty"] = dict(params.uncertainty)
+    return record
 
 
 def _build(cls: type, values: dict[str, Any]) -> Any:
@@ -77,6 +80,8 @@ def _build(cls: type, values: dict[str, Any]) -> Any:
         t = hints.get(f.name)
         if isinstance(t, type) and dataclasses.is_dataclass(t):
             v = _build(t, v)
+        elif t is Uncertainty:
+            v = Uncertainty(v)
         kwargs[f.name] = v
     return cls(**kwargs)
 

@@ -157,3 +157,19 @@ def test_the_learned_file_keeps_the_sd_of_the_values_it_kept(tmp_path: Path) -> 
         "motor.y2.k_phase_n_per_a": 0.005,
         "masses.x_carriage_kg": 2e-4,
     }
+
+
+def test_a_files_stated_sd_survives_the_run_records_settings() -> None:
+    """The run record's settings store the controller's parameters as JSON: a file's stated
+    uncertainties go in as an object of standard deviations and come back as the same
+    ``Uncertainty`` (a replay rebuilds the model the run had)."""
+    import json
+
+    from hdrive_hil.loop.settings import params_from_record, params_record
+    from hdrive_hil.model.params import Uncertainty, load_params
+
+    base = load_params()
+    params = dataclasses.replace(base, uncertainty=Uncertainty({"motor.y1.k_phase_n_per_a": 0.004}))
+    text = json.dumps(params_record(params))
+    back = params_from_record(json.loads(text))
+    assert back.uncertainty == params.uncertainty and back == params
