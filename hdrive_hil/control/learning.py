@@ -373,7 +373,10 @@ def identify(
     # the Bayesian update of N(0, I) by N(seen, data_cov) in those directions
     gain = np.linalg.solve(data_cov + np.eye(v.shape[0]), np.eye(v.shape[0]))
     z = v.T @ (gain @ seen)
-    accepted = bool(np.all(np.abs(z[:_BOUNDED]) <= BOUND_SD))
+    # a machine or not is the data's own estimate's verdict: the update shrinks an estimate
+    # that is not a machine toward the prior, but the data that gave it are not to be trusted
+    z_seen = v.T @ seen
+    accepted = bool(np.all(np.abs(z_seen[:_BOUNDED]) <= BOUND_SD))
     theta = mean + sd * z
     # posterior spread: the update's in the kept directions, the prior's in the others
     cov_z = v.T @ (data_cov @ gain) @ v + (np.eye(sd.size) - v.T @ v)
@@ -383,7 +386,8 @@ def identify(
     if not accepted:
         prior = dict(zip(PARAMETERS, (float(v) for v in mean), strict=True))
         spread = dict(zip(PARAMETERS, (float(v) for v in sd), strict=True))
-        return Identification(params, prior, spread, sigma, int(b.size), values)
+        own = dict(zip(PARAMETERS, (float(v) for v in mean + sd * z_seen), strict=True))
+        return Identification(params, prior, spread, sigma, int(b.size), own)
     return Identification(_updated(params, values), values, std, sigma, int(b.size))
 
 

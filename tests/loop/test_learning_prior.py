@@ -173,3 +173,24 @@ def test_a_files_stated_sd_survives_the_run_records_settings() -> None:
     text = json.dumps(params_record(params))
     back = params_from_record(json.loads(text))
     assert back.uncertainty == params.uncertainty and back == params
+
+
+def test_a_data_estimate_that_is_no_machine_is_rejected_before_the_update() -> None:
+    """y_x90 on the LuGre example plant from the nominal file: the data's own estimate puts the
+    X constant and the X carriage's mass 5.4 prior widths low (half the nominal: the move
+    barely excites X), which is no machine.  The Bayesian update would shrink it to 4.9
+    widths, inside the bound; the verdict is the data's, so the fit is rejected and nothing
+    of it is tried (the trial of the shrunk fit yawed 13.9 urad against the first run's 4.3)."""
+    from hdrive_hil.loop.session import RunSpec, simulate
+
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "lugre.toml"
+    spec = RunSpec(
+        STANDARD_MOVES_DIR / "y_x90.toml", "observer", plant_params=plant,
+        strategy_options={"bandwidth_hz": 30.0},
+    )  # fmt: skip
+    rows = simulate(spec).rows
+    ident = identify([rows], load_params(), 1e-3)
+    assert ident.rejected_fit is not None
+    nominal = load_params().motor_x.k_f_n_per_a
+    assert ident.rejected_fit["k_f_x"] < (1.0 - learning.BOUND_SD * 0.1) * nominal
+    assert ident.params == load_params()
