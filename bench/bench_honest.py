@@ -477,6 +477,12 @@ def _learning_lines(rr: list[dict[str, Any]]) -> None:
           f"first by more than {margin:.2f} urad (two counts) in {worse}; the last above the "
           f"first in {last_worse}; the last lower than the first in {lower} "
           f"{'OK' if worse == 0 else 'MISS'}")  # fmt: skip
+    for r in rr:
+        y = r.get("yaws_urad") or []
+        if y and max(y[1:], default=y[0]) > y[0] + margin:
+            where = r["plant"] or f"perturb {r['perturb']:g}"
+            print(f"learning: above the first: {where} seed {r['seed']} {Path(r['move']).stem}: "
+                  + ", ".join(f"{v:.1f}" for v in y) + " urad")  # fmt: skip
 
 
 def main() -> None:
