@@ -308,9 +308,9 @@ class OpenLoopForce(Independent):
     """The standard loops, and on ``axes`` from move cycle ``start`` on, for the table's
     length, open-loop currents ``table[j]``, blended over its first ``blend`` rows from the
     current each loop held its axis with in the cycle before (no step for the contact to ring
-    on).  An axis that moves more than ``guard_m`` from where the table started makes every
-    tested axis keep its current from then on (a contact that creeps instead of presliding:
-    :attr:`tripped`).  After the table the axes' loops are reset and hold the plan again.
+    on).  After the table, or as soon as a tested axis is more than ``guard_m`` from where the
+    table started (a contact that creeps instead of presliding: :attr:`tripped`), the tested
+    axes' loops are reset and hold the plan again.
 
     Parameters
     ----------
@@ -340,7 +340,6 @@ class OpenLoopForce(Independent):
         #: The cycle (row of the table) whose travel ended the open loop, or None.
         self.tripped: int | None = None
         self._held: list[float] = [0.0, 0.0, 0.0]
-        self._last: list[float] = [0.0, 0.0, 0.0]
         self._origin: tuple[float, ...] | None = None
         self._closed_again = False
 
@@ -355,21 +354,21 @@ class OpenLoopForce(Independent):
         """The loops; the table on the tested axes while it lasts."""
         j = k - self.start
         ctrl = (self.c1, self.c2, self.cx)
-        if j < 0 or (j >= len(self.table) and self._closed_again):
+        if j < 0 or self._closed_again:
             out = list(super().update(k, meas))
             self._held = list(out)
             return (out[0], out[1], out[2])
-        if j >= len(self.table):
+        if self._origin is None:
+            self._origin = tuple(meas.pos_m)
+        moved = any(abs(meas.pos_m[a] - self._origin[a]) > self.guard_m for a in self.axes)
+        if moved:
+            self.tripped = j
+        if moved or j >= len(self.table):
+            # the tested axes' loops take over from rest at the plan's position
             for a in self.axes:
                 ctrl[a].reset()
             self._closed_again = True
             return self.update(k, meas)
-        if self._origin is None:
-            self._origin = tuple(meas.pos_m)
-        if self.tripped is None and any(
-            abs(meas.pos_m[a] - self._origin[a]) > self.guard_m for a in self.axes
-        ):
-            self.tripped = j
         i = self._index(k)
         r, v, acc = self.ref_m, self.vref_mps, self.acc_ff_mps2
         p, pv = meas.pos_m, meas.vel_mps
@@ -378,9 +377,7 @@ class OpenLoopForce(Independent):
         w = max(0.0, 1.0 - j / self.blend) if self.blend > 0 else 0.0
         for a in range(3):
             if a in self.axes:
-                if self.tripped is None:
-                    self._last[a] = w * self._held[a] + (1.0 - w) * float(self.table[j, a])
-                out[a] = self._last[a]
+                out[a] = w * self._held[a] + (1.0 - w) * float(self.table[j, a])
             else:
                 out[a] = ctrl[a].update(r[a][i], v[a][i], ff[a] * acc[a][i], p[a], pv[a])
                 self._held[a] = out[a]
