@@ -26,7 +26,7 @@ its rates zero, the equations of motion ``M(q) q'' = Q(q, q') + Q_applied`` of
       F_i = m_ci y_i'' + f_i + friction_i(y_i')       F_x = M_x,x x'' + M_x,ub ub'' + friction_x(x')
 
   with each friction the file's law along the planned path (a LuGre contact's force built up
-  by its bristles from rest: :func:`~hdrive_hil.model.dynamics.friction_along`), and each
+  by its bristles from rest: :func:`~hdrive_hil.model.dynamics.friction_path`), and each
   current from the motor's own thrust law, cogging and ripple included:
   ``i = (F - A_cog sin(2 pi pos / tau + p_c)) / (K_f (1 + r6 cos 6 theta_e))``.
 

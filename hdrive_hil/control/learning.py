@@ -51,7 +51,7 @@ from scipy import linalg, signal
 
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
-from hdrive_hil.model.params import AXES, HDriveParams, MotorParams
+from hdrive_hil.model.params import AXES, KF_PER_KPHASE, HDriveParams, MotorParams
 
 __all__ = [
     "DEFAULT_SD",
@@ -192,7 +192,7 @@ SD_FLOOR: dict[str, PriorWidths] = {
 }
 
 
-def _width(p: HDriveParams, group: str, value: float, stated: float | None) -> float:
+def _width(group: str, value: float, stated: float | None) -> float:
     """The prior's standard deviation of one parameter: the file's ``stated`` sd (converted
     to the parameter's unit) floored by :data:`SD_FLOOR`, or :data:`DEFAULT_SD`."""
     if stated is None:
@@ -225,15 +225,15 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
         k = p.motor(axis).k_f_n_per_a
         stated = sd_of(f"motor.{axis}.k_phase_n_per_a")
         mean.append(k)
-        sd.append(_width(p, "k_f", k, None if stated is None else 1.5 * stated))
+        sd.append(_width("k_f", k, None if stated is None else KF_PER_KPHASE * stated))
     mean.append(p.x_carriage_kg)
-    sd.append(_width(p, "mass", p.x_carriage_kg, sd_of("masses.x_carriage_kg")))
+    sd.append(_width("mass", p.x_carriage_kg, sd_of("masses.x_carriage_kg")))
     for axis in AXES:
         f = p.friction(axis)
         mean += [f.viscous_ns_per_m, f.coulomb_n]
         sd += [
-            _width(p, "viscous", f.viscous_ns_per_m, sd_of(f"friction.{axis}.viscous_ns_per_m")),
-            _width(p, "coulomb", f.coulomb_n, sd_of(f"friction.{axis}.coulomb_n")),
+            _width("viscous", f.viscous_ns_per_m, sd_of(f"friction.{axis}.viscous_ns_per_m")),
+            _width("coulomb", f.coulomb_n, sd_of(f"friction.{axis}.coulomb_n")),
         ]
     for axis in AXES:
         m = p.motor(axis)
@@ -241,7 +241,7 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
         cos_c = m.cogging_n * math.sin(m.cogging_phase_rad)
         sd_s, sd_c = _cogging_sd(p, axis)
         mean += [sin_c, cos_c]
-        sd += [_width(p, "cogging", sin_c, sd_s), _width(p, "cogging", cos_c, sd_c)]
+        sd += [_width("cogging", sin_c, sd_s), _width("cogging", cos_c, sd_c)]
     return np.array(mean), np.array(sd)
 
 
@@ -415,7 +415,7 @@ def _updated(p: HDriveParams, v: dict[str, float]) -> HDriveParams:
         s, c = v[f"cog_sin_{axis}"], v[f"cog_cos_{axis}"]
         return dataclasses.replace(
             m,
-            k_phase_n_per_a=v[f"k_f_{axis}"] / 1.5,
+            k_phase_n_per_a=v[f"k_f_{axis}"] / KF_PER_KPHASE,
             cogging_n=math.hypot(s, c),
             cogging_phase_rad=math.atan2(c, s),
         )

@@ -83,8 +83,8 @@ class LinearFit:
     def ci95(self, i: int) -> tuple[float, float]:
         """95 % interval of parameter ``i``."""
         return (
-            float(self.theta[i] - 1.96 * self.std[i]),
-            float(self.theta[i] + 1.96 * self.std[i]),
+            float(self.theta[i] - Z95 * self.std[i]),
+            float(self.theta[i] + Z95 * self.std[i]),
         )
 
 
@@ -300,8 +300,8 @@ def friction_fit(
         static_n=static if stribeck else float(fc),
         stribeck_v_mps=vs,
         residual_n=res_st if stribeck else res_cv,
-        coulomb_ci95_n=(float(fc - 1.96 * sd), float(fc + 1.96 * sd)),
-        viscous_ci95_ns_per_m=(float(bv - 1.96 * sd_v), float(bv + 1.96 * sd_v)),
+        coulomb_ci95_n=(float(fc - Z95 * sd), float(fc + Z95 * sd)),
+        viscous_ci95_ns_per_m=(float(bv - Z95 * sd_v), float(bv + Z95 * sd_v)),
         sliding_sections=n_used,
     )
     return law, {"coulomb_viscous": res_cv, "stribeck": res_st}
@@ -520,8 +520,8 @@ def presliding_fit(pos_m: Any, force_n: Any, guess_n: float) -> PreslidingFit:
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     s0, g = math.exp(sol.x[0]), math.exp(sol.x[1])
     ci = (
-        (s0 * math.exp(-1.96 * sd[0]), s0 * math.exp(1.96 * sd[0])),
-        (g * math.exp(-1.96 * sd[1]), g * math.exp(1.96 * sd[1])),
+        (s0 * math.exp(-Z95 * sd[0]), s0 * math.exp(Z95 * sd[0])),
+        (g * math.exp(-Z95 * sd[1]), g * math.exp(Z95 * sd[1])),
     )
     return PreslidingFit(
         s0, g, g * math.tanh(sol.x[2]), float(sol.x[3]), ci, float(math.sqrt(float(np.mean(r**2)))),

@@ -41,7 +41,7 @@ from hdrive_hil.link.hostlink import HostLink
 from hdrive_hil.loop.homing import HomingOptions, home_machine
 from hdrive_hil.loop.joint_excitation import JointExcitation
 from hdrive_hil.loop.runner import LoopOptions, RunResult
-from hdrive_hil.model.params import HDriveParams
+from hdrive_hil.model.params import KF_PER_KPHASE, HDriveParams
 from hdrive_hil.protocol.enums import Mode
 
 __all__ = ["STEPS", "Context", "Step", "StepResult", "step_names"]
@@ -444,11 +444,11 @@ class Kemf(Step):
                 f"K_f {r.k_force_n_per_a:.3f} N/A, peak skew "
                 f"{run.record['peak_skew_m'] * 1e3:.1f} mm"
             )
-            masses[AXES3[driver]] = (run, 1.5 * r.k_phase_n_per_a)
+            masses[AXES3[driver]] = (run, KF_PER_KPHASE * r.k_phase_n_per_a)
         # the check: each one-sided run's driving force over the gantry's acceleration
         implied = {}
         for drv, (run, k_f) in masses.items():
-            motor = dataclasses.replace(p.motor(drv), k_phase_n_per_a=k_f / 1.5)
+            motor = dataclasses.replace(p.motor(drv), k_phase_n_per_a=k_f / KF_PER_KPHASE)
             kin = fits.kinematics(run.rows, ctx.dt_s, p.drive.current_bandwidth_hz)
             d = AXES3.index(drv)
             force = fits.thrust_n(kin.current_a[:, d], kin.pos_m[:, d], motor)
@@ -1182,6 +1182,8 @@ PRESLIDING_FRACTION = 0.8
 #: One leg of the force's reversals (0 -> +F, +F -> -F, -F -> +F, +F -> 0 take 1, 2, 2, 1
 #: legs), s: slow enough to be quasi-static (micrometres per second).
 PRESLIDING_LEG_S = 0.4
+#: The whole reversal (six legs), s.
+PRESLIDING_SPAN_S = 6 * PRESLIDING_LEG_S
 #: The loops hold before the open loop and after it, s.
 PRESLIDING_HOLD_S = 0.3
 #: Travel from where the open loop started that ends it: a contact that creeps this far under
@@ -1213,7 +1215,7 @@ class Presliding(Step):
 
     Constant-velocity runs cannot tell the two apart (LuGre's steady state is a Stribeck
     curve); where a move starts and stops they differ most, and a feedforward that follows
-    the bristles there (:func:`~hdrive_hil.model.dynamics.friction_along`) needs the law and
+    the bristles there (:func:`~hdrive_hil.model.dynamics.friction_path`) needs the law and
     its stiffness.  Runs after the cogging step: the applied force counts the cogging at the
     position of the test.
     """
@@ -1229,11 +1231,10 @@ class Presliding(Step):
 
     def envelope(self, params: HDriveParams, travel: Travel) -> list[str]:
         """Both tests at the middle of the Y travel, X at 0."""
-        span = 6 * PRESLIDING_LEG_S
         return [
             f"gantry at (y {_mid_y(travel):+.3f}, x 0) m: Y1 and Y2 open loop, force reversals "
-            f"to +-{PRESLIDING_FRACTION:g} of each's Coulomb level over {span:g} s, at most "
-            f"{PRESLIDING_GUARD_M * 1e3:g} mm of travel, X held",
+            f"to +-{PRESLIDING_FRACTION:g} of each's Coulomb level over {PRESLIDING_SPAN_S:g} s, "
+            f"at most {PRESLIDING_GUARD_M * 1e3:g} mm of travel, X held",
             "X at 0 the same, the gantry held",
         ]
 
@@ -1282,7 +1283,7 @@ class Presliding(Step):
         motor = p.motor(axis)
         fr = p.friction(axis)
         test = (f"open-loop force reversals to +-{peak_n:.2f} N ({PRESLIDING_FRACTION:g} of "
-                f"the Coulomb level) at rest over {6 * PRESLIDING_LEG_S:g} s")  # fmt: skip
+                f"the Coulomb level) at rest over {PRESLIDING_SPAN_S:g} s")  # fmt: skip
         if tripped is not None:
             why = (
                 f"not measured by calibrate: the contact creeps ({test}: "

@@ -152,15 +152,9 @@ def friction_force(vel_mps: Any, fp: FrictionParams) -> Any:
     return float(f) if np.ndim(f) == 0 else f
 
 
-#: The largest bristle decay ``sum sigma0 |v| h / g`` :func:`friction_along` solves in one
+#: The largest bristle decay ``sum sigma0 |v| h / g`` :func:`friction_path` solves in one
 #: block (a block's cumulative product of decays stays far above the smallest double).
 _BLOCK_DECAY = 30.0
-
-
-def friction_along(vel_mps: Any, fp: FrictionParams, h_s: float, z0_m: float = 0.0) -> FloatArray:
-    """The friction force (N) along a velocity path sampled every ``h_s``, with the law's state
-    (:func:`friction_path` without the end state)."""
-    return friction_path(vel_mps, fp, h_s, z0_m)[0]
 
 
 def friction_path(
@@ -200,8 +194,7 @@ def friction_path(
     if fp.model != "lugre":
         return np.asarray(friction_force(v, fp), dtype=float).reshape(v.shape), 0.0
     s0 = fp.lugre_sigma0_n_per_m
-    g = fp.coulomb_n + (fp.static_n - fp.coulomb_n) * np.exp(-((v / fp.stribeck_v_mps) ** 2))
-    g = np.maximum(g, 1e-12)
+    g = np.maximum(_level(v, fp), 1e-12)
     decay = s0 * np.abs(v) * h_s / g
     e = np.exp(-decay)
     zss = np.sign(v) * g / s0

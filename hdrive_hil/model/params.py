@@ -31,6 +31,11 @@ FRICTION_MODELS = ("coulomb_viscous", "stribeck", "lugre")
 AXES = ("y1", "y2", "x")
 
 
+#: Thrust constant over phase back-EMF constant with aligned sinusoidal commutation of a
+#: three-phase motor (docs/model.md, the motor-constant convention): ``K_f = 1.5 K_phase``.
+KF_PER_KPHASE = 1.5
+
+
 @dataclass(frozen=True)
 class MotorParams:
     """One LiMMS drive (see the motor-constant convention in ``docs/model.md``)."""
@@ -46,7 +51,7 @@ class MotorParams:
     @property
     def k_f_n_per_a(self) -> float:
         """Thrust constant with aligned sinusoidal commutation, K_f = 1.5 K_phase."""
-        return 1.5 * self.k_phase_n_per_a
+        return KF_PER_KPHASE * self.k_phase_n_per_a
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from hdrive_hil.model import (
     simulate,
 )
 from hdrive_hil.model import _equations as eq
-from hdrive_hil.model.dynamics import _Core, _Fric, cogging_energy, friction_along, friction_force
+from hdrive_hil.model.dynamics import _Core, _Fric, cogging_energy, friction_force, friction_path
 from hdrive_hil.model.params import HDriveParams
 
 
@@ -270,8 +270,8 @@ def test_lugre_sticks_below_breakaway(params: HDriveParams) -> None:
     assert plant.x_m > 1e-2
 
 
-def test_friction_along_follows_the_plants_bristles() -> None:
-    """``friction_along`` (the feedforward's friction on a path) gives the force the plant's own
+def test_friction_path_follows_the_plants_bristles() -> None:
+    """``friction_path`` (the feedforward's friction on a path) gives the force the plant's own
     bristle update gives on the same velocity samples, through rest and reversals, and the
     steady law for a law without state."""
     plant = load_params(Path(__file__).resolve().parents[1] / "data" / "plants" / "lugre.toml")
@@ -281,7 +281,7 @@ def test_friction_along_follows_the_plants_bristles() -> None:
     t = np.arange(0.0, 1.0, h)
     v = 0.05 * np.sin(2 * np.pi * 2 * t) ** 3
     v[:2000] = 0.0
-    along = friction_along(v, fp, h)
+    along, _ = friction_path(v, fp, h)
     fr = _Fric(fp)
     z, ref = 0.0, np.empty_like(v)
     for i, vi in enumerate(v):
@@ -291,6 +291,6 @@ def test_friction_along_follows_the_plants_bristles() -> None:
     # 1 mm/s (10 um travelled) it is below 0.6 of the steady law's
     ramp = np.clip((t - 0.1) * 0.05, 0.0, None)
     k = int(np.argmax(ramp > 1e-3))
-    assert 0.0 < friction_along(ramp, fp, h)[k] < 0.6 * friction_force(ramp[k], fp)
+    assert 0.0 < friction_path(ramp, fp, h)[0][k] < 0.6 * friction_force(ramp[k], fp)
     cv = load_params().friction("y1")
-    assert np.array_equal(friction_along(v, cv, h), friction_force(v, cv))
+    assert np.array_equal(friction_path(v, cv, h)[0], friction_force(v, cv))
