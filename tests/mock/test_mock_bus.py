@@ -394,10 +394,13 @@ def test_delay_and_repeated_counters(mock_host) -> None:
     )
     latencies, counters = [], []
     for _ in range(6):
-        counter, t_sent = host.send()
+        # the stamp before sending is the lower bound: the one after it can be read after the
+        # mock has already taken the setpoint in (CI: the host preempted, 24.88 ms measured)
+        t_before = time.monotonic()
+        counter, _ = host.send()
         frame = host.wait_for(lambda n, v: n == "Encoder_X", 1.0)
         assert frame is not None
-        latencies.append(frame[0] - t_sent)
+        latencies.append(frame[0] - t_before)
         counters.append((counter, frame[2]["Counter"]))
         host.drain(0.005)
     assert min(latencies) >= 0.025
