@@ -219,6 +219,82 @@ def friction_path(
     return force, float(z[-1])
 
 
+#: The beam's coordinates (``yb``, ``phi``, ``ub``) and the measured ones (``y1``, ``y2``,
+#: ``x``: the three encoders) in :data:`COORD_NAMES`.
+_BEAM = (2, 3, 4)
+_MEASURED = (0, 1, 5)
+
+
+def beam_on_joints(
+    pos_m: Any, vel_mps: Any, acc_mps2: Any, params: HDriveParams, h_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """The beam's motion on its joints when the encoders' axes follow a measured path.
+
+    A drive measures its carriage, not the beam: the beam hangs on the leaf-spring joints, so
+    near the joint modes (~110 Hz) its motion is the carriages' filtered by them, not equal to
+    it.  A fit that takes the beam as rigid reads the carriages' forces wrongly there (a
+    cogging force at 1 m/s and a 12 mm period is 83 Hz, and what the joints amplify of it
+    looks like cogging of its own).  Here the beam's rows of the equations of motion
+    (generated mass, stiffness and damping matrices) are integrated with the carriages' and
+    X's measured positions, velocities and accelerations as the input: ``M_bb b'' + C_bb b' +
+    K_bb b = -(M_bm m'' + C_bm m' + K_bm m)``, by the average-acceleration (Newmark) rule,
+    unconditionally stable at the loop's sample period, from the static deflection at the
+    first sample.  The mass matrix follows X's position sample by sample; the bristles and
+    bias forces (the yaw's squares) are left out, as in :mod:`hdrive_hil.model.linear`.
+
+    Parameters
+    ----------
+    pos_m, vel_mps, acc_mps2 : array_like, shape (n, 3)
+        The measured axes' path (bus order Y1, Y2, X), sampled every ``h_s``.
+    params : HDriveParams
+    h_s : float
+        The sample spacing, s.
+
+    Returns
+    -------
+    beam, beam_acc : ndarray, shape (n, 3)
+        ``yb`` (m), ``phi`` (rad), ``ub`` (m) and their accelerations per sample.
+    """
+    pos = np.asarray(pos_m, dtype=float)
+    vel = np.asarray(vel_mps, dtype=float)
+    acc = np.asarray(acc_mps2, dtype=float)
+    n = pos.shape[0]
+    mech = params.mech_tuple()
+    zero = np.zeros(n)
+    rows = eq.mass_matrix(zero, zero, zero, 0.0, zero, pos[:, 2], *mech)
+    mass = np.empty((6, 6, n))
+    for i in range(6):
+        for j in range(6):
+            mass[i, j] = rows[i][j]
+    stiff = np.array(eq.stiffness_matrix(*(0.0,) * 6, *mech), dtype=float)
+    damp = np.array(eq.damping_matrix(*(0.0,) * 6, *mech), dtype=float)
+    b, m = np.ix_(_BEAM, _BEAM), np.ix_(_BEAM, _MEASURED)
+    k_bb, c_bb = stiff[b], damp[b]
+    drive = -(np.einsum("ijn,nj->ni", mass[m], acc) + vel @ damp[m].T + pos @ stiff[m].T)
+    h, h2 = 0.5 * h_s, 0.25 * h_s * h_s
+    inv = np.linalg.inv(np.moveaxis(mass[b], -1, 0) + h * c_bb + h2 * k_bb)
+    beam = np.empty((n, 3))
+    beam_acc = np.zeros((n, 3))
+    beam[0] = np.linalg.solve(k_bb, drive[0])
+    # plain floats: the recurrence is sequential, and numpy's per-call cost on 3-vectors is
+    # several times the arithmetic
+    kk, cc, ff, ii = k_bb.tolist(), c_bb.tolist(), drive.tolist(), inv.tolist()
+    u, v, a = beam[0].tolist(), [0.0] * 3, [0.0] * 3
+    r3 = range(3)
+    for k in range(1, n):
+        pu = [u[i] + h_s * v[i] + h2 * a[i] for i in r3]
+        pv = [v[i] + h * a[i] for i in r3]
+        f = ff[k]
+        rest = [f[i] - sum(cc[i][j] * pv[j] + kk[i][j] * pu[j] for j in r3) for i in r3]
+        ik = ii[k]
+        a = [ik[i][0] * rest[0] + ik[i][1] * rest[1] + ik[i][2] * rest[2] for i in r3]
+        u = [pu[i] + h2 * a[i] for i in r3]
+        v = [pv[i] + h * a[i] for i in r3]
+        beam[k] = u
+        beam_acc[k] = a
+    return beam, beam_acc
+
+
 def _level(v: Any, fp: FrictionParams) -> Any:
     if fp.model == "coulomb_viscous":
         return fp.coulomb_n

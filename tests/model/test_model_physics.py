@@ -294,3 +294,47 @@ def test_friction_path_follows_the_plants_bristles() -> None:
     assert 0.0 < friction_path(ramp, fp, h)[0][k] < 0.6 * friction_force(ramp[k], fp)
     cv = load_params().friction("y1")
     assert np.array_equal(friction_path(v, cv, h)[0], friction_force(v, cv))
+
+
+def test_beam_on_joints_follows_the_plants_beam() -> None:
+    """The plant driven open loop near its joint modes (Y currents at 23, 70 and 95 Hz, X at
+    40 Hz) for 0.6 s: fed only the encoders' axes (positions and second differences at
+    1 kHz, velocities), :func:`beam_on_joints` gives the beam's acceleration within a quarter
+    of its RMS in both the translation and the yaw, where taking the beam as rigid (the mean and
+    the difference of the carriages) is off by more than 40 % (measured: 20 % and 14 %, against
+    161 % and 43 %); the positions within 1 % of theirs."""
+    from hdrive_hil.model.dynamics import beam_on_joints
+
+    p = load_params()
+    dt = 1e-3
+
+    def currents(t: float) -> tuple[float, float, float]:
+        slow = 0.5 * math.sin(2 * math.pi * 23 * t)
+        return (
+            0.8 * math.sin(2 * math.pi * 70 * t) + slow,
+            0.6 * math.sin(2 * math.pi * 95 * t + 1.0) + slow,
+            0.5 * math.sin(2 * math.pi * 40 * t),
+        )
+
+    t = np.arange(600) * dt
+    res = simulate(p, float(t[-1]), currents, t_eval=t)
+    pos = np.stack([res.state(c) for c in ("y1", "y2", "x")], axis=1)
+    vel = np.stack([res.state(c + "d") for c in ("y1", "y2", "x")], axis=1)
+    acc = (pos[2:] - 2.0 * pos[1:-1] + pos[:-2]) / dt**2
+    beam, beam_acc = beam_on_joints(pos[1:-1], vel[1:-1], acc, p, dt)
+    true = np.stack([res.state(c)[1:-1] for c in ("yb", "phi")], axis=1)
+    true_acc = np.stack(
+        [(res.state(c)[2:] - 2.0 * res.state(c)[1:-1] + res.state(c)[:-2]) / dt**2
+         for c in ("yb", "phi")], axis=1,
+    )  # fmt: skip
+    d = p.joint_offset_m
+    rigid = np.stack([0.5 * (acc[:, 0] + acc[:, 1]), (acc[:, 1] - acc[:, 0]) / (2 * d)], axis=1)
+
+    def rms(e: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(e[50:] ** 2)))
+
+    for i in range(2):
+        scale = rms(true_acc[:, i])
+        assert rms(beam_acc[:, i] - true_acc[:, i]) < 0.25 * scale
+        assert rms(rigid[:, i] - true_acc[:, i]) > 0.4 * scale
+        assert rms(beam[:, i] - true[:, i]) < 0.01 * rms(true[:, i])
