@@ -13,11 +13,26 @@ acceleration)::
     X motor:    K_x rho_x i_x + A_x sin(...) = m_x (x'' - e phi'') + b_x v_x + F_cx (...)
 
 where ``f_i`` is the force of joint i on the beam that the beam's Y and yaw rows of the
-generated mass matrix need for the measured motion (``f1 + f2 = M_yb q''``, ``d (f2 - f1) =
-M_phi q'' + k_r phi``, with ``yb = (y1 + y2) / 2``, ``phi = (y2 - y1) / 2 d``: the joints are
-stiff, their micrometre deflections are left out), linear in the X carriage mass ``m_x``;
-``rho`` is the model's thrust ripple.  Unknowns: ``K_y1, K_y2, K_x, m_x``, viscous and Coulomb
-friction per axis, the cogging's sine and cosine components per motor.
+generated mass matrix need for the beam's motion (``f1 + f2 = M_yb q''``, ``d (f2 - f1) =
+M_phi q'' + k_r phi``), linear in the X carriage's mass ``m_x`` and its first mass moment
+``m_x e`` (``e``: its CoM offset across the beam, whose X acceleration yaws the beam); ``rho`` is
+the model's thrust ripple.  Unknowns: ``K_y1, K_y2, K_x, m_x``, viscous and Coulomb friction
+per axis, the cogging's sine and cosine components per motor, ``m_x e``.
+
+Two things a drive's signals are not, and the fit does not take them for it:
+
+* **The beam is not rigid.** The encoders measure the carriages; the beam hangs on the
+  leaf-spring joints, and near their modes (~110 Hz) its motion is the carriages' filtered by
+  them (:func:`hdrive_hil.model.dynamics.beam_on_joints`, which integrates the beam's rows of
+  the equations of motion with the measured axes as the input).  The beam taken as the
+  carriages' mean and difference turned what the joints amplify of a cogging force at speed
+  (83 Hz at 1 m/s) into a cogging of its own: the structural example plant's cogging came out
+  up to 1.9 N off, now within 0.2 N.
+* **An axis at rest is held by its friction,** in the presliding range no sliding law
+  describes (a LuGre bristle holds up to its static level while the loop's current balances
+  the cogging and the drag): its rows are left out (:data:`REST_MPS`).  On a plant with the
+  model's own smoothed Coulomb law they were what fixed the cogging, a force the model's
+  friction cannot hold at zero speed; on a machine they fit the stiction instead.
 
 What is identifiable, and why the fit is regularised: every force is homogeneous in masses,
 motor constants and friction, so the motion fixes only their ratios.  The Y carriages', the
@@ -34,7 +49,7 @@ default widths of :data:`DEFAULT_SD` where the file states none: the calibration
 the runs the likelihood, so on a calibrated file the data move a value only as far as they know
 it better than the calibration did.  The encoders' noise (1 um differentiated twice) is white
 and uncorrelated with the regressors, so it biases nothing; a zero-phase low-pass on both
-sides keeps the joint modes out.
+sides keeps the joint modes' own ringing out.
 """
 
 from __future__ import annotations
@@ -51,6 +66,7 @@ from scipy import linalg, signal
 
 from hdrive_hil.errors import ControlError
 from hdrive_hil.model import equations as eq
+from hdrive_hil.model.dynamics import beam_on_joints
 from hdrive_hil.model.params import AXES, KF_PER_KPHASE, HDriveParams, MotorParams
 
 __all__ = [
@@ -71,14 +87,23 @@ PARAMETERS: tuple[str, ...] = (
     "k_f_y1", "k_f_y2", "k_f_x", "x_carriage_kg",
     "viscous_y1", "coulomb_y1", "viscous_y2", "coulomb_y2", "viscous_x", "coulomb_x",
     "cog_sin_y1", "cog_cos_y1", "cog_sin_y2", "cog_cos_y2", "cog_sin_x", "cog_cos_x",
+    "x_com_moment_kgm",
 )  # fmt: skip
+#: Index of the X carriage's first mass moment ``m_x e`` (kg m) in :data:`PARAMETERS`.
+_MOMENT = PARAMETERS.index("x_com_moment_kgm")
 
 #: The first entries of :data:`PARAMETERS` that :data:`BOUND_SD` checks (K_f x3, m_x).
 _BOUNDED = 4
 #: Zero-phase low-pass applied to both sides of the regression (below the 110 Hz joint mode).
 LOWPASS_HZ = 60.0
-#: Samples dropped at each end of a run (the low-pass's edge transient).
+#: Samples dropped at each end of a run (the low-pass's edge transient), and on each side of
+#: a sample at rest (the low-pass's reach).
 _EDGE = 20
+#: Below this speed an axis is at rest for the fit: its contacts are in their presliding or
+#: Stribeck range (a LuGre bristle's travel ``g / sigma0`` is tens of micrometres, a Stribeck
+#: velocity a few mm/s), where the force holding the carriage is set by the path before, not
+#: by the smoothed Coulomb law; a machine at rest under the loop tells nothing it can fit.
+REST_MPS = 0.01
 #: A fit that puts a motor constant or the X carriage mass more than this many prior standard
 #: deviations from the nominal value (+-50 %) is not a machine: it is rejected and the nominal
 #: model kept (a controller tuned with a non-positive mass cannot even be built).  Learning
@@ -164,13 +189,15 @@ class PriorWidths:
 
 #: The prior's widths where the parameter file states no ``sd``: the nominal model is a
 #: machine within tens of per cent (motor constants and the X carriage's mass 10 %, friction
-#: 50 % with at least 1 N s/m and 0.5 N, each cogging component 2 N).
+#: 50 % with at least 1 N s/m and 0.5 N, each cogging component 2 N, the CoM offset 50 % with
+#: at least 1 cm: a tool or a camera on the carriage moves it by centimetres).
 DEFAULT_SD: dict[str, PriorWidths] = {
     "k_f": PriorWidths(0.1),
     "mass": PriorWidths(0.1),
     "viscous": PriorWidths(0.5, 1.0),
     "coulomb": PriorWidths(0.5, 0.5),
     "cogging": PriorWidths(0.0, 2.0),
+    "com": PriorWidths(0.5, 0.01),
 }
 #: The least prior width a file's ``sd`` may give: what a measurement's interval cannot claim
 #: about the machine the learning runs on later.  Motor constants: the NdFeB magnets' flux
@@ -182,13 +209,16 @@ DEFAULT_SD: dict[str, PriorWidths] = {
 #: Friction: 10 % (the lubricant's viscosity and the seals' drag change by more than that
 #: between a cold and a warm guide).  Cogging components: 0.05 N (the cogging is not one
 #: sinusoid: its higher harmonics, which the model leaves out, and the magnets' temperature
-#: make the fundamental's components uncertain by that much whatever a slow run found).
+#: make the fundamental's components uncertain by that much whatever a slow run found).  The
+#: CoM offset: 2 mm (a cable carrier's and the cables' share of the moving mass shifts with
+#: the position; a calibration's millimetre holds for the tooling it was made with).
 SD_FLOOR: dict[str, PriorWidths] = {
     "k_f": PriorWidths(0.005),
     "mass": PriorWidths(0.005),
     "viscous": PriorWidths(0.1),
     "coulomb": PriorWidths(0.1),
     "cogging": PriorWidths(0.0, 0.05),
+    "com": PriorWidths(0.0, 0.002),
 }
 
 
@@ -242,6 +272,10 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
         sd_s, sd_c = _cogging_sd(p, axis)
         mean += [sin_c, cos_c]
         sd += [_width("cogging", sin_c, sd_s), _width("cogging", cos_c, sd_c)]
+    # the mass moment m_x e: its spread the CoM offset's at the file's mass
+    e = p.x_carriage_com_offset_m
+    mean.append(p.x_carriage_kg * e)
+    sd.append(p.x_carriage_kg * _width("com", e, sd_of("geometry.x_carriage_com_offset_m")))
     return np.array(mean), np.array(sd)
 
 
@@ -282,29 +316,51 @@ def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[Float
     y = pos[1:-1]
     d = p.joint_offset_m
     x = y[:, 2]
-    phi = (y[:, 1] - y[:, 0]) / (2.0 * d)
-    qdd = [acc[:, 0], acc[:, 1], 0.5 * (acc[:, 0] + acc[:, 1]),
-           (acc[:, 1] - acc[:, 0]) / (2.0 * d), np.zeros_like(x), acc[:, 2]]  # fmt: skip
+    # the beam on its joints, driven by what the encoders measured (not rigid: near the joint
+    # modes the carriages' forces are not the rigid beam's)
+    beam, beam_acc = beam_on_joints(y, vel, acc, p, dt)
+    phi = beam[:, 1]
+    qdd = [acc[:, 0], acc[:, 1], beam_acc[:, 0], beam_acc[:, 1], beam_acc[:, 2], acc[:, 2]]
     zero = np.zeros_like(x)
     q = (zero, zero, zero, 0.0, zero, x)
-    mech0 = list(p.mech_tuple())
-    mech0[3] = 0.0  # m_x out: the mass matrix is linear in it
-    mech1 = list(mech0)
-    mech1[3] = 1.0
-    m0 = eq.mass_matrix(*q, *mech0)
-    m1 = eq.mass_matrix(*q, *mech1)
+    e0 = p.x_carriage_com_offset_m
+
+    def matrix(m_x: float, e: float) -> Any:
+        mech = list(p.mech_tuple())
+        mech[3], mech[-1] = m_x, e
+        return eq.mass_matrix(*q, *mech)
 
     def row(m: Any, r: int) -> FloatArray:
         out = sum(np.asarray(m[r][c], dtype=np.float64) * qdd[c] for c in range(6))
         return np.asarray(out, dtype=np.float64)
 
+    # the mass matrix is linear in m_x and, per kg of it, quadratic in the CoM offset e: its
+    # terms in m_x alone, in the moment m_x e (the unknowns), and in m_x e^2 (the yaw inertia's
+    # share, held at the file's e: micro-radians of yaw acceleration make it negligible)
+    m0, m_plus, m_minus, m_centre = (
+        matrix(0.0, 0.0),
+        matrix(1.0, 1.0),
+        matrix(1.0, -1.0),
+        matrix(1.0, 0.0),
+    )
+
+    def parts(r: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        known = row(m0, r)
+        plus, minus, centre = row(m_plus, r), row(m_minus, r), row(m_centre, r)
+        per_kg = centre - known + e0**2 * (0.5 * (plus + minus) - centre)
+        return known, per_kg, 0.5 * (plus - minus)
+
     k_r = p.joint_y1.k_r_nm_per_rad + p.joint_y2.k_r_nm_per_rad
-    ry0, rp0 = row(m0, 2), row(m0, 3) + k_r * phi
-    ry1, rp1 = row(m1, 2) - ry0, row(m1, 3) - row(m0, 3)
-    f0 = (0.5 * (ry0 - rp0 / d), 0.5 * (ry0 + rp0 / d))  # joint forces without m_x
-    f1 = (0.5 * (ry1 - rp1 / d), 0.5 * (ry1 + rp1 / d))  # ... per kg of m_x
-    x_mx = row(m1, 5) - row(m0, 5)
-    x_known = row(m0, 5)
+    (ry0, ry1, ry2), (rp0, rp1, rp2) = parts(2), parts(3)
+    rp0 = rp0 + k_r * phi
+
+    def joints(ry: FloatArray, rp: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return 0.5 * (ry - rp / d), 0.5 * (ry + rp / d)
+
+    f0 = joints(ry0, rp0)  # joint forces without the X carriage
+    f1 = joints(ry1, rp1)  # ... per kg of m_x
+    f2 = joints(ry2, rp2)  # ... per kg m of its mass moment m_x e
+    x_known, x_mx, x_moment = parts(5)
     ns = x.size
     blocks_a, blocks_b = [], []
     for axis, a in (("y1", 0), ("y2", 1), ("x", 2)):
@@ -320,15 +376,27 @@ def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[Float
         cols[:, 11 + 2 * a] = np.cos(ang)
         if a < 2:
             cols[:, 3] = -f1[a]
-            target = float(mech0[a]) * acc[:, a] + f0[a]
+            cols[:, _MOMENT] = -f2[a]
+            target = p.mech_tuple()[a] * acc[:, a] + f0[a]
         else:
             cols[:, 3] = -x_mx
+            cols[:, _MOMENT] = -x_moment
             target = x_known
         blocks_a.append(cols)
         blocks_b.append(np.asarray(target, dtype=float))
     sos = signal.butter(2, LOWPASS_HZ, fs=1.0 / dt, output="sos")
-    a_all = [signal.sosfiltfilt(sos, blk, axis=0)[_EDGE:-_EDGE] for blk in blocks_a]
-    b_all = [signal.sosfiltfilt(sos, blk)[_EDGE:-_EDGE] for blk in blocks_b]
+    # an axis at rest is held by its friction's presliding, which no sliding law describes:
+    # its rows, and those the low-pass spreads them into, are left out
+    rest = np.abs(vel) < REST_MPS
+    near_rest = signal.convolve(rest.astype(float), np.ones((2 * _EDGE + 1, 1)), mode="same")
+    moving = (near_rest < 0.5)[_EDGE:-_EDGE]
+    a_all = [
+        signal.sosfiltfilt(sos, blk, axis=0)[_EDGE:-_EDGE][moving[:, a]]
+        for a, blk in enumerate(blocks_a)
+    ]
+    b_all = [
+        signal.sosfiltfilt(sos, blk)[_EDGE:-_EDGE][moving[:, a]] for a, blk in enumerate(blocks_b)
+    ]
     return np.vstack(a_all), np.concatenate(b_all)
 
 
@@ -357,6 +425,8 @@ def identify(
     eqs = [_run_equations(r, params, dt_s) for r in runs]
     a = np.vstack([e[0] for e in eqs])
     b = np.concatenate([e[1] for e in eqs])
+    if b.size < len(PARAMETERS):
+        raise ControlError("learning: the runs hold no motion to learn from (every axis at rest)")
     mean, sd = _prior(params)
     # whitened by the prior: theta = mean + sd z, z ~ N(0, I); components of z the data see at
     # less than RCOND of their strongest direction stay at the prior (truncated SVD)
@@ -376,7 +446,8 @@ def identify(
     # a machine or not is the data's own estimate's verdict: the update shrinks an estimate
     # that is not a machine toward the prior, but the data that gave it are not to be trusted
     z_seen = v.T @ seen
-    accepted = bool(np.all(np.abs(z_seen[:_BOUNDED]) <= BOUND_SD))
+    bounded = np.abs(z_seen[[*range(_BOUNDED), _MOMENT]])
+    accepted = bool(np.all(bounded <= BOUND_SD))
     theta = mean + sd * z
     # posterior spread: the update's in the kept directions, the prior's in the others
     cov_z = v.T @ (data_cov @ gain) @ v + (np.eye(sd.size) - v.T @ v)
@@ -429,7 +500,7 @@ def _updated(p: HDriveParams, v: dict[str, float]) -> HDriveParams:
         for axis in ("y1", "y2", "x")
     }
     # a learned value replaces the file's, and with it the file's sd
-    learned = ["masses.x_carriage_kg"] + [
+    learned = ["masses.x_carriage_kg", "geometry.x_carriage_com_offset_m"] + [
         f"{section}.{axis}.{key}"
         for axis in AXES
         for section, key in (
@@ -443,6 +514,7 @@ def _updated(p: HDriveParams, v: dict[str, float]) -> HDriveParams:
     return dataclasses.replace(
         p,
         x_carriage_kg=v["x_carriage_kg"],
+        x_carriage_com_offset_m=v["x_com_moment_kgm"] / v["x_carriage_kg"],
         motor_y1=motor(p.motor_y1, "y1"),
         motor_y2=motor(p.motor_y2, "y2"),
         motor_x=motor(p.motor_x, "x"),

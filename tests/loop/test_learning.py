@@ -115,6 +115,39 @@ def test_identification_against_the_truth(seed: int) -> None:
     assert ident.residual_n < 1.0  # N per cycle, after the low-pass
 
 
+def test_identification_on_a_plant_with_stiction_and_flexible_joints() -> None:
+    """Two observer runs (diagonal, x_during_y) on the structural example plant (LuGre friction,
+    a 6 cm CoM offset, damped joints; perturbed, seed 31) from the nominal file: every cogging
+    component within 0.3 N of the truth (measured: 0.155 N at most; with the beam taken as
+    rigid and the rows at rest fitted, where the bristles hold what the loop's current does
+    not, they were 0.4-1.9 N off), and the X carriage's mass moment ``m_x e`` within 10 %
+    (measured 5.4 %; the nominal file's is 36 % low)."""
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "structural.toml"
+    truth = load_params(plant).perturbed(PERTURB, 31)
+    runs = [
+        simulate(RunSpec(_move(m), "observer", plant_params=plant), perturb=PERTURB, seed=31).rows
+        for m in ("diagonal", "x_during_y")
+    ]
+    ident = identify(runs, NOMINAL, 1e-3)
+    assert ident.rejected_fit is None
+    for axis in ("y1", "y2", "x"):
+        m = truth.motor(axis)
+        assert (
+            abs(ident.values[f"cog_sin_{axis}"] - m.cogging_n * math.cos(m.cogging_phase_rad)) < 0.3
+        )
+        assert (
+            abs(ident.values[f"cog_cos_{axis}"] - m.cogging_n * math.sin(m.cogging_phase_rad)) < 0.3
+        )
+    moment = truth.x_carriage_kg * truth.x_carriage_com_offset_m
+    nominal = NOMINAL.x_carriage_kg * NOMINAL.x_carriage_com_offset_m
+    assert abs(nominal / moment - 1.0) > 0.3
+    assert abs(ident.values["x_com_moment_kgm"] / moment - 1.0) < 0.1
+    found = ident.params
+    assert found.x_carriage_kg * found.x_carriage_com_offset_m == pytest.approx(
+        ident.values["x_com_moment_kgm"]
+    )
+
+
 def _independent_peak(move: str, seed: int) -> float:
     """Independent's smaller peak yaw of two runs on the perturbed plant (no learning)."""
     ind = simulate(RunSpec(_move(move), "independent", repeat=2), perturb=PERTURB, seed=seed)

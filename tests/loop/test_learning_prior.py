@@ -11,6 +11,7 @@ import dataclasses
 import datetime
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -90,16 +91,21 @@ def test_the_cogging_components_take_the_amplitudes_and_the_phases_sd() -> None:
     assert tiny["cog_sin_y1"] == tiny["cog_cos_y1"] == SD_FLOOR["cogging"].absolute
 
 
-def _calibrated_like(truth: HDriveParams) -> tuple[HDriveParams, HDriveParams]:
+def _calibrated_like(truth: HDriveParams, off: float = 0.0) -> tuple[HDriveParams, HDriveParams]:
     """The nominal file with a calibration's values (the plant's constants, masses, friction
-    and cogging), without and with the sd a calibration states."""
+    and cogging; the motor constants and the X carriage's mass a fraction ``off`` high, as
+    a calibration made at another temperature), without and with the sd a calibration
+    states."""
     cal = dataclasses.replace(
         NOMINAL,
+        **{name: getattr(truth, name) for name in ("y1_carriage_kg", "y2_carriage_kg", "beam_kg")},
+        x_carriage_kg=truth.x_carriage_kg * (1.0 + off),
         **{
-            name: getattr(truth, name)
-            for name in ("y1_carriage_kg", "y2_carriage_kg", "beam_kg", "x_carriage_kg")
+            f"motor_{a}": dataclasses.replace(
+                truth.motor(a), k_phase_n_per_a=truth.motor(a).k_phase_n_per_a * (1.0 + off)
+            )
+            for a in AXES
         },
-        **{f"motor_{a}": truth.motor(a) for a in AXES},
         **{f"friction_{a}": truth.friction(a) for a in AXES},
     )
     sd = {"masses.x_carriage_kg": 1e-3 * cal.x_carriage_kg}
@@ -114,12 +120,13 @@ def _calibrated_like(truth: HDriveParams) -> tuple[HDriveParams, HDriveParams]:
 
 def test_a_calibrated_file_moves_its_constants_much_less() -> None:
     """One observer run of y_x90 on the perturbed plant, identified on a calibrated-like file
-    without and with its sd: with them, the constants and the X carriage's mass (which a Y
-    move sees only in combinations) move less than a fifth as far, and the fit is accepted."""
+    1.5 % off in its constants and X mass, without and with its sd: with them, the constants
+    and the X carriage's mass (which a Y move sees only in combinations) move less than a
+    fifth as far, and the fit is accepted."""
     truth = NOMINAL.perturbed(PERTURB, SEED)
     run = simulate(RunSpec(STANDARD_MOVES_DIR / "y_x90.toml", "observer"), perturb=PERTURB,
                    seed=SEED)  # fmt: skip
-    loose, tight = _calibrated_like(truth)
+    loose, tight = _calibrated_like(truth, 0.015)
     shifts = []
     for p in (loose, tight):
         ident = identify([run.rows], p, 1e-3)
@@ -176,21 +183,24 @@ def test_a_files_stated_sd_survives_the_run_records_settings() -> None:
 
 
 def test_a_data_estimate_that_is_no_machine_is_rejected_before_the_update() -> None:
-    """y_x90 on the LuGre example plant from the nominal file: the data's own estimate puts the
-    X constant and the X carriage's mass 5.4 prior widths low (half the nominal: the move
-    barely excites X), which is no machine.  The Bayesian update would shrink it to 4.9
-    widths, inside the bound; the verdict is the data's, so the fit is rejected and nothing
-    of it is tried (the trial of the shrunk fit yawed 13.9 urad against the first run's 4.3)."""
+    """x_during_y on the nominal plant with the X currents of the record scaled by 0.6, as a
+    drive whose current scaling is wrong: the data's own estimate puts the X constant 1.59x
+    the nominal, 5.9 prior widths high (4.6 at 0.65), which is no machine.  The verdict is
+    the data's estimate's (the Bayesian update would shrink it toward the prior; the trial of
+    such a shrunk fit on the LuGre plant yawed 13.9 urad against the first run's 4.3), so the
+    fit is rejected, its own estimate reported and nothing of it kept."""
     from hdrive_hil.loop.session import RunSpec, simulate
 
-    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "lugre.toml"
-    spec = RunSpec(
-        STANDARD_MOVES_DIR / "y_x90.toml", "observer", plant_params=plant,
-        strategy_options={"bandwidth_hz": 30.0},
-    )  # fmt: skip
+    spec = RunSpec(STANDARD_MOVES_DIR / "x_during_y.toml", "observer")
     rows = simulate(spec).rows
-    ident = identify([rows], load_params(), 1e-3)
+    wrong = SimpleNamespace(
+        n=rows.n, pos_m=rows.pos_m, arrived=rows.arrived,
+        current_a=rows.current_a * np.array([1.0, 1.0, 0.6]),
+    )  # fmt: skip
+    ident = identify([wrong], load_params(), 1e-3)
     assert ident.rejected_fit is not None
     nominal = load_params().motor_x.k_f_n_per_a
-    assert ident.rejected_fit["k_f_x"] < (1.0 - learning.BOUND_SD * 0.1) * nominal
+    assert ident.rejected_fit["k_f_x"] > (1.0 + learning.BOUND_SD * 0.1) * nominal
     assert ident.params == load_params()
+    # the record as it was is a machine
+    assert identify([rows], load_params(), 1e-3).rejected_fit is None
