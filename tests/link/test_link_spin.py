@@ -75,7 +75,9 @@ def test_spinning_mock_answers_every_setpoint_of_its_cycle(mock_link, spin_us: s
     link.poll(0.05)
     s = link.stats
     assert link.answers.enabled.all() and not link.answers.fault.any()
-    assert s.complete >= 0.5 * s.cycles
+    # most cycles complete on an idle machine; a quarter is the bar because the loop is real
+    # time: with two more busy processes on CI's two cores 127 of 304 were (the rest late)
+    assert s.complete >= 0.25 * s.cycles
     # an answer more than 16 cycles late cannot be matched by the 4-bit counter and counts
     # as unexpected: on a loaded machine (CI's parallel run) only answers of the cycles that
     # were not complete may be (measured there: 33 of a 304-cycle run with 40 incomplete)
