@@ -4,7 +4,10 @@ call.  Loads the parameters and the move, builds the strategy, opens the link
 
 With ``repeat > 1`` the same move runs ``repeat`` times on the same machine over the same link;
 between two repetitions a return move (the plan from the move's last waypoint back to its
-start, same strategy, not recorded) brings the machine back where the move starts.  With
+start, same strategy, not recorded) brings the machine back where the move starts, and before
+the first repetition (and after each joint-excitation dwell) an approach of 1 mm out along the
+return move's path and back leaves the friction contacts as a return move does
+(:func:`approach_plan`), so that every repetition starts alike.  With
 ``learn`` the parameters the strategy is prepared with are identified from every recorded
 repetition so far (:func:`hdrive_hil.control.learning.identify`) before the next one, and the
 Y joint stiffnesses from an excitation dwell at the move's start after each return move
@@ -81,6 +84,13 @@ SETTLE_S = 0.2
 SILENT_HOST_WATCHDOG_S = 0.5
 #: Most repetitions of one move.
 MAX_REPEAT = 50
+#: How far the approach before a series' first run goes out along the return move's path and
+#: back: well beyond a friction contact's presliding travel (a LuGre bristle's ``g / sigma0``
+#: is tens of micrometres), so every run of the series starts from the contact state a return
+#: move leaves.  Without it the first run started with its contacts as the machine came to
+#: rest, which no later run does: on the structural example plant the same model's runs of
+#: x_during_y yawed 5.3, 7.2, 8.6, 7.7, 7.6 urad, the first one best.
+APPROACH_M = 1e-3
 #: Limits of the return move between repetitions (gentle: it is not measured).
 _RETURN_V_MPS = 0.5
 _RETURN_A_MPS2 = 2.0
@@ -452,6 +462,25 @@ def return_plan(plan: Plan, dt_s: float) -> Plan:
     return gentle_move(end, start, dt_s, "return")
 
 
+def approach_plan(frm: Plan, to: Plan, dt_s: float) -> Plan | None:
+    """The gentle move before a series' first run: from ``to``'s start :data:`APPROACH_M` out
+    toward ``frm``'s end and back, so that the first run's contacts start as the return move
+    (or the transition from ``frm``) leaves them for every later run; None when ``frm`` ends
+    where ``to`` starts (no return move either)."""
+    end = np.array([frm.pos_m[2, -1], frm.pos_m[0, -1]], dtype=float)
+    start = np.array([to.pos_m[2, 0], to.pos_m[0, 0]], dtype=float)
+    span = float(np.hypot(*(end - start)))
+    if span < APPROACH_M:
+        return None
+    out = start + (end - start) * (APPROACH_M / span)
+    here = (float(start[0]), float(start[1]))
+    waypoints = [
+        Waypoint(float(out[0]), float(out[1]), _RETURN_V_MPS, _RETURN_A_MPS2, _RETURN_J_MPS3),
+        Waypoint(here[0], here[1], _RETURN_V_MPS, _RETURN_A_MPS2, _RETURN_J_MPS3),
+    ]
+    return sample(Trajectory.through(waypoints, home=here, name="approach"), dt_s, SETTLE_S)
+
+
 def _between(frm: Plan, to: Plan, dt_s: float) -> Plan:
     """The gentle move from ``frm``'s last sample to ``to``'s first: the return move of a
     single move's series, the transition between two moves of a learning set."""
@@ -516,6 +545,20 @@ class _Series:
         homing.record["reason"] = f"{self.back_kind} move: {homing.record['reason']}"
         return homing
 
+    def _approach(self, model: HDriveParams, rnd: int) -> RunResult | None:
+        """The approach to the first move's start (:func:`approach_plan`): before the first
+        round, and after an excitation dwell, whose dither leaves the contacts anywhere; the
+        failed run if it did not complete."""
+        approach = approach_plan(self.plans[-1], self.plans[0], self.link.cycle_s)
+        if approach is None:
+            return None
+        on_start = self.hook(kind="approach", repetition=rnd)
+        run = run_move(self.link, self.strategy, approach, model, self.options, on_start)
+        if run.completed:
+            return None
+        run.record["reason"] = f"approach move: {run.record['reason']}"
+        return run
+
     def run(self, command: str) -> RunResult:
         """Run the move ``spec.repeat`` times (return moves between, learning if asked), or, for
         a learning set (``plans``: one per move of ``spec.moves``), ``spec.repeat`` rounds of
@@ -543,9 +586,12 @@ class _Series:
             return result
 
     def first_round(self) -> RunResult:
-        """Every move with the session's own model; the last run (or the failed one)."""
+        """Every move with the session's own model, after the approach when the series has
+        more rounds (:func:`approach_plan`); the last run (or the failed one)."""
         result: RunResult | None = None
         plans, params = self.plans, self.params
+        if self.spec.repeat > 1 and (failed := self._approach(params, 1)) is not None:
+            return failed
         for i, plan in enumerate(plans):
             if i:
                 result = self._travel(plans[i - 1], plan, params, 1)
@@ -603,6 +649,9 @@ class _Series:
         if not excited.completed:
             excited.record["reason"] = f"joint excitation: {excited.record['reason']}"
             return excited
+        failed = self._approach(kept.params, rnd)
+        if failed is not None:
+            return failed
         return candidate_from_fits(ident, joints.fit(ident.params, dt), kept)
 
     def _round(

@@ -6,6 +6,7 @@ the perturbed plant's truth (``HDriveParams.perturbed``), which the fit never se
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Callable
@@ -224,6 +225,44 @@ def test_repeat_without_learning_repeats_the_same_run() -> None:
     yaws = [r["peak_yaw_rad"] for r in res.record["repetitions"]]
     assert len(yaws) == 3 and max(yaws) / min(yaws) < 1.01
     assert "learned" not in res.record
+
+
+def test_every_repetition_starts_from_the_same_contacts() -> None:
+    """On the structural example plant (LuGre bristles remember the direction they last slid
+    in) x_during_y repeated three times with one model: the approach before the first run
+    leaves the contacts as the return moves do, so the runs' peak yaws are within one encoder
+    count over the joint spacing of each other (measured 8.2, 7.7, 7.3 urad; without the
+    approach the first run, from relaxed bristles, was 5.3 against 7.2 and 8.6)."""
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "structural.toml"
+    spec = RunSpec(_move("x_during_y"), "observer", repeat=3, plant_params=plant,
+                   strategy_options={"bandwidth_hz": 30.0})  # fmt: skip
+    yaws = [r["peak_yaw_rad"] for r in simulate(spec).record["repetitions"]]
+    count = NOMINAL.drive.encoder_resolution_m / (2 * NOMINAL.joint_offset_m)
+    assert max(yaws) - min(yaws) < count
+
+
+def test_the_approach_goes_out_along_the_return_and_back() -> None:
+    """``approach_plan``: from the move's start 1 mm toward its end and back to the start (its
+    last direction the return move's); none for a move that ends where it starts."""
+    from hdrive_hil.control.moves import load_move
+    from hdrive_hil.loop.session import APPROACH_M, approach_plan
+
+    plan = load_move(_move("diagonal"), NOMINAL).plan(1e-3, 0.05)
+    app = approach_plan(plan, plan, 1e-3)
+    assert app is not None
+    start = plan.pos_m[[2, 0], 0]
+    end = plan.pos_m[[2, 0], -1]
+    path = app.pos_m[[2, 0]]
+    np.testing.assert_allclose(path[:, 0], start, atol=1e-12)
+    np.testing.assert_allclose(path[:, -1], start, atol=1e-9)
+    reach = path - start[:, None]
+    far = int(np.argmax(np.hypot(*reach)))
+    assert float(np.hypot(*reach[:, far])) == pytest.approx(APPROACH_M, rel=1e-5)
+    along = (end - start) / np.hypot(*(end - start))
+    assert float(along @ reach[:, far]) == pytest.approx(APPROACH_M, rel=1e-5)
+    back = plan.pos_m.copy()
+    back[:, -1] = back[:, 0]
+    assert approach_plan(dataclasses.replace(plan, pos_m=back), plan, 1e-3) is None
 
 
 def test_bad_repeat_options() -> None:
