@@ -1292,6 +1292,10 @@ class Presliding(Step):
             )
             for key in ("lugre_sigma0_n_per_m", "lugre_sigma1_ns_per_m"):
                 res.not_measured[f"friction.{axis}.{key}"] = why
+            res.put(f"friction.{axis}.model", fr.model, _src("presliding", ctx.date, (
+                f"{test}: the contact crept {PRESLIDING_GUARD_M * 1e3:g} mm after "
+                f"{tripped * ctx.dt_s:.2f} s, so it slides on a steady law: the friction "
+                f"step's {fr.model} stays")))  # fmt: skip
             res.summary.append(f"{axis}: creeps under {peak_n:.2f} N: the law stays {fr.model}")
             res.data[axis] = {"creeps": True, "after_s": tripped * ctx.dt_s}
             return
@@ -1302,6 +1306,9 @@ class Presliding(Step):
         fit = fits.presliding_fit(pos, force, fr.coulomb_n)
         res.data[axis] = {"creeps": False, **dataclasses.asdict(fit)}
         if not fit.residual_n <= PRESLIDING_MAX_RESIDUAL * peak_n:
+            res.put(f"friction.{axis}.model", fr.model, _src("presliding", ctx.date, (
+                f"{test}: no creep, but no bristle law fits the deflection (residual "
+                f"{fit.residual_n:.3f} N RMS): the friction step's {fr.model} stays")))  # fmt: skip
             res.summary.append(
                 f"{axis}: no creep, but no bristle law fits (residual {fit.residual_n:.3f} N "
                 f"RMS): the law stays {fr.model}"

@@ -61,10 +61,14 @@ def test_a_lugre_plant_presslides_and_its_bristles_are_measured(tmp_path: Path) 
 
 def test_a_contact_that_creeps_keeps_its_steady_law(tmp_path: Path) -> None:
     """The nominal plant (smoothed Coulomb friction, no bristles) creeps under 0.8 of its
-    Coulomb level: nothing about the law is written."""
+    Coulomb level: the law stays, and each axis's law says why (the presliding step's verdict,
+    not the friction step's note that presliding tests would tell)."""
     out = tmp_path / "cal.toml"
     text = _calibrate(None, out)
     cal = load_params(out)
     for axis in ("y1", "y2", "x"):
         assert cal.friction(axis).model == "coulomb_viscous"
     assert "creeps" in text
+    laws = [line for line in out.read_text().splitlines() if line.startswith("model = ")]
+    assert laws, out.read_text()
+    assert all("(presliding)" in line and "crept" in line for line in laws), laws
