@@ -99,6 +99,15 @@ LOWPASS_HZ = 60.0
 #: Samples dropped at each end of a run (the low-pass's edge transient), and on each side of
 #: a sample at rest (the low-pass's reach).
 _EDGE = 20
+#: Damping ratio added to the joints of the beam the fit integrates, on its slowest mode on
+#: held carriages (:func:`~hdrive_hil.model.dynamics.beam_on_joints`; 68 Hz in the shipped
+#: file, about 0.1 at the 110 Hz joint mode): the encoders' 1 um quantisation, amplified by a
+#: joint mode of the shipped file's 0.01-0.02, put noise into the joint forces that biased the
+#: X carriage's mass 15 % low (nominal plant, diagonal; residual 0.55 N against 0.38 N with a
+#: rigid beam).  With 0.06: 2.8 % and 0.23 N, the structural plant's cogging within 0.21 N;
+#: 0.1 gave 1.9 % and 0.19 N but that cogging 0.31 N off (the response below the mode is what
+#: a cogging force at speed excites).
+BEAM_DAMPING_RATIO = 0.06
 #: Below this speed an axis is at rest for the fit: its contacts are in their presliding or
 #: Stribeck range (a LuGre bristle's travel ``g / sigma0`` is tens of micrometres, a Stribeck
 #: velocity a few mm/s), where the force holding the carriage is set by the path before, not
@@ -318,7 +327,7 @@ def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[Float
     x = y[:, 2]
     # the beam on its joints, driven by what the encoders measured (not rigid: near the joint
     # modes the carriages' forces are not the rigid beam's)
-    beam, beam_acc = beam_on_joints(y, vel, acc, p, dt)
+    beam, beam_acc = beam_on_joints(y, vel, acc, p, dt, BEAM_DAMPING_RATIO)
     phi = beam[:, 1]
     qdd = [acc[:, 0], acc[:, 1], beam_acc[:, 0], beam_acc[:, 1], beam_acc[:, 2], acc[:, 2]]
     zero = np.zeros_like(x)

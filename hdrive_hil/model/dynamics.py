@@ -226,7 +226,12 @@ _MEASURED = (0, 1, 5)
 
 
 def beam_on_joints(
-    pos_m: Any, vel_mps: Any, acc_mps2: Any, params: HDriveParams, h_s: float
+    pos_m: Any,
+    vel_mps: Any,
+    acc_mps2: Any,
+    params: HDriveParams,
+    h_s: float,
+    damping_ratio: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """The beam's motion on its joints when the encoders' axes follow a measured path.
 
@@ -249,6 +254,12 @@ def beam_on_joints(
     params : HDriveParams
     h_s : float
         The sample spacing, s.
+    damping_ratio : float
+        Damping added to the joints, stiffness-proportional (it acts on their deflections
+        only), as a ratio of the slowest of the beam's modes on held carriages (the modes of
+        the integrated system).  A measured path carries the encoders' quantisation, which a
+        lightly damped joint mode (about 0.01) amplifies some forty times into the beam's
+        motion; a fit that takes that motion as the beam's reads noise into its regressors.
 
     Returns
     -------
@@ -269,6 +280,11 @@ def beam_on_joints(
     stiff = np.array(eq.stiffness_matrix(*(0.0,) * 6, *mech), dtype=float)
     damp = np.array(eq.damping_matrix(*(0.0,) * 6, *mech), dtype=float)
     b, m = np.ix_(_BEAM, _BEAM), np.ix_(_BEAM, _MEASURED)
+    if damping_ratio > 0.0:
+        slowest = float(
+            np.sqrt(np.min(np.linalg.eigvals(np.linalg.solve(mass[b][..., 0], stiff[b])).real))
+        )
+        damp = damp + (2.0 * damping_ratio / slowest) * stiff
     k_bb, c_bb = stiff[b], damp[b]
     drive = -(np.einsum("ijn,nj->ni", mass[m], acc) + vel @ damp[m].T + pos @ stiff[m].T)
     h, h2 = 0.5 * h_s, 0.25 * h_s * h_s

@@ -119,10 +119,10 @@ def test_identification_against_the_truth(seed: int) -> None:
 def test_identification_on_a_plant_with_stiction_and_flexible_joints() -> None:
     """Two observer runs (diagonal, x_during_y) on the structural example plant (LuGre friction,
     a 6 cm CoM offset, damped joints; perturbed, seed 31) from the nominal file: every cogging
-    component within 0.3 N of the truth (measured: 0.155 N at most; with the beam taken as
+    component within 0.3 N of the truth (measured: 0.21 N at most; with the beam taken as
     rigid and the rows at rest fitted, where the bristles hold what the loop's current does
     not, they were 0.4-1.9 N off), and the X carriage's mass moment ``m_x e`` within 10 %
-    (measured 5.4 %; the nominal file's is 36 % low)."""
+    (measured 1.9 %; the nominal file's is 36 % low)."""
     plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "structural.toml"
     truth = load_params(plant).perturbed(PERTURB, 31)
     runs = [
@@ -180,9 +180,13 @@ def test_learned_observer_10x_below_independent(learned: Series, move: str, seed
     # learning matters: the identified model (and the disturbance feedforward it makes
     # unnecessary, ObserverStrategy.use_identified_model) brings the yaw well below the first
     # run's, which the observer's disturbance feedforward alone holds at 12-20 urad (x_only's
-    # first run is at 15x already: there it must not get worse)
+    # first run is at 15x already: there it must not get worse; the record's peaks are
+    # rounded to 0.1 urad, and x_only's runs sit at two counts, 2.1-2.3 urad)
     first, last = reps[0]["peak_yaw_rad"], reps[-1]["peak_yaw_rad"]
-    assert last < (0.7 * first if yaw_ind / first < 10.0 else first)
+    if yaw_ind / first < 10.0:
+        assert last < 0.7 * first
+    else:
+        assert last <= first
     assert yaw_ind / last >= 10.0
     for r in reps:
         assert r["max_current_a"] < 4.0 and r["peak_skew_m"] < 1e-3

@@ -333,8 +333,14 @@ def test_beam_on_joints_follows_the_plants_beam() -> None:
     def rms(e: np.ndarray) -> float:
         return float(np.sqrt(np.mean(e[50:] ** 2)))
 
+    # the learning's joints, damped against the encoders' noise, still follow the beam much
+    # closer than a rigid one does, this near the modes (errors measured 0.27 and 0.41 of the
+    # rigid beam's)
+    damped, damped_acc = beam_on_joints(pos[1:-1], vel[1:-1], acc, p, dt, damping_ratio=0.06)
     for i in range(2):
         scale = rms(true_acc[:, i])
         assert rms(beam_acc[:, i] - true_acc[:, i]) < 0.25 * scale
         assert rms(rigid[:, i] - true_acc[:, i]) > 0.4 * scale
         assert rms(beam[:, i] - true[:, i]) < 0.01 * rms(true[:, i])
+        assert rms(damped_acc[:, i] - true_acc[:, i]) < 0.5 * rms(rigid[:, i] - true_acc[:, i])
+        assert rms(damped[:, i] - true[:, i]) < 0.02 * rms(true[:, i])
