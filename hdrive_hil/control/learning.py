@@ -92,8 +92,11 @@ PARAMETERS: tuple[str, ...] = (
 #: Index of the X carriage's first mass moment ``m_x e`` (kg m) in :data:`PARAMETERS`.
 _MOMENT = PARAMETERS.index("x_com_moment_kgm")
 
-#: The first entries of :data:`PARAMETERS` that :data:`BOUND_SD` checks (K_f x3, m_x).
+#: The first entries of :data:`PARAMETERS` that :data:`BOUND_SD` checks (K_f x3, m_x; the
+#: mass moment :data:`_MOMENT` is checked too).
 _BOUNDED = 4
+#: Where the X carriage's mass and its CoM offset sit in the model's mechanical parameters.
+_MECH_MX, _MECH_E = eq.MECH_PARAMS.index("m_x"), eq.MECH_PARAMS.index("e_x")
 #: Zero-phase low-pass applied to both sides of the regression (below the 110 Hz joint mode).
 LOWPASS_HZ = 60.0
 #: Samples dropped at each end of a run (the low-pass's edge transient), and on each side of
@@ -336,7 +339,7 @@ def _run_equations(rows: RecordedRun, p: HDriveParams, dt: float) -> tuple[Float
 
     def matrix(m_x: float, e: float) -> Any:
         mech = list(p.mech_tuple())
-        mech[3], mech[-1] = m_x, e
+        mech[_MECH_MX], mech[_MECH_E] = m_x, e
         return eq.mass_matrix(*q, *mech)
 
     def row(m: Any, r: int) -> FloatArray:
