@@ -469,20 +469,22 @@ def _learning_lines(rr: list[dict[str, Any]]) -> None:
 
     p = load_params()
     margin = 2.0 * p.drive.encoder_resolution_m / (2.0 * p.joint_offset_m) * 1e6
-    series = [r["yaws_urad"] for r in rr if r.get("yaws_urad")]
-    worse = sum(1 for y in series if max(y[1:], default=y[0]) > y[0] + margin)
+    learned = [r for r in rr if r.get("yaws_urad")]
+    series = [r["yaws_urad"] for r in learned]
+    above = [
+        r for r in learned if max(r["yaws_urad"][1:], default=0.0) > r["yaws_urad"][0] + margin
+    ]
+    worse = len(above)
     last_worse = sum(1 for y in series if y[-1] > y[0] + margin)
     lower = sum(1 for y in series if y[-1] < y[0])
     print(f"learning ({LEARN_REPEATS} runs, --learn): {len(series)} series; a run above the "
           f"first by more than {margin:.2f} urad (two counts) in {worse}; the last above the "
           f"first in {last_worse}; the last lower than the first in {lower} "
           f"{'OK' if worse == 0 else 'MISS'}")  # fmt: skip
-    for r in rr:
-        y = r.get("yaws_urad") or []
-        if y and max(y[1:], default=y[0]) > y[0] + margin:
-            where = r["plant"] or f"perturb {r['perturb']:g}"
-            print(f"learning: above the first: {where} seed {r['seed']} {Path(r['move']).stem}: "
-                  + ", ".join(f"{v:.1f}" for v in y) + " urad")  # fmt: skip
+    for r in above:
+        where = r["plant"] or f"perturb {r['perturb']:g}"
+        print(f"learning: above the first: {where} seed {r['seed']} {Path(r['move']).stem}: "
+              + ", ".join(f"{v:.1f}" for v in r["yaws_urad"]) + " urad")  # fmt: skip
 
 
 def main() -> None:

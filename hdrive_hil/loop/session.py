@@ -454,12 +454,15 @@ def gentle_move(
     return sample(Trajectory.through([to], home=from_xy_m, name=name), dt_s, SETTLE_S)
 
 
+def _xy(plan: Plan, k: int) -> tuple[float, float]:
+    """Sample ``k`` of ``plan`` as the gentle moves' (X, mean Y)."""
+    return float(plan.pos_m[2, k]), float(plan.pos_m[0, k])
+
+
 def return_plan(plan: Plan, dt_s: float) -> Plan:
     """A gentle move from ``plan``'s last sample back to its first (the next repetition's
     start)."""
-    end = (float(plan.pos_m[2, -1]), float(plan.pos_m[0, -1]))
-    start = (float(plan.pos_m[2, 0]), float(plan.pos_m[0, 0]))
-    return gentle_move(end, start, dt_s, "return")
+    return gentle_move(_xy(plan, -1), _xy(plan, 0), dt_s, "return")
 
 
 def approach_plan(frm: Plan, to: Plan, dt_s: float) -> Plan | None:
@@ -467,13 +470,12 @@ def approach_plan(frm: Plan, to: Plan, dt_s: float) -> Plan | None:
     toward ``frm``'s end and back, so that the first run's contacts start as the return move
     (or the transition from ``frm``) leaves them for every later run; None when ``frm`` ends
     where ``to`` starts (no return move either)."""
-    end = np.array([frm.pos_m[2, -1], frm.pos_m[0, -1]], dtype=float)
-    start = np.array([to.pos_m[2, 0], to.pos_m[0, 0]], dtype=float)
+    here = _xy(to, 0)
+    end, start = np.array(_xy(frm, -1)), np.array(here)
     span = float(np.hypot(*(end - start)))
     if span < APPROACH_M:
         return None
     out = start + (end - start) * (APPROACH_M / span)
-    here = (float(start[0]), float(start[1]))
     waypoints = [
         Waypoint(float(out[0]), float(out[1]), _RETURN_V_MPS, _RETURN_A_MPS2, _RETURN_J_MPS3),
         Waypoint(here[0], here[1], _RETURN_V_MPS, _RETURN_A_MPS2, _RETURN_J_MPS3),
@@ -486,9 +488,7 @@ def _between(frm: Plan, to: Plan, dt_s: float) -> Plan:
     single move's series, the transition between two moves of a learning set."""
     if frm is to:
         return return_plan(frm, dt_s)
-    end = (float(frm.pos_m[2, -1]), float(frm.pos_m[0, -1]))
-    start = (float(to.pos_m[2, 0]), float(to.pos_m[0, 0]))
-    return gentle_move(end, start, dt_s, "transition")
+    return gentle_move(_xy(frm, -1), _xy(to, 0), dt_s, "transition")
 
 
 class _Series:

@@ -221,8 +221,8 @@ def friction_path(
 
 #: The beam's coordinates (``yb``, ``phi``, ``ub``) and the measured ones (``y1``, ``y2``,
 #: ``x``: the three encoders) in :data:`COORD_NAMES`.
-_BEAM = (2, 3, 4)
-_MEASURED = (0, 1, 5)
+_BEAM = tuple(COORD_NAMES.index(c) for c in ("yb", "phi", "ub"))
+_MEASURED = tuple(COORD_NAMES.index(c) for c in ("y1", "y2", "x"))
 
 
 def beam_on_joints(
@@ -257,9 +257,10 @@ def beam_on_joints(
     damping_ratio : float
         Damping added to the joints, stiffness-proportional (it acts on their deflections
         only), as a ratio of the slowest of the beam's modes on held carriages (the modes of
-        the integrated system).  A measured path carries the encoders' quantisation, which a
-        lightly damped joint mode (about 0.01) amplifies some forty times into the beam's
-        motion; a fit that takes that motion as the beam's reads noise into its regressors.
+        the integrated system, at the path's first X position).  A measured path carries the
+        encoders' quantisation, which a lightly damped joint mode (about 0.01) amplifies some
+        forty times into the beam's motion; a fit that takes that motion as the beam's reads
+        noise into its regressors.
 
     Returns
     -------

@@ -186,10 +186,11 @@ def test_a_files_stated_sd_survives_the_run_records_settings() -> None:
 def test_a_data_estimate_that_is_no_machine_is_rejected_before_the_update() -> None:
     """x_during_y on the nominal plant with the X currents of the record scaled by 0.6, as a
     drive whose current scaling is wrong: the data's own estimate puts the X constant 1.59x
-    the nominal, 5.9 prior widths high (4.6 at 0.65), which is no machine.  The verdict is
-    the data's estimate's (the Bayesian update would shrink it toward the prior; the trial of
-    such a shrunk fit on the LuGre plant yawed 13.9 urad against the first run's 4.3), so the
-    fit is rejected, its own estimate reported and nothing of it kept."""
+    the nominal, 5.9 prior widths high (4.6 at 0.65), which is no machine: the fit is
+    rejected, the data's own estimate (not the update's, which shrinks toward the prior: such
+    a shrunk fit's trial on the LuGre plant yawed 13.9 urad against the first run's 4.3) is
+    reported, and nothing of it is kept.  Whether the update alone would have passed the
+    bound here is not checked."""
     from hdrive_hil.loop.session import RunSpec, simulate
 
     spec = RunSpec(STANDARD_MOVES_DIR / "x_during_y.toml", "observer")
