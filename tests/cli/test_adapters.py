@@ -139,7 +139,9 @@ def test_slow_adapter_is_refused_naming_the_round_trip(
     assert "longer than the 0.80 ms a 1000 Hz cycle leaves for the answers: at most " in line
     assert line.endswith(" Hz fits (--rate)")
     fits_hz = int(line.split("at most ")[1].split()[0])
-    assert abs(fits_hz - 800 / rtt_ms) <= 1  # the 0.8 ms budget over the round trip
+    # the 0.8 ms budget over the round trip, floored; the line prints the round trip to
+    # 0.01 ms, which moves 800 / rtt by up to 800 * 0.005 / rtt^2 (CI: 131 Hz beside 6.06 ms)
+    assert abs(fits_hz - 800 / rtt_ms) <= 1 + 800 * 0.005 / rtt_ms**2
     # refused before enabling: every setpoint was a zero-current NONE
     assert sent_setpoints(stub) and all(d[1] >> 4 in (0, DISABLE) for d in sent_setpoints(stub))
 
