@@ -17,8 +17,11 @@ A session may learn on a set of moves (``--move`` given more than once): each ro
 move of the set, the identification fits the runs of all of them together, and a candidate is
 tried for a whole round; it is kept only if the round confirms it on every move (no move's score
 above its kept best by more than :data:`SET_MARGIN_COUNTS` encoder counts over the joint spacing,
-no guarded trial handed over) and the round's scores together are strictly below the kept bests
-together. A set of one move is the rule above.
+no guarded trial handed over) and the round's scores together are below the kept bests together
+by more than that margin: since each move may read up to a count worse on scatter alone, a
+round lower in sum by less than a count is no evidence that the candidate is better, and a
+calibrated model would otherwise move on the scatter of identical runs. A set of one move is
+the rule above.
 
 The score is what a real machine measures: the peak of the strategy's estimated beam yaw
 (``peak_yaw_est_rad``, the Kalman observer on the encoders and the currents sent), or, for a
@@ -44,7 +47,9 @@ __all__ = ["SET_MARGIN_COUNTS", "Acceptance", "Candidate", "candidate_from_fits"
 #: In a learning set, how far (encoder counts over the joint spacing ``2 d``) one move's score
 #: may exceed its kept best in a round that keeps a candidate: identical runs scatter by about
 #: one count (the carriages come to rest anywhere within their counts), so a bar of zero would
-#: reject every update that helps most moves of a set on the scatter of one.
+#: reject every update that helps most moves of a set on the scatter of one.  The round's
+#: scores together must also fall below the kept bests together by more than this (what a
+#: round allows one move on scatter it must win back), or its candidate is not kept.
 SET_MARGIN_COUNTS = 1.0
 
 
@@ -110,11 +115,11 @@ class Acceptance:
     A session learns on a *set* of moves (one or more): each round runs every move of the
     set once, in order, and a candidate is tried for a whole round.  It is kept only if the
     round confirms it on every move: no move's score above its kept best by more than
-    ``margin_rad``, no guarded trial handed over, and the round's scores together strictly
-    below the kept bests together.  A move whose run breaks the first two rejects the
-    candidate at once (the rest of the round runs the kept model).  For a set of one move
-    this is the single rule "strictly below the kept best, whole move run" (the margin
-    cannot matter there).
+    ``margin_rad``, no guarded trial handed over, and the round's scores together below the
+    kept bests together by more than ``margin_rad``.  A move whose run breaks the first two
+    rejects the candidate at once (the rest of the round runs the kept model).  For a set of
+    one move this is the single rule "strictly below the kept best, whole move run" (the
+    margin has no meaning there).
 
     Parameters
     ----------
@@ -126,8 +131,9 @@ class Acceptance:
     moves : sequence of str, optional
         The set's move names, in order (default: one unnamed move).
     margin_rad : float
-        How far a move's score may exceed its kept best in a round that keeps a candidate
-        (only a set of two or more moves gives it a meaning).
+        How far a move's score may exceed its kept best in a round that keeps a candidate,
+        and by how much more the round's sum must fall below the kept bests' (only a set of
+        two or more moves gives it a meaning).
     """
 
     def __init__(
@@ -191,7 +197,8 @@ class Acceptance:
         move) rejects it at once when it scores above its move's kept best by more than the
         margin or the kept model had to take over (``guard``, the guarded trial's report:
         even if the run it did not finish scored lower); at the set's last move the round
-        keeps it when its scores together are strictly below the kept bests together.  A
+        keeps it when its scores together are below the kept bests together by more than
+        the margin (a set of one move: strictly below).  A
         rejection restores the kept model and closes the session.  Returns False when this
         run rejected ``prepared`` (the kept model runs next), else True.
         """
@@ -226,7 +233,8 @@ class Acceptance:
             return True
         total = math.fsum(s for _, s, _ in self._trial)
         kept_total = math.fsum(self.bests[m] for m, _, _ in self._trial)
-        return self._decide(prepared, total < kept_total)
+        gain = self.margin_rad if len(self.moves) > 1 else 0.0
+        return self._decide(prepared, total < kept_total - gain)
 
     def _decide(self, prepared: Candidate, keep: bool) -> bool:
         """The round's decision on ``prepared``: every entry of its trial says it."""

@@ -93,6 +93,17 @@ def test_a_set_rejects_a_round_no_lower_in_sum() -> None:
     assert acc.closed and acc.kept_round is None
 
 
+def test_a_set_rejects_a_round_lower_in_sum_by_less_than_the_margin() -> None:
+    """Lower in sum, but by less than the count a move may scatter: no evidence, rejected;
+    by more than it: kept."""
+    for gain, kept in ((0.9, False), (1.1, True)):
+        acc = Acceptance(NOMINAL, [_record(5e-6), _record(10e-6)], list(SET), MARGIN_RAD)
+        cand = _candidate(9.0)
+        assert acc.judge(cand, _record(5e-6 + 0.5 * MARGIN_RAD), move=0)
+        assert acc.judge(cand, _record(10e-6 - (0.5 + gain) * MARGIN_RAD), move=1) is kept
+        assert (acc.kept_round == 2) is kept and acc.closed is not kept
+
+
 # --- a learning set in the loop -------------------------------------------------------------
 
 
