@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 
 from hdrive_hil.control import learning
-from hdrive_hil.control.learning import DEFAULT_SD, PARAMETERS, SD_FLOOR, identify
+from hdrive_hil.control.learning import DEFAULT_SD, PARAMETERS, SD_FLOOR, RecordedRun, identify
 from hdrive_hil.control.moves import STANDARD_MOVES_DIR
 from hdrive_hil.loop.acceptance import Candidate
 from hdrive_hil.loop.learned_file import write_learned
@@ -183,26 +184,62 @@ def test_a_files_stated_sd_survives_the_run_records_settings() -> None:
     assert back.uncertainty == params.uncertainty and back == params
 
 
+@functools.cache
+def _x_during_y() -> RecordedRun:
+    """One observer run of x_during_y on the nominal plant (shared by the tests below)."""
+    return simulate(RunSpec(STANDARD_MOVES_DIR / "x_during_y.toml", "observer")).rows
+
+
+def _x_scaled(rows: RecordedRun, scale: float) -> SimpleNamespace:
+    """``rows`` with the X currents scaled by ``scale``: a drive whose current scaling is off."""
+    return SimpleNamespace(
+        n=rows.n, pos_m=rows.pos_m, arrived=rows.arrived,
+        current_a=rows.current_a * np.array([1.0, 1.0, scale]),
+    )  # fmt: skip
+
+
 def test_a_data_estimate_that_is_no_machine_is_rejected_before_the_update() -> None:
     """x_during_y on the nominal plant with the X currents of the record scaled by 0.6, as a
     drive whose current scaling is wrong: the data's own estimate puts the X constant 1.59x
     the nominal, 5.9 prior widths high (4.6 at 0.65), which is no machine: the fit is
     rejected, the data's own estimate (not the update's, which shrinks toward the prior: such
     a shrunk fit's trial on the LuGre plant yawed 13.9 urad against the first run's 4.3) is
-    reported, and nothing of it is kept.  Whether the update alone would have passed the
-    bound here is not checked."""
-    from hdrive_hil.loop.session import RunSpec, simulate
-
-    spec = RunSpec(STANDARD_MOVES_DIR / "x_during_y.toml", "observer")
-    rows = simulate(spec).rows
-    wrong = SimpleNamespace(
-        n=rows.n, pos_m=rows.pos_m, arrived=rows.arrived,
-        current_a=rows.current_a * np.array([1.0, 1.0, 0.6]),
-    )  # fmt: skip
-    ident = identify([wrong], load_params(), 1e-3)
+    reported, and nothing of it is kept."""
+    rows = _x_during_y()
+    ident = identify([_x_scaled(rows, 0.6)], load_params(), 1e-3)
     assert ident.rejected_fit is not None
     nominal = load_params().motor_x.k_f_n_per_a
     assert ident.rejected_fit["k_f_x"] > (1.0 + learning.BOUND_SD * 0.1) * nominal
     assert ident.params == load_params()
     # the record as it was is a machine
     assert identify([rows], load_params(), 1e-3).rejected_fit is None
+
+
+def test_the_verdict_is_the_datas_own_estimate_not_the_update(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """X currents 7 % low against a file that states its X constant and mass to 0.01 %
+    (floored to 0.5 %): the data's own estimate puts them 7.0 and 7.5 widths off (K_f up,
+    the mass down), which is no machine, while the update, shrunk toward the tight prior,
+    sits within the bound (3.5 and 3.8 widths).  The fit is rejected: a verdict on the
+    update would have kept a fit of data that are not the machine's, only less of it."""
+    tight = _with_sd(NOMINAL, {
+        "motor.x.k_phase_n_per_a": 1e-4 * NOMINAL.motor_x.k_phase_n_per_a,
+        "masses.x_carriage_kg": 1e-4 * NOMINAL.x_carriage_kg,
+    })  # fmt: skip
+    wrong = _x_scaled(_x_during_y(), 0.93)
+    mean, sd = learning._prior(tight)
+    idx = [*range(learning._BOUNDED), PARAMETERS.index("x_com_moment_kgm")]
+
+    bound = learning.BOUND_SD
+
+    ident = identify([wrong], tight, 1e-3)
+    assert ident.rejected_fit is not None and ident.params == tight
+    own_z = [abs(ident.rejected_fit[PARAMETERS[i]] - mean[i]) / sd[i] for i in idx]
+    assert max(own_z) > 1.2 * bound
+
+    monkeypatch.setattr(learning, "BOUND_SD", math.inf)
+    update = identify([wrong], tight, 1e-3)
+    assert update.rejected_fit is None
+    post_z = [abs(update.values[PARAMETERS[i]] - mean[i]) / sd[i] for i in idx]
+    assert max(post_z) < 0.9 * bound
