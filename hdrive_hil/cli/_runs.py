@@ -40,7 +40,7 @@ __all__ = [
 
 def run_options(func: F) -> F:
     """``--config``, ``--move``, ``--strategy``, ``--params``, ``--log``, ``--json``,
-    ``--repeat``, ``--learn``, ``--learned-out``."""
+    ``--repeat``, ``--learn``, ``--approach``, ``--learned-out``."""
     for decorator in reversed(
         [
             config_option,
@@ -96,6 +96,14 @@ def run_options(func: F) -> F:
                 "run of every --move; an update is kept only if the next run's estimated peak "
                 "yaw is lower (on a set: on every move, within one encoder count, and lower "
                 "in sum).",
+            ),
+            click.option(
+                "--approach/--no-approach",
+                default=None,
+                help="Before the first run, go 1 mm out along the return move's path and "
+                "back, so that it starts from the friction contacts' state every later run "
+                "starts from [default: with --repeat 2 or more; a single run starts as the "
+                "machine came to rest].",
             ),
             click.option(
                 "--learned-out",

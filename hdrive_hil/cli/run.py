@@ -70,6 +70,7 @@ def run(
     as_json: bool,
     repeat: int,
     learn: bool,
+    approach: bool | None,
     learned_out: Path | None,
     rate_hz: float | None,
     lockstep: bool,
@@ -113,6 +114,7 @@ def run(
             inject=inject,
             home=home_path,
             more_moves=move_paths[1:],
+            approach=approach,
         )
         try:
             runs = repeat * len(move_paths)

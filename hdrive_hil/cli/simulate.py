@@ -64,6 +64,7 @@ def simulate(
     as_json: bool,
     repeat: int,
     learn: bool,
+    approach: bool | None,
     learned_out: Path | None,
     perturb: float,
     perturb_friction_law: bool,
@@ -105,6 +106,7 @@ def simulate(
             learned_out,
             inject,
             more_moves=move_paths[1:],
+            approach=approach,
         )
         try:
             with repetition_progress(repeat * len(move_paths)) as progress:

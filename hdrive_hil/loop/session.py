@@ -128,6 +128,7 @@ class RunSettings:
             "plant": plant,
             "repeat": spec.repeat,
             "learn": spec.learn,
+            "approach": spec.approaches,
         }
         if spec.more_moves:
             self.base["learning_set"] = [str(m) for m in spec.moves]
@@ -202,6 +203,12 @@ class RunSpec:
         (a gentle move between two runs); the identification fits the runs of all of them,
         and a candidate is kept only if the next round confirms it on every move
         (:class:`~hdrive_hil.loop.acceptance.Acceptance`).
+    approach : bool or None
+        Run the approach (:func:`approach_plan`) before the first run, so that it starts
+        from the contact state a return move leaves, as every later run does; None (the
+        default): for a series (``repeat`` > 1) only, a single run then starts with its
+        contacts as the machine came to rest.  True makes a single run the same as a
+        series' first run; False leaves the approach out of a series too.
 
     Raises
     ------
@@ -223,11 +230,17 @@ class RunSpec:
     home: Path | None = None
     strategy_options: dict[str, Any] = field(default_factory=dict)
     more_moves: tuple[Path, ...] = ()
+    approach: bool | None = None
 
     @property
     def moves(self) -> tuple[Path, ...]:
         """Every move of the session, in the order each round runs them."""
         return (self.move, *self.more_moves)
+
+    @property
+    def approaches(self) -> bool:
+        """Whether the first run follows the approach (:attr:`approach`, resolved)."""
+        return self.repeat > 1 if self.approach is None else self.approach
 
     def __post_init__(self) -> None:
         parse_inject(self.inject)  # a bad spec fails before anything runs
@@ -547,8 +560,8 @@ class _Series:
 
     def _approach(self, model: HDriveParams, rnd: int) -> RunResult | None:
         """The approach to the first move's start (:func:`approach_plan`): before the first
-        round, and after an excitation dwell, whose dither leaves the contacts anywhere; the
-        failed run if it did not complete."""
+        round, and after an excitation dwell, whose dither leaves the contacts anywhere
+        (when :attr:`RunSpec.approaches`); the failed run if it did not complete."""
         approach = approach_plan(self.plans[-1], self.plans[0], self.link.cycle_s)
         if approach is None:
             return None
@@ -586,11 +599,12 @@ class _Series:
             return result
 
     def first_round(self) -> RunResult:
-        """Every move with the session's own model, after the approach when the series has
-        more rounds (:func:`approach_plan`); the last run (or the failed one)."""
+        """Every move with the session's own model, after the approach if the spec asks for
+        it (:attr:`RunSpec.approaches`, :func:`approach_plan`); the last run (or the failed
+        one)."""
         result: RunResult | None = None
         plans, params = self.plans, self.params
-        if self.spec.repeat > 1 and (failed := self._approach(params, 1)) is not None:
+        if self.spec.approaches and (failed := self._approach(params, 1)) is not None:
             return failed
         for i, plan in enumerate(plans):
             if i:
@@ -649,8 +663,7 @@ class _Series:
         if not excited.completed:
             excited.record["reason"] = f"joint excitation: {excited.record['reason']}"
             return excited
-        failed = self._approach(kept.params, rnd)
-        if failed is not None:
+        if self.spec.approaches and (failed := self._approach(kept.params, rnd)) is not None:
             return failed
         return candidate_from_fits(ident, joints.fit(ident.params, dt), kept)
 

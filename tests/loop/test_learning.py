@@ -11,6 +11,7 @@ import json
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -243,6 +244,30 @@ def test_every_repetition_starts_from_the_same_contacts() -> None:
     yaws = [r["peak_yaw_rad"] for r in simulate(spec).record["repetitions"]]
     count = NOMINAL.drive.encoder_resolution_m / (2 * NOMINAL.joint_offset_m)
     assert max(yaws) - min(yaws) < count
+
+
+def test_a_single_run_with_the_approach_is_a_series_first_run() -> None:
+    """``approach=True`` on a single run (``--approach``) gives the same run as the first of
+    a series, bit for bit; without it (a single run's default) the
+    run starts from relaxed bristles and differs (structural example plant, x_during_y:
+    measured 8.2 urad with the approach, 5.3 without).  ``approach=False`` leaves it out of
+    a series: the series' first run is then the single run's default."""
+    plant = Path(__file__).resolve().parents[1] / "data" / "plants" / "structural.toml"
+
+    def first(repeat: int, approach: bool | None) -> dict[str, Any]:
+        spec = RunSpec(_move("x_during_y"), "observer", repeat=repeat, plant_params=plant,
+                       strategy_options={"bandwidth_hz": 30.0}, approach=approach)  # fmt: skip
+        record = simulate(spec).record
+        return record["repetitions"][0] if repeat > 1 else record
+
+    series = first(2, None)["peak_yaw_rad"]
+    assert first(1, True)["peak_yaw_rad"] == series
+    relaxed = first(1, None)["peak_yaw_rad"]
+    count = NOMINAL.drive.encoder_resolution_m / (2 * NOMINAL.joint_offset_m)
+    assert abs(relaxed - series) > count
+    assert first(2, False)["peak_yaw_rad"] == relaxed
+    assert RunSpec(_move("x_during_y"), repeat=2).approaches
+    assert not RunSpec(_move("x_during_y")).approaches
 
 
 def test_the_approach_goes_out_along_the_return_and_back() -> None:
