@@ -71,6 +71,7 @@ from hdrive_hil.model.params import AXES, KF_PER_KPHASE, HDriveParams, MotorPara
 
 __all__ = [
     "DEFAULT_SD",
+    "MODEL_ERROR_FLOOR",
     "PARAMETERS",
     "SD_FLOOR",
     "Identification",
@@ -291,6 +292,19 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
     return np.array(mean), np.array(sd)
 
 
+def _measured(p: HDriveParams) -> NDArray[np.bool_]:
+    """Which of :data:`PARAMETERS` the file states an ``sd`` for: a measured value (a
+    calibration's), not an assumed one (:func:`_model_error`)."""
+    keys = [
+        *(f"motor.{a}.k_phase_n_per_a" for a in AXES),
+        "masses.x_carriage_kg",
+        *(f"friction.{a}.{k}" for a in AXES for k in ("viscous_ns_per_m", "coulomb_n")),
+        *(f"motor.{a}.cogging_n" for a in AXES for _ in ("sin", "cos")),
+        "geometry.x_carriage_com_offset_m",
+    ]
+    return np.array([p.uncertainty.get(k) is not None for k in keys])
+
+
 def applied_current(cmd: FloatArray, dt: float, bandwidth_hz: float) -> FloatArray:
     """Mean current of each cycle interval ``[T_j, T_j+1]`` (setpoint ``cmd[j]`` through the
     first-order current loop, from rest)."""
@@ -451,7 +465,8 @@ def identify(
     sigma = float(np.sqrt(np.mean((r - aw @ (v.T @ seen)) ** 2)))
     # the data's covariance there: the white residual's, and the model's own error, which no
     # number of samples averages out (:func:`_model_error`)
-    data_cov = np.diag(sigma**2 / s[keep] ** 2) + (v * _model_error(sigma, b, mean, sd)) @ v.T
+    model_error = _model_error(sigma, b, mean, sd, _measured(params))
+    data_cov = np.diag(sigma**2 / s[keep] ** 2) + (v * model_error) @ v.T
     # the Bayesian update of N(0, I) by N(seen, data_cov) in those directions
     gain = np.linalg.solve(data_cov + np.eye(v.shape[0]), np.eye(v.shape[0]))
     z = v.T @ (gain @ seen)
@@ -474,10 +489,24 @@ def identify(
     return Identification(_updated(params, values), values, std, sigma, int(b.size))
 
 
-def _model_error(sigma: float, b: FloatArray, mean: FloatArray, sd: FloatArray) -> FloatArray:
+#: The least fraction of a measured parameter's value (one whose file states an ``sd``: a
+#: calibration's) that the fit's own error is taken to be (:func:`_model_error`).  A residual
+#: shows only the part of the model's error that the regressors cannot absorb; the part they
+#: can goes into the parameters unseen.  On the shipped plant, whose structure the fit has,
+#: the encoders' quantisation alone puts the X carriage's mass 2.8 % low from one diagonal run
+#: whose residual is 0.45 % of the force.  Weighed against a calibration's 0.5 %, the fit is
+#: therefore known no better than this; against an assumed value (no ``sd``) it is the only
+#: measurement there is, and the floor would only pull it toward a value known to be wrong.
+MODEL_ERROR_FLOOR = 0.03
+
+
+def _model_error(
+    sigma: float, b: FloatArray, mean: FloatArray, sd: FloatArray, measured: NDArray[np.bool_]
+) -> FloatArray:
     """Variance, in prior-whitened coordinates, of the error the model's structure puts into
     each parameter: the fraction of the force the fit leaves unexplained (residual RMS over
-    the target's) of the parameter's prior value.
+    the target's) of the parameter's prior value; for a ``measured`` one at least
+    :data:`MODEL_ERROR_FLOOR`.
 
     The residual is mostly not noise but what the model does not have (the drives' true
     current-loop bandwidth, the Y carriages' and beam's masses held at the file's, a friction
@@ -488,7 +517,8 @@ def _model_error(sigma: float, b: FloatArray, mean: FloatArray, sd: FloatArray) 
     """
     scale = float(np.sqrt(np.mean(b**2)))
     rel = sigma / scale if scale > 0 else 0.0
-    return np.asarray((rel * mean / sd) ** 2)
+    floored = np.where(measured, max(rel, MODEL_ERROR_FLOOR), rel)
+    return np.asarray((floored * mean / sd) ** 2)
 
 
 def _updated(p: HDriveParams, v: dict[str, float]) -> HDriveParams:
