@@ -122,9 +122,10 @@ def _calibrated_like(truth: HDriveParams, off: float = 0.0) -> tuple[HDriveParam
 def test_a_calibrated_file_moves_its_constants_much_less() -> None:
     """One observer run of y_x90 on the perturbed plant, identified on a calibrated-like file
     1.5 % off in its constants and X mass, without and with its sd: with them, the constants
-    and the X carriage's mass (which a Y move sees only in combinations) move at most 0.6 as
-    far (measured 0.51: the run knows K_f to about 0.6 %, the calibration's floor is 0.5 %),
-    and the fit is accepted."""
+    and the X carriage's mass (which a Y move sees only in combinations) move at most a tenth
+    as far (measured 0.028: the fit's error is floored at 3 % of a measured value,
+    ``MODEL_ERROR_FLOOR``, against the calibration's 0.5 %; 0.51 without that floor), and
+    the fit is accepted."""
     truth = NOMINAL.perturbed(PERTURB, SEED)
     run = simulate(RunSpec(STANDARD_MOVES_DIR / "y_x90.toml", "observer"), perturb=PERTURB,
                    seed=SEED)  # fmt: skip
@@ -137,7 +138,7 @@ def test_a_calibrated_file_moves_its_constants_much_less() -> None:
         found = np.array([ident.values[k] for k in PARAMETERS[:4]])
         shifts.append(np.abs(found / mean - 1.0))
     assert shifts[0].max() > 0.01  # the default prior lets them wander: the test means something
-    assert shifts[1].max() < 0.6 * shifts[0].max()
+    assert shifts[1].max() < 0.1 * shifts[0].max()
     # the learned values state no sd (the file's was that of the value replaced)
     learned = identify([run.rows], tight, 1e-3).params
     assert "motor.y1.k_phase_n_per_a" not in learned.uncertainty
