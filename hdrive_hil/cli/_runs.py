@@ -95,7 +95,7 @@ def run_options(func: F) -> F:
                 "joint stiffnesses between repetitions (needs --repeat 2 or more) from every "
                 "run of every --move; an update is kept only if the next run's estimated peak "
                 "yaw is lower (on a set: on every move, within one encoder count, and lower "
-                "in sum).",
+                "in sum by more than one count).",
             ),
             click.option(
                 "--approach/--no-approach",
