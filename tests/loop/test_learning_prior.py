@@ -244,3 +244,21 @@ def test_the_verdict_is_the_datas_own_estimate_not_the_update(
     assert update.rejected_fit is None
     post_z = [abs(update.values[PARAMETERS[i]] - mean[i]) / sd[i] for i in idx]
     assert max(post_z) < 0.9 * bound
+
+
+def test_the_floor_marks_the_parameters_a_file_states_an_sd_for() -> None:
+    """``_measured`` (where the fit's error is floored) flags exactly the parameters whose
+    file entry states an ``sd``, in the order of :data:`PARAMETERS`: a key list out of step
+    with it would floor the wrong values silently."""
+    owner = {
+        **{f"motor.{a}.k_phase_n_per_a": (f"k_f_{a}",) for a in AXES},
+        "masses.x_carriage_kg": ("x_carriage_kg",),
+        **{f"friction.{a}.viscous_ns_per_m": (f"viscous_{a}",) for a in AXES},
+        **{f"friction.{a}.coulomb_n": (f"coulomb_{a}",) for a in AXES},
+        **{f"motor.{a}.cogging_n": (f"cog_sin_{a}", f"cog_cos_{a}") for a in AXES},
+        "geometry.x_carriage_com_offset_m": ("x_com_moment_kgm",),
+    }
+    assert not learning._measured(NOMINAL).any()
+    for key, names in owner.items():
+        flagged = learning._measured(_with_sd(NOMINAL, {key: 1e-3}))
+        assert [p for p, f in zip(PARAMETERS, flagged, strict=True) if f] == list(names), key
