@@ -108,7 +108,7 @@ _EDGE = 20
 #: file, about 0.1 at the 110 Hz joint mode): the encoders' 1 um quantisation, amplified by a
 #: joint mode of the shipped file's 0.01-0.02, put noise into the joint forces that biased the
 #: X carriage's mass 15 % low (nominal plant, diagonal; residual 0.55 N against 0.38 N with a
-#: rigid beam).  With 0.06: 2.8 % and 0.23 N, the structural plant's cogging within 0.21 N;
+#: rigid beam).  With 0.06: 2.7 % and 0.22 N, the structural plant's cogging within 0.21 N;
 #: 0.1 gave 1.9 % and 0.19 N but that cogging 0.31 N off (the response below the mode is what
 #: a cogging force at speed excites).
 BEAM_DAMPING_RATIO = 0.06
@@ -493,7 +493,7 @@ def identify(
 #: calibration's) that the fit's own error is taken to be (:func:`_model_error`).  A residual
 #: shows only the part of the model's error that the regressors cannot absorb; the part they
 #: can goes into the parameters unseen.  On the shipped plant, whose structure the fit has,
-#: the encoders' quantisation alone puts the X carriage's mass 2.8 % low from one diagonal run
+#: the encoders' quantisation alone puts the X carriage's mass 2.7 % low from one diagonal run
 #: whose residual is 0.45 % of the force.  Weighed against a calibration's 0.5 %, the fit is
 #: therefore known no better than this; against an assumed value (no ``sd``) it is the only
 #: measurement there is, and the floor would only pull it toward a value known to be wrong.
