@@ -262,22 +262,42 @@ def _cogging_sd(p: HDriveParams, axis: str) -> tuple[float | None, float | None]
 def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
     """Mean and standard deviation of the prior, in the order of :data:`PARAMETERS`: the
     file's values, the widths of :func:`_width` (K_f = 1.5 K_phase: its sd 1.5 K_phase's)."""
+    mean, sd, _ = _prior_and_stated(p)
+    return mean, sd
+
+
+def _measured(p: HDriveParams) -> NDArray[np.bool_]:
+    """Which of :data:`PARAMETERS` the file states an ``sd`` for: a measured value (a
+    calibration's), not an assumed one (:func:`_model_error`)."""
+    return _prior_and_stated(p)[2]
+
+
+def _prior_and_stated(p: HDriveParams) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """:func:`_prior`'s mean and sd, and :func:`_measured`'s flags: each parameter's file
+    ``sd`` is read here only."""
     sd_of = p.uncertainty.get
-    mean, sd = [], []
+    mean: list[float] = []
+    sd: list[float] = []
+    stated: list[bool] = []
     for axis in AXES:
         k = p.motor(axis).k_f_n_per_a
-        stated = sd_of(f"motor.{axis}.k_phase_n_per_a")
+        given = sd_of(f"motor.{axis}.k_phase_n_per_a")
         mean.append(k)
-        sd.append(_width("k_f", k, None if stated is None else KF_PER_KPHASE * stated))
+        sd.append(_width("k_f", k, None if given is None else KF_PER_KPHASE * given))
+        stated.append(given is not None)
+    given = sd_of("masses.x_carriage_kg")
     mean.append(p.x_carriage_kg)
-    sd.append(_width("mass", p.x_carriage_kg, sd_of("masses.x_carriage_kg")))
+    sd.append(_width("mass", p.x_carriage_kg, given))
+    stated.append(given is not None)
     for axis in AXES:
         f = p.friction(axis)
-        mean += [f.viscous_ns_per_m, f.coulomb_n]
-        sd += [
-            _width("viscous", f.viscous_ns_per_m, sd_of(f"friction.{axis}.viscous_ns_per_m")),
-            _width("coulomb", f.coulomb_n, sd_of(f"friction.{axis}.coulomb_n")),
-        ]
+        laws = (("viscous", f.viscous_ns_per_m, "viscous_ns_per_m"),
+                ("coulomb", f.coulomb_n, "coulomb_n"))  # fmt: skip
+        for group, value, key in laws:
+            given = sd_of(f"friction.{axis}.{key}")
+            mean.append(value)
+            sd.append(_width(group, value, given))
+            stated.append(given is not None)
     for axis in AXES:
         m = p.motor(axis)
         sin_c = m.cogging_n * math.cos(m.cogging_phase_rad)
@@ -285,24 +305,14 @@ def _prior(p: HDriveParams) -> tuple[FloatArray, FloatArray]:
         sd_s, sd_c = _cogging_sd(p, axis)
         mean += [sin_c, cos_c]
         sd += [_width("cogging", sin_c, sd_s), _width("cogging", cos_c, sd_c)]
+        stated += [sd_s is not None, sd_c is not None]
     # the mass moment m_x e: its spread the CoM offset's at the file's mass
     e = p.x_carriage_com_offset_m
+    given = sd_of("geometry.x_carriage_com_offset_m")
     mean.append(p.x_carriage_kg * e)
-    sd.append(p.x_carriage_kg * _width("com", e, sd_of("geometry.x_carriage_com_offset_m")))
-    return np.array(mean), np.array(sd)
-
-
-def _measured(p: HDriveParams) -> NDArray[np.bool_]:
-    """Which of :data:`PARAMETERS` the file states an ``sd`` for: a measured value (a
-    calibration's), not an assumed one (:func:`_model_error`)."""
-    keys = [
-        *(f"motor.{a}.k_phase_n_per_a" for a in AXES),
-        "masses.x_carriage_kg",
-        *(f"friction.{a}.{k}" for a in AXES for k in ("viscous_ns_per_m", "coulomb_n")),
-        *(f"motor.{a}.cogging_n" for a in AXES for _ in ("sin", "cos")),
-        "geometry.x_carriage_com_offset_m",
-    ]
-    return np.array([p.uncertainty.get(k) is not None for k in keys])
+    sd.append(p.x_carriage_kg * _width("com", e, given))
+    stated.append(given is not None)
+    return np.array(mean), np.array(sd), np.array(stated)
 
 
 def applied_current(cmd: FloatArray, dt: float, bandwidth_hz: float) -> FloatArray:
@@ -453,7 +463,7 @@ def identify(
     b = np.concatenate([e[1] for e in eqs])
     if b.size < len(PARAMETERS):
         raise ControlError("learning: the runs hold no motion to learn from (every axis at rest)")
-    mean, sd = _prior(params)
+    mean, sd, measured = _prior_and_stated(params)
     # whitened by the prior: theta = mean + sd z, z ~ N(0, I); components of z the data see at
     # less than RCOND of their strongest direction stay at the prior (truncated SVD)
     aw = a * sd
@@ -465,7 +475,7 @@ def identify(
     sigma = float(np.sqrt(np.mean((r - aw @ (v.T @ seen)) ** 2)))
     # the data's covariance there: the white residual's, and the model's own error, which no
     # number of samples averages out (:func:`_model_error`)
-    model_error = _model_error(sigma, b, mean, sd, _measured(params))
+    model_error = _model_error(sigma, b, mean, sd, measured)
     data_cov = np.diag(sigma**2 / s[keep] ** 2) + (v * model_error) @ v.T
     # the Bayesian update of N(0, I) by N(seen, data_cov) in those directions
     gain = np.linalg.solve(data_cov + np.eye(v.shape[0]), np.eye(v.shape[0]))

@@ -84,12 +84,12 @@ SETTLE_S = 0.2
 SILENT_HOST_WATCHDOG_S = 0.5
 #: Most repetitions of one move.
 MAX_REPEAT = 50
-#: How far the approach before a series' first run goes out along the return move's path and
-#: back: well beyond a friction contact's presliding travel (a LuGre bristle's ``g / sigma0``
-#: is tens of micrometres), so every run of the series starts from the contact state a return
-#: move leaves.  Without it the first run started with its contacts as the machine came to
-#: rest, which no later run does: on the structural example plant the same model's runs of
-#: x_during_y yawed 5.3, 7.2, 8.6, 7.7, 7.6 urad, the first one best.
+#: How far the approach before the first run (a series', or a single run's with ``approach``) goes
+#: out along the return move's path and back: well beyond a friction contact's presliding travel (a
+#: LuGre bristle's ``g / sigma0`` is tens of micrometres), so every run of the series starts from
+#: the contact state a return move leaves.  Without it the first run started with its contacts as
+#: the machine came to rest, which no later run does: on the structural example plant the same
+#: model's runs of x_during_y yawed 5.3, 7.2, 8.6, 7.7, 7.6 urad, the first one best.
 APPROACH_M = 1e-3
 #: Limits of the return move between repetitions (gentle: it is not measured).
 _RETURN_V_MPS = 0.5
@@ -479,10 +479,10 @@ def return_plan(plan: Plan, dt_s: float) -> Plan:
 
 
 def approach_plan(frm: Plan, to: Plan, dt_s: float) -> Plan | None:
-    """The gentle move before a series' first run: from ``to``'s start :data:`APPROACH_M` out
-    toward ``frm``'s end and back, so that the first run's contacts start as the return move
-    (or the transition from ``frm``) leaves them for every later run; None when ``frm`` ends
-    where ``to`` starts (no return move either)."""
+    """The gentle move before the first run (:attr:`RunSpec.approaches`): from ``to``'s start
+    :data:`APPROACH_M` out toward ``frm``'s end and back, so that the first run's contacts start
+    as the return move (or the transition from ``frm``) leaves them for every later run; None
+    when ``frm`` ends where ``to`` starts (no return move either)."""
     here = _xy(to, 0)
     end, start = np.array(_xy(frm, -1)), np.array(here)
     span = float(np.hypot(*(end - start)))
